@@ -1,0 +1,120 @@
+"""The `datafactory` command line. User mistakes become one line and exit code 2."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from datafactory.errors import DatafactoryError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="A reproducible dataset factory for learned drone exploration (GoToNet labels).")
+
+ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
+OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="Output directory (default: out/<run name>).")]
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def domain_errors(fn):  # noqa: ANN001, ANN201
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):  # noqa: ANN202
+        try:
+            return fn(*args, **kwargs)
+        except DatafactoryError as exc:
+            _fail(str(exc))
+        except KeyboardInterrupt:
+            typer.echo("interrupted: finished shards are kept; run the same command again to resume",
+                       err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def _load(manifest: Path):  # noqa: ANN202
+    from datafactory.manifest import load_manifest
+
+    return load_manifest(manifest)
+
+
+def _out(man, out: Path | None) -> Path:  # noqa: ANN001
+    return out if out is not None else Path("out") / man.run.name
+
+
+@app.command()
+@domain_errors
+def validate(manifest: ManifestArg) -> None:
+    """Check a manifest; print its resolved settings and hash. Writes nothing."""
+    man = _load(manifest)
+    typer.echo(f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
+               f"{man.run.samples_per_shard} samples)")
+
+
+@app.command()
+@domain_errors
+def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
+    """Stage 1a: build (or import) every scene of the run into OUT/scenes/."""
+    from datafactory.progress import RunProgress
+    from datafactory.run import plan_run
+
+    man = _load(manifest)
+    from datafactory.io.lock import RunLock
+
+    o = _out(man, out)
+    with RunLock(o), RunProgress(man) as prog:
+        plan = plan_run(man, o, scene_progress=prog.scene_done)
+    typer.echo(f"{len(plan.scene_files)} scenes in {o / 'scenes'}")
+
+
+@app.command()
+@domain_errors
+def capture(
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    workers: Annotated[int, typer.Option(help="0 = in-process.")] = 0,
+    force: Annotated[bool, typer.Option(help="Regenerate everything.")] = False,
+) -> None:
+    """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels."""
+    from datafactory.run import run_dataset
+
+    man = _load(manifest)
+    man = man.model_copy(update={"labels": man.labels.model_copy(update={"enabled": False})})
+    res = run_dataset(man, _out(man, out), workers=workers, force=force)
+    typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
+
+
+@app.command()
+@domain_errors
+def run(
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    workers: Annotated[int | None, typer.Option(help="Worker processes; 0 = in-process.")] = 0,
+    scheduler: Annotated[str | None, typer.Option(envvar="DASK_SCHEDULER_ADDRESS",
+                                                  help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
+    force: Annotated[bool, typer.Option(help="Regenerate everything, even if OUT was made from another manifest.")] = False,
+) -> None:
+    """Every stage, shard by shard: scenes, poses, RGB-D, labels; then the index."""
+    from datafactory.run import run_dataset
+
+    man = _load(manifest)
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        workers = 0 if workers is None else workers
+    res = run_dataset(man, _out(man, out), workers=workers, force=force, scheduler=scheduler)
+    typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

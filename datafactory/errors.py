@@ -1,0 +1,23 @@
+"""Domain errors. The CLI turns each into one line and exit code 2."""
+
+from __future__ import annotations
+
+
+class DatafactoryError(Exception):
+    """Base class of every error that is the user's to fix."""
+
+
+class ManifestError(DatafactoryError):
+    """A run manifest is malformed: names the file, the key, the value, what is accepted."""
+
+
+class SceneError(DatafactoryError):
+    """A scene cannot be built, loaded or sampled."""
+
+
+class ShardError(DatafactoryError):
+    """A shard is missing, partial, corrupt or was made from another manifest."""
+
+
+class RunLockedError(DatafactoryError):
+    """Another run holds the lock on this output directory."""

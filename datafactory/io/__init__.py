@@ -1,0 +1,1 @@
+"""The edges: Zarr shards, JSON manifests, scene files."""

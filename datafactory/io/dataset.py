@@ -1,0 +1,80 @@
+"""Reading a finished dataset: ``datafactory.open_dataset(DIR)``."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from datafactory.errors import ShardError
+
+
+class Dataset:
+    """A finished run directory.
+
+    >>> ds = open_dataset("out/smoke")          # doctest: +SKIP
+    >>> len(ds), ds.arrays                       # doctest: +SKIP
+    >>> sample = ds[0]; sample["rgb"].shape      # doctest: +SKIP
+    >>> depth = ds.array("depth")                # (N, H, W) over all shards  # doctest: +SKIP
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+        index_path = self.root / "dataset.json"
+        if not index_path.is_file():
+            raise ShardError(f"{self.root}: not a finished dataset (no dataset.json)")
+        self.index = json.loads(index_path.read_text())
+        self.manifest: dict = self.index["manifest"]
+        self._groups = [zarr.open_group(str(self.root / s["path"]), mode="r") for s in self.index["shards"]]
+        self._sizes = [int(s["samples"]) for s in self.index["shards"]]
+        self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(np.int64)
+
+    def __len__(self) -> int:
+        return int(self._offsets[-1])
+
+    @property
+    def shards(self) -> list[zarr.Group]:
+        return list(self._groups)
+
+    @property
+    def arrays(self) -> list[str]:
+        """Names of the per-sample arrays (first axis = sample)."""
+        g = self._groups[0]
+        return sorted(k for k in g.array_keys() if k != "intrinsics")
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        return np.asarray(self._groups[0]["intrinsics"][...])
+
+    def scene_path(self, scene_id: int) -> Path:
+        return self.root / self.index["scenes"][str(scene_id)]
+
+    def _locate(self, i: int) -> tuple[int, int]:
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(f"sample {i} out of range for a dataset of {len(self)}")
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        return s, i - int(self._offsets[s])
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        s, j = self._locate(i)
+        g = self._groups[s]
+        return {k: np.asarray(g[k][j]) for k in self.arrays}
+
+    def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def array(self, name: str) -> np.ndarray:
+        """One array over all shards, concatenated along the sample axis."""
+        if name not in self._groups[0].array_keys():
+            raise KeyError(f"no array {name!r}; have {self.arrays}")
+        return np.concatenate([np.asarray(g[name][...]) for g in self._groups])
+
+
+def open_dataset(root: str | Path) -> Dataset:
+    return Dataset(Path(root))

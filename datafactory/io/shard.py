@@ -1,0 +1,102 @@
+"""Shards: a Zarr v3 group plus a JSON manifest beside it (the completion marker)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from datafactory.errors import ShardError
+from datafactory.io.atomic import replace_dir, tmp_name, write_json
+
+SHARD_FORMAT = 1
+
+
+def shard_name(shard_id: int) -> str:
+    return f"shard-{shard_id:05d}"
+
+
+def shard_paths(shards_dir: Path, shard_id: int) -> tuple[Path, Path]:
+    """(zarr group path, manifest json path)."""
+    name = shard_name(shard_id)
+    return shards_dir / f"{name}.zarr", shards_dir / f"{name}.manifest.json"
+
+
+def array_checksum(arr: np.ndarray) -> str:
+    """sha256 over dtype, shape and C-order bytes: independent of chunking and codec."""
+    a = np.ascontiguousarray(arr)
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}|{a.shape}|".encode())
+    h.update(a.tobytes())
+    return "sha256:" + h.hexdigest()
+
+
+def _chunks(arr: np.ndarray) -> tuple[int, ...]:
+    # One sample per chunk for image-like arrays, so a reader fetches what it needs.
+    if arr.ndim >= 3:
+        return (1, *arr.shape[1:])
+    return arr.shape if arr.size else (1,) * max(arr.ndim, 1)
+
+
+def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], meta: dict) -> dict:
+    """Write a shard atomically and return its manifest.
+
+    The group is written under a temporary name and renamed; the manifest (with a
+    checksum per array) is written last, under a temporary name, then renamed.
+    """
+    shards_dir.mkdir(parents=True, exist_ok=True)
+    final, manifest_path = shard_paths(shards_dir, shard_id)
+    manifest_path.unlink(missing_ok=True)  # from here on the shard is not complete
+    tmp = tmp_name(final)
+    group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+    entries = {}
+    for name in sorted(arrays):
+        arr = np.asarray(arrays[name])
+        group.create_array(name, data=arr, chunks=_chunks(arr))
+        entries[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str, "checksum": array_checksum(arr)}
+    replace_dir(tmp, final)
+    record = {"format": SHARD_FORMAT, "shard_id": shard_id, "path": final.name, "arrays": entries, **meta}
+    write_json(manifest_path, record)
+    return record
+
+
+def read_manifest(manifest_path: Path) -> dict | None:
+    try:
+        return json.loads(Path(manifest_path).read_text())
+    except FileNotFoundError:
+        return None
+    except (json.JSONDecodeError, OSError) as exc:
+        raise ShardError(f"{manifest_path}: unreadable shard manifest: {exc}") from exc
+
+
+def open_shard(shards_dir: Path, shard_id: int) -> zarr.Group:
+    final, manifest_path = shard_paths(shards_dir, shard_id)
+    if not manifest_path.exists():
+        raise ShardError(f"{final}: shard is not complete (no {manifest_path.name})")
+    return zarr.open_group(str(final), mode="r")
+
+
+def checksum_problems(shard_path: Path, record: dict) -> list[str]:
+    """Recompute each array's checksum; return one line per problem (empty = good)."""
+    problems: list[str] = []
+    try:
+        group = zarr.open_group(str(shard_path), mode="r")
+    except Exception as exc:  # noqa: BLE001 - any failure to open is a bad shard
+        return [f"cannot open group: {exc}"]
+    present = set(group.array_keys())
+    for name, entry in sorted(record.get("arrays", {}).items()):
+        if name not in present:
+            problems.append(f"array {name!r} is missing")
+            continue
+        try:
+            arr = group[name][...]
+        except Exception as exc:  # noqa: BLE001 - a corrupt chunk fails to decode
+            problems.append(f"array {name!r}: a chunk cannot be read ({type(exc).__name__}: {exc})")
+            continue
+        got = array_checksum(np.asarray(arr))
+        if got != entry["checksum"]:
+            problems.append(f"array {name!r}: checksum mismatch (expected {entry['checksum'][:19]}..., got {got[:19]}...)")
+    return problems

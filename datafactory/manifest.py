@@ -1,0 +1,232 @@
+"""The run manifest: a TOML file validated by a strict pydantic schema.
+
+Every constant of the GoToNet paper is a setting here, with the paper's value
+as its default. Unknown keys are refused (a typo must never be silently
+ignored, as Kubric's flags are).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from datafactory.errors import ManifestError
+
+PosInt = Annotated[int, Field(ge=1)]
+NonNegInt = Annotated[int, Field(ge=0)]
+PosFloat = Annotated[float, Field(gt=0)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+class RunSection(_Strict):
+    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9._-]+$")] = "run"
+    seed: NonNegInt = 0
+    shards: PosInt = 1
+    samples_per_shard: PosInt = 16
+    total_samples: PosInt | None = None
+    """When set, the run makes exactly this many samples: ``shards`` becomes
+    ceil(total / samples_per_shard) and the last shard holds the remainder."""
+
+    @model_validator(mode="after")
+    def _total(self) -> RunSection:
+        if self.total_samples is not None:
+            n = -(-self.total_samples // self.samples_per_shard)
+            object.__setattr__(self, "shards", n)
+        return self
+
+    def samples_in_shard(self, shard_id: int) -> int:
+        if self.total_samples is None or shard_id < self.shards - 1:
+            return self.samples_per_shard
+        return self.total_samples - self.samples_per_shard * (self.shards - 1)
+
+    @property
+    def samples(self) -> int:
+        return self.total_samples if self.total_samples is not None else self.shards * self.samples_per_shard
+
+
+class ProceduralSection(_Strict):
+    """Mirrors :class:`datafactory.scenes.procedural.ProceduralConfig`."""
+
+    rooms_x: PosInt = 3
+    rooms_y: PosInt = 2
+    room_size_m: tuple[PosFloat, PosFloat] = (3.5, 6.0)
+    corridor_width_m: PosFloat = 1.6
+    corridor_probability: Annotated[float, Field(ge=0, le=1)] = 0.5
+    height_m: tuple[PosFloat, PosFloat] = (2.6, 3.4)
+    wall_thickness_m: PosFloat = 0.12
+    door_width_m: PosFloat = 1.0
+    door_height_m: PosFloat = 2.1
+    furniture_per_room: tuple[NonNegInt, NonNegInt] = (3, 7)
+    clutter_per_room: tuple[NonNegInt, NonNegInt] = (2, 6)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> ProceduralSection:
+        for key in ("room_size_m", "height_m", "furniture_per_room", "clutter_per_room"):
+            lo, hi = getattr(self, key)
+            if lo > hi:
+                raise ValueError(f"{key} = [{lo}, {hi}]: the minimum must not exceed the maximum")
+        return self
+
+
+class ScenesSection(_Strict):
+    count: PosInt = 4
+    """Procedural scenes to generate (ignored when ``files`` is given)."""
+    files: list[str] = Field(default_factory=list)
+    """Mesh files (OBJ, GLB, PLY, STL, ...) relative to the manifest."""
+    up_axis: Literal["z", "y"] = "z"
+    scale: PosFloat = 1.0
+    procedural: ProceduralSection = Field(default_factory=ProceduralSection)
+
+
+class CameraSection(_Strict):
+    width: PosInt = 224
+    height: PosInt = 224
+    fov_deg: Annotated[float, Field(gt=0, lt=180)] = 90.0
+
+
+class PosesSection(_Strict):
+    clearance_m: Annotated[float, Field(ge=0)] = 0.3
+    pitch_deg: tuple[float, float] = (-15.0, 15.0)
+    roll_deg: tuple[float, float] = (-5.0, 5.0)
+    max_attempts: PosInt = 20000
+    """Rejected draws allowed per shard before the scene is declared unusable."""
+
+    @model_validator(mode="after")
+    def _bounds(self) -> PosesSection:
+        for key in ("pitch_deg", "roll_deg"):
+            lo, hi = getattr(self, key)
+            if not (-90 < lo <= hi < 90):
+                raise ValueError(f"{key} = [{lo}, {hi}]: need -90 < min <= max < 90")
+        return self
+
+
+class LabelsSection(_Strict):
+    enabled: bool = True
+    mode: Literal["3d", "2d"] = "3d"
+    """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
+    method: Literal["paint", "geometric"] = "paint"
+    kx: PosInt = 3
+    ky: PosInt = 3
+    step_m: PosFloat = 1.0
+    cull_top_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.04
+    delta_e_threshold: PosFloat = 65.0
+    non_exposing_fraction: Annotated[float, Field(ge=0, le=1)] = 0.015
+    splat_radius_px: PosFloat = 0.75
+    """Half-size of a painted point's splat, in capture-image pixels at its depth."""
+    paint_tolerance_m: Annotated[float, Field(ge=0)] = 0.02
+    paint_tolerance_rel: Annotated[float, Field(ge=0)] = 0.01
+    store_candidate_rgb: bool = False
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(kx, ky) actually used: the 2D mode forces one row."""
+        return (self.kx, 1) if self.mode == "2d" else (self.kx, self.ky)
+
+
+class AuditSection(_Strict):
+    density_samples: NonNegInt = 16
+    """Samples per run for the dense (9x9) versus sparse (3x3) audit; the paper used 1183."""
+    dense_k: PosInt = 9
+    visibility_tolerance_m: Annotated[float, Field(ge=0)] = 0.03
+    visibility_tolerance_rel: Annotated[float, Field(ge=0)] = 0.01
+
+
+class RenderSection(_Strict):
+    threads: NonNegInt = 0
+    """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
+
+
+class Manifest(_Strict):
+    run: RunSection = Field(default_factory=RunSection)
+    scenes: ScenesSection = Field(default_factory=ScenesSection)
+    camera: CameraSection = Field(default_factory=CameraSection)
+    poses: PosesSection = Field(default_factory=PosesSection)
+    labels: LabelsSection = Field(default_factory=LabelsSection)
+    audit: AuditSection = Field(default_factory=AuditSection)
+    render: RenderSection = Field(default_factory=RenderSection)
+
+    def resolved(self) -> dict:
+        return self.model_dump(mode="json")
+
+    def hash(self) -> str:
+        """sha256 of the canonical JSON of the resolved manifest (file paths as written)."""
+        blob = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":")).encode()
+        return hashlib.sha256(blob).hexdigest()
+
+
+def _loc(loc: tuple) -> str:
+    parts = [str(p) for p in loc if not (isinstance(p, str) and p.startswith("function-"))]
+    if not parts:
+        return "(top level)"
+    head, rest = parts[0], parts[1:]
+    if not rest:
+        return head
+    key = ".".join(p if not p.isdigit() else f"[{p}]" for p in rest).replace(".[", "[")
+    return f"[{head}].{key}"
+
+
+def _allowed_keys(loc: tuple) -> list[str]:
+    model: type[BaseModel] = Manifest
+    for part in loc:
+        field = model.model_fields.get(str(part))
+        ann = getattr(field, "annotation", None)
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            break
+        model = ann
+    return sorted(model.model_fields)
+
+
+def _describe(err: dict) -> str:
+    loc = _loc(err["loc"])
+    msg = err["msg"]
+    if err["type"] == "extra_forbidden":
+        allowed = _allowed_keys(err["loc"][:-1])
+        return f"{loc}: unknown key; accepted keys here: {', '.join(allowed)}"
+    if err["type"] == "value_error":
+        return f"{loc}: {msg.removeprefix('Value error, ')}"
+    val = err.get("input")
+    shown = json.dumps(val) if isinstance(val, str | int | float | bool | list | None) else repr(val)
+    if len(shown) > 60:
+        shown = shown[:57] + "..."
+    return f"{loc} = {shown}: {msg}"
+
+
+def parse_manifest(data: dict, source: str = "<manifest>") -> Manifest:
+    try:
+        return Manifest.model_validate(data)
+    except ValidationError as exc:
+        lines = [f"{source}: {_describe(e)}" for e in exc.errors()]
+        raise ManifestError("\n".join(lines)) from None
+
+
+def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
+    """Read and validate a manifest; scene file paths become absolute (relative to it)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ManifestError(f"{path}: manifest file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ManifestError(f"{path}: not valid TOML: {exc}") from None
+    man = parse_manifest(data, str(path))
+    if man.scenes.files:
+        resolved = []
+        for i, f in enumerate(man.scenes.files):
+            p = (path.parent / f).resolve()
+            if check_files and not p.is_file():
+                raise ManifestError(
+                    f"{path}: [scenes].files[{i}] = {json.dumps(f)}: no such file "
+                    f"(looked for {p}); paths are relative to the manifest"
+                )
+            resolved.append(str(p))
+        scenes = man.scenes.model_copy(update={"files": resolved})
+        man = man.model_copy(update={"scenes": scenes})
+    return man

@@ -1,0 +1,212 @@
+"""One run: build the scenes, then map "make shard i" over shard ids, then index.
+
+``make_shard`` is the unit an executor maps; it is a pure function of the plan
+and the shard id (all randomness comes from ``rng_for(seed, stage, shard, sample)``),
+so a shard is bit-identical whichever worker makes it, in whatever order.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from datafactory.camera import Intrinsics
+from datafactory.errors import SceneError
+from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
+from datafactory.manifest import Manifest
+from datafactory.scenes.mesh import SceneMesh
+from datafactory.seeding import Stage, rng_for
+from datafactory.version import code_version
+
+Progress = Callable[[int], None]
+"""Called with the number of samples just finished."""
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Everything a worker needs; small and picklable."""
+
+    manifest: Manifest
+    out: str
+    scene_files: tuple[str, ...]
+    manifest_hash: str
+    code_version: str
+    render_threads: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def out_dir(self) -> Path:
+        return Path(self.out)
+
+    @property
+    def shards_dir(self) -> Path:
+        return self.out_dir / "shards"
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        c = self.manifest.camera
+        return Intrinsics.from_fov(c.width, c.height, c.fov_deg)
+
+    def scene_for_shard(self, shard_id: int) -> int:
+        return shard_id % len(self.scene_files)
+
+
+def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
+    """The scene with this id: an imported file, or a procedural scene from its seed."""
+    sc = man.scenes
+    thr = man.labels.delta_e_threshold
+    if sc.files:
+        from datafactory.scenes.imported import load_mesh_file
+
+        return load_mesh_file(sc.files[scene_id], sc.up_axis, sc.scale, red_threshold=thr,
+                              name=f"scene-{scene_id:05d}")
+    from datafactory.scenes.procedural import ProceduralConfig, generate_scene
+
+    cfg = ProceduralConfig(**sc.procedural.model_dump())
+    rng = rng_for(man.run.seed, Stage.SCENE, scene_id)
+    return generate_scene(cfg, rng, name=f"scene-{scene_id:05d}", red_threshold=thr)
+
+
+def scene_path(out: Path, scene_id: int) -> Path:
+    return out / "scenes" / f"scene-{scene_id:05d}.npz"
+
+
+def prepare_scenes(man: Manifest, out: Path, progress: Progress | None = None) -> tuple[str, ...]:
+    """Write every scene the run uses under ``OUT/scenes/`` (skipping ones already there)."""
+    (out / "scenes").mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(out / "scenes")
+    n = len(man.scenes.files) if man.scenes.files else man.scenes.count
+    paths = []
+    for sid in range(n):
+        p = scene_path(out, sid)
+        if not p.exists():
+            build_scene(man, sid).save(p)
+        paths.append(str(p.relative_to(out)))
+        if progress:
+            progress(1)
+    return tuple(paths)
+
+
+def make_plan(man: Manifest, out: Path, scene_files: tuple[str, ...], render_threads: int = 0) -> RunPlan:
+    return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
+
+
+_SCENE_CACHE: dict[tuple[str, int], object] = {}
+
+
+def renderer_for(plan: RunPlan, scene_id: int):  # noqa: ANN201
+    """A renderer per (run, scene), cached per process: BVH builds are not free."""
+    key = (plan.out, scene_id)
+    r = _SCENE_CACHE.get(key)
+    if r is None:
+        from datafactory.render.raycast import RaycastRenderer
+
+        scene = SceneMesh.load(plan.out_dir / plan.scene_files[scene_id])
+        lab = plan.manifest.labels
+        r = RaycastRenderer(scene, threads=plan.render_threads, paint_tol_m=lab.paint_tolerance_m,
+                            paint_tol_rel=lab.paint_tolerance_rel)
+        _SCENE_CACHE.clear()  # one scene at a time per process bounds memory
+        _SCENE_CACHE[key] = r
+    return r
+
+
+def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
+    """True when the shard's manifest exists, matches this run and its checksums verify."""
+    zpath, mpath = shard_paths(plan.shards_dir, shard_id)
+    rec = read_manifest(mpath)
+    if rec is None or rec.get("manifest_hash") != plan.manifest_hash:
+        return False
+    return not check or not checksum_problems(zpath, rec)
+
+
+def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> tuple[dict, dict]:
+    """The arrays and metadata of one shard, in memory (no I/O but reading the scene)."""
+    from datafactory.stages.capture import capture
+    from datafactory.stages.poses import sample_poses
+
+    man = plan.manifest
+    n = man.run.samples_in_shard(shard_id)
+    intr = plan.intrinsics
+    scene_id = plan.scene_for_shard(shard_id)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    renderer = renderer_for(plan, scene_id)
+    timings["scene_load_s"] = time.perf_counter() - t0
+    if renderer.scene.vertices.size == 0:
+        raise SceneError(f"shard {shard_id}: scene {scene_id} is empty")
+
+    t0 = time.perf_counter()
+    draws = sample_poses(renderer, renderer.scene.bounds, man.poses, n,
+                         rng_for(man.run.seed, Stage.POSES, shard_id))
+    timings["poses_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    cap = capture(renderer, intr, draws.poses)
+    timings["capture_s"] = time.perf_counter() - t0
+    arrays: dict[str, np.ndarray] = {
+        "rgb": cap.rgb,
+        "depth": cap.depth_m,
+        "pose": cap.pose,
+        "scene_id": np.full(n, scene_id, np.int32),
+        "intrinsics": intr.K,
+    }
+    stats: dict = {"poses_rejected": draws.rejected}
+    if man.labels.enabled:
+        from datafactory.stages.label import label_capture
+
+        t0 = time.perf_counter()
+        lab_arrays, lab_stats = label_capture(renderer, intr, cap, man, shard_id, progress=progress)
+        timings["label_s"] = time.perf_counter() - t0
+        arrays.update(lab_arrays)
+        stats.update(lab_stats)
+    elif progress:
+        progress(n)
+    meta = {
+        "manifest_hash": plan.manifest_hash,
+        "code_version": plan.code_version,
+        "seed": {"run_seed": man.run.seed, "spawn_key": ["stage", shard_id, "sample"],
+                 "stages": {s.name.lower(): int(s) for s in Stage}},
+        "scene_id": scene_id,
+        "scene_file": plan.scene_files[scene_id],
+        "samples": n,
+        "counts": stats,
+        "timings": timings,
+    }
+    return arrays, meta
+
+
+def make_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> dict:
+    """Compute and write one shard; returns its manifest record."""
+    t0 = time.perf_counter()
+    arrays, meta = compute_shard(plan, shard_id, progress)
+    t1 = time.perf_counter()
+    meta["timings"]["compute_s"] = t1 - t0
+    record = write_shard(plan.shards_dir, shard_id, arrays, meta)
+    record["timings"]["write_s"] = time.perf_counter() - t1
+    return record
+
+
+def write_dataset_index(plan: RunPlan, records: list[dict]) -> Path:
+    """``OUT/dataset.json``: the resolved manifest, the scenes and the shards."""
+    out = plan.out_dir
+    index = {
+        "name": plan.manifest.run.name,
+        "manifest": plan.manifest.resolved(),
+        "manifest_hash": plan.manifest_hash,
+        "code_version": plan.code_version,
+        "scenes": {str(i): p for i, p in enumerate(plan.scene_files)},
+        "shards": [
+            {"shard_id": r["shard_id"], "path": f"shards/{r['path']}",
+             "manifest": f"shards/{Path(r['path']).stem}.manifest.json", "samples": r["samples"]}
+            for r in sorted(records, key=lambda r: r["shard_id"])
+        ],
+        "samples": int(sum(r["samples"] for r in records)),
+    }
+    path = out / "dataset.json"
+    write_json(path, index)
+    return path

@@ -1,0 +1,127 @@
+"""open3d RaycastingScene backend (Embree BVH on the CPU).
+
+Chosen over pybullet's TinyRenderer by measurement (see BENCHMARKS.md,
+`datafactory bench --renderers`): TinyRenderer rasterises at a fixed cost per
+triangle and pixel and returns a z-buffer that has to be linearised into ray
+depth, whereas a BVH ray cast gives metric ray depth directly, exactly at pixel
+centres, and handles the ~100k painted triangles of a sample in a few ms.
+
+Painted geometry lives in a *second* BVH. A pixel shows paint when the painted
+hit is no farther than the scene hit plus a tolerance, so paint never z-fights
+with the surface it was lifted from (the tolerance is the design; it is a
+manifest setting and it is tested).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+
+from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.render.base import PAINT_RGB, Frame, Hits
+from datafactory.scenes.materials import albedo
+from datafactory.scenes.mesh import SceneMesh
+from datafactory.types import F32, F64
+
+LIGHT_DIR = np.array([0.35, 0.45, 0.82]) / np.linalg.norm([0.35, 0.45, 0.82])
+AMBIENT = 0.35
+
+
+def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
+    origins = np.broadcast_to(np.asarray(origins, dtype=np.float32), np.shape(dirs))
+    r = np.concatenate([origins, np.asarray(dirs, dtype=np.float32)], axis=-1).reshape(-1, 6)
+    return o3d.core.Tensor(np.ascontiguousarray(r))
+
+
+def _bvh(vertices: F64, faces) -> o3d.t.geometry.RaycastingScene:
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+    )
+    return scene
+
+
+class RaycastOverlay:
+    """Painted triangles in their own BVH."""
+
+    def __init__(self, vertices: F64, faces, threads: int = 0) -> None:
+        self.n_faces = int(len(faces))
+        self._threads = threads
+        self._scene = _bvh(vertices, faces) if self.n_faces else None
+
+    def cast_t(self, origins: F64, dirs: F64) -> F32:
+        n = int(np.prod(np.shape(dirs)[:-1]))
+        if self._scene is None:
+            return np.full(n, np.inf, np.float32)
+        out = self._scene.cast_rays(_rays(origins, dirs), nthreads=self._threads)
+        return out["t_hit"].numpy()
+
+
+class RaycastRenderer:
+    """Renders a :class:`SceneMesh` with procedural textures and Lambert shading.
+
+    Parameters
+    ----------
+    scene : the static scene.
+    threads : ray-cast threads, 0 = all cores (1 inside a multi-worker cluster).
+    paint_tol_m, paint_tol_rel : paint wins where t_paint <= t_scene + tol_m + tol_rel * t_scene.
+    """
+
+    def __init__(self, scene: SceneMesh, threads: int = 0, paint_tol_m: float = 0.02,
+                 paint_tol_rel: float = 0.01) -> None:
+        self.scene = scene
+        self.threads = threads
+        self.paint_tol_m = paint_tol_m
+        self.paint_tol_rel = paint_tol_rel
+        self._bvh = _bvh(scene.vertices, scene.faces)
+        tri = scene.vertices[scene.faces]
+        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self._face_normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+
+    # -- queries -----------------------------------------------------------------
+    def cast(self, origins: F64, dirs: F64) -> Hits:
+        out = self._bvh.cast_rays(_rays(origins, dirs), nthreads=self.threads)
+        t = out["t_hit"].numpy()
+        prim = out["primitive_ids"].numpy().astype(np.int64)
+        hit = np.isfinite(t)
+        prim = np.where(hit, prim, -1)
+        normal = np.zeros((len(t), 3), np.float32)
+        normal[hit] = self._face_normals[prim[hit]]
+        return Hits(t, prim, normal)
+
+    def distance(self, points: F64) -> F64:
+        q = o3d.core.Tensor(np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3)))
+        return self._bvh.compute_distance(q, nthreads=self.threads).numpy().astype(np.float64)
+
+    def make_overlay(self, vertices: F64, faces) -> RaycastOverlay:
+        return RaycastOverlay(vertices, faces, self.threads)
+
+    # -- images ------------------------------------------------------------------
+    def shade(self, points: F64, hits: Hits) -> F32:
+        """(N, 3) float32 sRGB in [0, 1] of hit points; black where nothing was hit."""
+        hit = hits.prim >= 0
+        rgb = np.zeros((len(hits.prim), 3), np.float32)
+        if hit.any():
+            n = hits.normal[hit]
+            a = albedo(self.scene.materials, self.scene.face_material[hits.prim[hit]], points[hit], n)
+            s = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIR.astype(np.float32))
+            rgb[hit] = a * s[:, None]
+        return rgb
+
+    def render(self, intr: Intrinsics, pose: Pose, overlay: RaycastOverlay | None = None) -> Frame:
+        dirs = (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)
+        hits = self.cast(pose.t, dirs)
+        t = hits.t_m
+        finite = np.isfinite(t)
+        depth = np.where(finite, t, 0.0).astype(np.float32)
+        points = pose.t + dirs * depth[:, None].astype(np.float64)
+        rgb = np.clip(np.rint(self.shade(points, hits) * 255.0), 0, 255).astype(np.uint8)
+        painted = None
+        if overlay is not None:
+            tp = overlay.cast_t(pose.t, dirs)
+            limit = np.where(finite, t + self.paint_tol_m + self.paint_tol_rel * t, np.inf)
+            painted = np.isfinite(tp) & (tp <= limit)
+            rgb[painted] = PAINT_RGB
+            painted = painted.reshape(intr.shape)
+        return Frame(rgb.reshape(intr.height, intr.width, 3), depth.reshape(intr.shape), painted)

@@ -1,0 +1,98 @@
+"""`datafactory run`: the driver. Resolves what is left to do, maps it, indexes the result."""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+from datafactory.errors import ManifestError
+from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.lock import RunLock
+from datafactory.io.shard import read_manifest, shard_paths
+from datafactory.manifest import Manifest
+from datafactory.pipeline import RunPlan, make_plan, prepare_scenes, shard_is_complete, write_dataset_index
+
+RUN_STATE = "run.json"
+
+
+def check_out_dir(man: Manifest, out: Path, force: bool) -> None:
+    """Refuse to mix two manifests in one OUT (unless --force, which starts over)."""
+    state = out / RUN_STATE
+    rec = read_manifest(state)
+    if rec is None:
+        return
+    if rec.get("manifest_hash") != man.hash():
+        if not force:
+            raise ManifestError(
+                f"{out}: was made from another manifest (hash {rec.get('manifest_hash', '?')[:12]}, "
+                f"this one is {man.hash()[:12]}); use another --out, or --force to regenerate it"
+            )
+
+
+def wipe(out: Path) -> None:
+    for sub in ("shards", "scenes", "report", "audit"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    for f in ("dataset.json", RUN_STATE):
+        (out / f).unlink(missing_ok=True)
+
+
+def plan_run(man: Manifest, out: Path, force: bool = False, render_threads: int = 0,
+             scene_progress: Callable[[int], None] | None = None) -> RunPlan:
+    """Prepare OUT (scenes, run state) and return the plan. Caller holds the lock."""
+    check_out_dir(man, out, force)
+    if force:
+        wipe(out)
+    out.mkdir(parents=True, exist_ok=True)
+    scene_files = prepare_scenes(man, out, scene_progress)
+    plan = make_plan(man, out, scene_files, render_threads)
+    write_json(out / RUN_STATE, {"manifest_hash": plan.manifest_hash, "manifest": man.resolved()})
+    (out / "shards").mkdir(exist_ok=True)
+    remove_stale_tmp(out / "shards")
+    return plan
+
+
+def pending_shards(plan: RunPlan) -> list[int]:
+    return [i for i in range(plan.manifest.run.shards) if not shard_is_complete(plan, i)]
+
+
+def finished_records(plan: RunPlan) -> list[dict]:
+    recs = []
+    for i in range(plan.manifest.run.shards):
+        rec = read_manifest(shard_paths(plan.shards_dir, i)[1])
+        if rec is not None and rec.get("manifest_hash") == plan.manifest_hash:
+            recs.append(rec)
+    return recs
+
+
+def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool = False,
+                scheduler: str | None = None, progress_factory=None) -> dict:  # noqa: ANN001
+    """Make every missing shard of ``man`` into ``out`` and write ``dataset.json``.
+
+    Returns a summary dict: shards made, skipped, samples, the index path.
+    """
+    from datafactory.progress import RunProgress
+
+    out = Path(out)
+    with RunLock(out):
+        prog = (progress_factory or RunProgress)(man)
+        with prog:
+            plan = plan_run(man, out, force, render_threads=0, scene_progress=prog.scene_done)
+            todo = pending_shards(plan)
+            skipped = man.run.shards - len(todo)
+            prog.start_shards(total_samples=man.run.samples,
+                              already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo))
+            if workers == 0 and scheduler is None:
+                from datafactory.executor import run_in_process
+
+                run_in_process(plan, todo, progress=prog.samples_done)
+            else:
+                from datafactory.executor import run_distributed
+
+                run_distributed(replace(plan, render_threads=1), todo, workers=workers,
+                                scheduler=scheduler, progress=prog.samples_done)
+        records = finished_records(plan)
+        index = write_dataset_index(plan, records)
+    return {"made": len(todo), "skipped": skipped, "samples": sum(r["samples"] for r in records),
+            "index": str(index), "plan": plan}
