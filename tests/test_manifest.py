@@ -1,0 +1,74 @@
+"""Malformed manifests: one clear line each, exit code 2, nothing written."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from datafactory.cli import app
+from datafactory.manifest import Manifest, load_manifest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "m.toml"
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    ("text", "expect"),
+    [
+        ("[run]\nshardz = 2\n", "[run].shardz: unknown key; accepted keys here:"),
+        ("[camera]\nwidth = 'wide'\n", '[camera].width = "wide": Input should be a valid integer'),
+        ("[run]\nsamples_per_shard = -3\n", "[run].samples_per_shard = -3: Input should be greater than or equal to 1"),
+        ("[scenes]\nfiles = ['nope/missing.obj']\n", '[scenes].files[0] = "nope/missing.obj": no such file'),
+        ("[labels]\nmode = '4d'\n", "[labels].mode = \"4d\": Input should be '3d' or '2d'"),
+        ("[run\nname = 1\n", "not valid TOML"),
+    ],
+)
+def test_malformed_manifest_one_line_exit_2_no_output(tmp_path, text, expect):
+    man = _write(tmp_path, text)
+    out = tmp_path / "out"
+    for cmd in (["validate", str(man)], ["run", str(man), "--out", str(out), "--workers", "0"]):
+        res = CliRunner().invoke(app, cmd)
+        assert res.exit_code == 2, res.output
+        lines = [ln for ln in res.output.splitlines() if ln.strip()]
+        assert len(lines) == 1, res.output
+        assert expect in lines[0] and str(man) in lines[0], lines[0]
+        assert "Traceback" not in res.output
+        assert not out.exists()
+
+
+def test_defaults_are_the_papers_values():
+    m = Manifest()
+    assert (m.camera.width, m.camera.height, m.camera.fov_deg) == (224, 224, 90.0)
+    lab = m.labels
+    assert (lab.kx, lab.ky, lab.step_m) == (3, 3, 1.0)
+    assert lab.cull_top_fraction == 0.04 and lab.delta_e_threshold == 65.0
+    assert lab.non_exposing_fraction == 0.015
+    assert m.audit.dense_k == 9
+
+
+def test_checked_in_manifests_validate():
+    for name, samples, grid in [("smoke", None, (3, 3)), ("paper-3d", 48400, (3, 3)), ("paper-2d", 37172, (3, 1))]:
+        m = load_manifest(ROOT / "manifests" / f"{name}.toml")
+        if samples:
+            assert m.run.samples == samples
+            assert sum(m.run.samples_in_shard(i) for i in range(m.run.shards)) == samples
+        assert m.labels.grid == grid
+
+
+def test_scene_files_resolve_relative_to_the_manifest(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    m = load_manifest(_write(tmp_path, "[scenes]\nfiles = ['meshes/a.obj']\nup_axis = 'y'\n"))
+    assert Path(m.scenes.files[0]) == (tmp_path / "meshes" / "a.obj").resolve()
+
+
+def test_hash_changes_with_any_setting():
+    assert Manifest().hash() != Manifest.model_validate({"labels": {"kx": 4}}).hash()
+    assert Manifest().hash() == Manifest.model_validate({}).hash()
