@@ -1,13 +1,43 @@
-"""Executors only map "make shard i" over shard ids; stages never import dask."""
+"""Executors only map "make shard i" over shard ids; stages never import dask.
+
+``run_in_process`` makes shards one after another (``--workers 0``);
+``run_distributed`` makes one Dask task per shard, on a LocalCluster the run
+starts and stops itself, or on an existing cluster (``--scheduler``).
+"""
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
+import queue
+import time
+import traceback
+import uuid
 from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
 
-from datafactory.errors import ShardError
+from datafactory.errors import DatafactoryError, ShardError
 from datafactory.pipeline import Progress, RunPlan, make_shard
 
 ShardDone = Callable[[dict], None]
+
+log = logging.getLogger(__name__)
+
+DASK_YAML = Path(__file__).with_name("dask.yaml")
+"""Dask config for hand-started workers (``DASK_CONFIG=<this file> dask worker ...``)."""
+
+DASK_OVERRIDES = {
+    # The nanny's MALLOC_TRIM_THRESHOLD_=65536 made numpy-heavy shards ~2.4x slower;
+    # None removes the variable (see dask.yaml, which says the same for CLI workers).
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
+
+SHARD_RETRIES = 2
+"""Extra tries for a shard whose task raised an unexpected error (a flaky disk, say).
+Domain errors are not retried: they would fail the same way. A killed worker is
+handled separately by Dask (``distributed.scheduler.allowed-failures``)."""
 
 
 def run_in_process(plan: RunPlan, shard_ids: Sequence[int], progress: Progress | None = None,
@@ -32,6 +62,198 @@ def run_in_process(plan: RunPlan, shard_ids: Sequence[int], progress: Progress |
     return records
 
 
-def raise_failures(failures: list[tuple[int, BaseException]]) -> None:
-    lines = [f"shard {sid}: {type(exc).__name__}: {exc}" for sid, exc in failures]
+def raise_failures(failures: list[tuple[int, BaseException | str]]) -> None:
+    lines = [f"shard {sid}: {_cause(exc)}" for sid, exc in sorted(failures, key=lambda f: f[0])]
     raise ShardError(f"{len(failures)} shard(s) failed:\n" + "\n".join(lines))
+
+
+def _cause(exc: BaseException | str) -> str:
+    return exc if isinstance(exc, str) else f"{type(exc).__name__}: {exc}"
+
+
+# --- Dask -------------------------------------------------------------------------------
+
+
+class _WorkerProgress:
+    """The ``progress`` callback inside a Dask task: forwards sample counts to the driver.
+
+    Sends the running total of this attempt, so a retried shard does not count twice.
+    """
+
+    def __init__(self, topic: str, shard_id: int) -> None:
+        self.topic, self.shard_id, self.done = topic, shard_id, 0
+
+    def __call__(self, n: int) -> None:
+        from distributed import get_worker
+
+        self.done += int(n)
+        try:
+            get_worker().log_event(self.topic, {"shard": self.shard_id, "done": self.done})
+        except ValueError:  # not inside a worker (a test calling the task directly)
+            pass
+
+
+def shard_task(plan: RunPlan, shard_id: int, topic: str = "") -> dict:
+    """One Dask task: make the shard; a domain error comes back as a record, not raised.
+
+    Returning ``{"error": ...}`` keeps Dask from retrying a failure that is certain to
+    repeat (a bad scene), and keeps worker logs quiet; the driver reports it once.
+    """
+    progress = _WorkerProgress(topic, shard_id) if topic else None
+    try:
+        return make_shard(plan, shard_id, progress)
+    except DatafactoryError as exc:
+        return {"shard_id": shard_id, "error": _cause(exc), "traceback": traceback.format_exc()}
+
+
+def _import_distributed():  # noqa: ANN202
+    try:
+        import distributed
+    except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
+        raise DatafactoryError("dask.distributed is not installed: pip install 'dask[distributed]', "
+                               "or run in-process with --workers 0") from exc
+    return distributed
+
+
+def default_workers() -> int:
+    """One worker per core this process may use (cgroup/affinity aware where possible)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
+def run_distributed(plan: RunPlan, shard_ids: Sequence[int], workers: int | None = None,
+                    scheduler: str | None = None, progress: Progress | None = None,
+                    on_done: ShardDone | None = None, dashboard: bool = False,
+                    retries: int = SHARD_RETRIES, client=None) -> list[dict]:  # noqa: ANN001
+    """Make each shard as one Dask task; return the finished shards' manifest records.
+
+    Parameters
+    ----------
+    workers : worker processes of the LocalCluster the run starts (one thread each);
+        None = one per core. Ignored with ``scheduler`` or ``client``.
+    scheduler : address of an existing scheduler (``tcp://HOST:8786``); its workers must
+        see ``plan.out`` under the same path (a shared filesystem).
+    progress : called in this thread with samples finished, fed from the workers.
+    client : an existing ``distributed.Client`` to use (tests); left open.
+
+    Raises
+    ------
+    ShardError
+        After every other shard has finished, naming each failed shard and its cause.
+    """
+    if not shard_ids:
+        return []
+    distributed = _import_distributed()
+    import dask
+
+    # Workers elsewhere resolve a relative OUT against their own cwd.
+    plan = replace(plan, out=str(Path(plan.out).resolve()))
+    with dask.config.set(DASK_OVERRIDES):
+        if client is not None:
+            return _map_shards(client, plan, shard_ids, progress, on_done, retries)
+        if scheduler:
+            with distributed.Client(scheduler, timeout="30s", set_as_default=False) as c:
+                _warn_malloc_trim(c)
+                return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+        n = min(workers or default_workers(), len(shard_ids))
+        saved = {k: os.environ.get(k) for k in dask.config.get("distributed.nanny.pre-spawn-environ")}
+        try:
+            with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                          dashboard_address=":0" if dashboard else None,
+                                          silence_logs=logging.ERROR) as cluster, \
+                    distributed.Client(cluster, set_as_default=False) as c:
+                if dashboard:
+                    log.warning("dask dashboard: %s", c.dashboard_link)
+                return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+        finally:
+            # The nanny exports its pre-spawn variables (OMP_NUM_THREADS=1, ...) into
+            # this process too; give the driver its own environment back.
+            for k, v in saved.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+
+
+def _warn_malloc_trim(client) -> None:  # noqa: ANN001
+    got = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+    slow = sorted(w for w, v in got.items() if v == "65536")
+    if slow:
+        log.warning("%d worker(s) run with MALLOC_TRIM_THRESHOLD_=65536 (e.g. %s), which slows "
+                    "rendering; start them with DASK_CONFIG=%s", len(slow), slow[0], DASK_YAML)
+
+
+def _map_shards(client, plan: RunPlan, shard_ids: Sequence[int], progress: Progress | None,  # noqa: ANN001
+                on_done: ShardDone | None, retries: int) -> list[dict]:
+    from distributed import as_completed
+
+    topic = f"datafactory-progress-{uuid.uuid4().hex[:12]}"
+    events: queue.SimpleQueue = queue.SimpleQueue()
+    counted: dict[int, int] = {}
+    totals = {sid: plan.manifest.run.samples_in_shard(sid) for sid in shard_ids}
+
+    def advance(sid: int, done: int) -> None:
+        # Counts per shard only go up, and never past the shard's size: an event that
+        # arrives after its shard finished, or a retry's restart, adds nothing.
+        new = min(done, totals[sid])
+        if new > counted.get(sid, 0):
+            if progress:
+                progress(new - counted.get(sid, 0))
+            counted[sid] = new
+
+    def drain() -> None:
+        while True:
+            try:
+                msg = events.get_nowait()
+            except queue.Empty:
+                return
+            advance(int(msg["shard"]), int(msg["done"]))
+
+    if progress:
+        client.subscribe_topic(topic, lambda ev: events.put(ev[1]))
+    # Not scattered: the plan is small, and scattered data dies with its worker.
+    # The key names the dataset (manifest and OUT), so two runs sharing a cluster never
+    # share a task, and a rerun after a killed driver joins a still-running one.
+    key = hashlib.sha256(f"{plan.manifest_hash}|{plan.out}".encode()).hexdigest()[:8]
+    futures = {client.submit(shard_task, plan, sid, topic if progress else "",
+                             key=f"shard-{sid}-{key}", pure=False, retries=retries): sid
+               for sid in shard_ids}
+    records: list[dict] = []
+    failures: list[tuple[int, str]] = []
+    ac = as_completed(list(futures), loop=client.loop)
+    try:
+        while not ac.is_empty():
+            batch = ac.next_batch(block=False)
+            if not batch:
+                drain()
+                time.sleep(0.05)
+                continue
+            for fut in batch:
+                sid = futures[fut]
+                if fut.status == "error":
+                    exc = fut.exception()
+                    tb = "".join(traceback.format_tb(fut.traceback())) if fut.traceback() else ""
+                    failures.append((sid, _cause(exc)))
+                    log.error("shard %d failed: %s\n%s", sid, _cause(exc), tb.rstrip())
+                    continue
+                rec = fut.result()
+                fut.release()
+                if "error" in rec:
+                    failures.append((sid, rec["error"]))
+                    log.error("shard %d failed: %s\n%s", sid, rec["error"], rec["traceback"].rstrip())
+                    continue
+                drain()
+                advance(sid, totals[sid])
+                records.append(rec)
+                if on_done:
+                    on_done(rec)
+        drain()
+    finally:
+        if progress:
+            client.unsubscribe_topic(topic)
+        client.cancel(list(futures))
+    if failures:
+        raise_failures(failures)
+    return records
