@@ -95,7 +95,9 @@ def capture(
 def run(
     manifest: ManifestArg,
     out: OutOpt = None,
-    workers: Annotated[int | None, typer.Option(help="Worker processes; 0 = in-process.")] = 0,
+    workers: Annotated[int | None, typer.Option(
+        help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
+        show_default=False)] = None,
     scheduler: Annotated[str | None, typer.Option(envvar="DASK_SCHEDULER_ADDRESS",
                                                   help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.")] = None,
     force: Annotated[bool, typer.Option(help="Regenerate everything, even if OUT was made from another manifest.")] = False,
