@@ -1,0 +1,146 @@
+"""Scene painting (`datafactory paint`): the capture's depth as a mesh of painted triangles.
+
+This is the REFERENCE painter (:func:`paint_reference`, exported as :func:`paint`),
+written for clarity; any faster painter must reproduce its output.
+
+Following the paper ("Scene painting"): neighbouring pixels form triangles, two per
+2x2 pixel quad; the Sobel-Feldman gradient magnitude of the depth marks suspicious
+pixels (the top ``cull_top_fraction`` of gradients over valid pixels); a triangle
+touching a suspicious pixel, or a pixel without depth, is dropped, and the valid
+vertices of dropped triangles are painted as small splats instead.
+
+Gradient: ``cv2.Sobel`` (ksize=3, un-normalised 3x3 Sobel-Feldman kernels) on the
+float32 depth in metres with OpenCV's default border (BORDER_REFLECT_101); the
+magnitude is ``hypot(d/dx, d/dy)``. Pixels without depth enter the filter as 0 m, so
+their valid neighbours get a large gradient and are culled too: a hole's border is
+never bridged by a triangle. The threshold is a quantile, so the kernel's scale
+does not matter.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.manifest import LabelsSection
+from datafactory.stages.backproject import backproject_depth
+from datafactory.types import F32, F64, I32, Bool
+
+
+@dataclass(frozen=True)
+class PaintMesh:
+    """Painted geometry of one capture.
+
+    vertices : (V, 3) float64 world metres: the H*W pixel points (row-major, unused
+        where depth is 0 or every triangle around the pixel was dropped), then 4
+        corners per splat.
+    faces : (F, 3) int32 indices into ``vertices``: kept triangles, then 2 per splat.
+    kept_triangles, culled_triangles : triangles of the pixel grid kept and dropped
+        (of 2 (H-1)(W-1) in all).
+    splat_points : vertices of dropped triangles painted as splats.
+    cull_mask : (H, W) bool, valid pixels whose gradient is at or above the threshold.
+    gradient : (H, W) float32 Sobel-Feldman gradient magnitude of the depth.
+    threshold : the gradient threshold used (inf when nothing is culled).
+    """
+
+    vertices: F64
+    faces: I32
+    kept_triangles: int
+    culled_triangles: int
+    splat_points: int
+    cull_mask: Bool
+    gradient: F32
+    threshold: float
+
+
+def depth_gradient(depth_m: F32) -> F32:
+    """(H, W) float32 Sobel-Feldman gradient magnitude of a depth map (see the module doc)."""
+    d = np.ascontiguousarray(depth_m, dtype=np.float32)
+    gx = cv2.Sobel(d, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(d, cv2.CV_32F, 0, 1, ksize=3)
+    return np.hypot(gx, gy)
+
+
+def cull_threshold(gradient: F32, valid: Bool, cull_top_fraction: float) -> float:
+    """The (1 - fraction) quantile of the gradient over valid pixels; inf culls nothing."""
+    g = gradient[valid]
+    if cull_top_fraction <= 0 or g.size == 0:
+        return float("inf")
+    return float(np.quantile(g, 1.0 - cull_top_fraction))
+
+
+def grid_triangles(height: int, width: int) -> I32:
+    """(2 (H-1)(W-1), 3) int32 pixel-index triangles, two per 2x2 quad.
+
+    Quad with top-left pixel (r, c): (r,c) (r+1,c) (r,c+1) and (r,c+1) (r+1,c) (r+1,c+1),
+    quads in row-major order, the two triangles of a quad next to each other.
+    """
+    idx = np.arange(height * width, dtype=np.int32).reshape(height, width)
+    i00 = idx[:-1, :-1].ravel()
+    i01 = idx[:-1, 1:].ravel()
+    i10 = idx[1:, :-1].ravel()
+    i11 = idx[1:, 1:].ravel()
+    tris = np.stack([np.stack([i00, i10, i01], 1), np.stack([i01, i10, i11], 1)], axis=1)
+    return tris.reshape(-1, 3)
+
+
+def splat_squares(points: F64, rays_world: F64, half_size_m: F64) -> tuple[F64, I32]:
+    """Squares centred at ``points`` (P, 3), perpendicular to their unit rays (P, 3).
+
+    Returns (4P, 3) float64 corners and (2P, 3) int32 faces (indices from 0).
+    """
+    p = len(points)
+    # Any axis not parallel to a ray works; the one least aligned with each ray is safe.
+    axis = np.zeros_like(rays_world)
+    axis[np.arange(p), np.argmin(np.abs(rays_world), axis=1)] = 1.0
+    a = np.cross(rays_world, axis)
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    b = np.cross(rays_world, a)
+    a *= half_size_m[:, None]
+    b *= half_size_m[:, None]
+    corners = np.stack([points - a - b, points + a - b, points + a + b, points - a + b], axis=1)
+    base = (4 * np.arange(p, dtype=np.int32))[:, None]
+    faces = np.concatenate([base + np.array([0, 1, 2], np.int32), base + np.array([0, 2, 3], np.int32)], axis=1)
+    return corners.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> PaintMesh:
+    """The reference painter (vectorised numpy; no loops over pixels).
+
+    Parameters
+    ----------
+    depth_m : (H, W) float32, metres along the pixel ray, 0 = no hit.
+    intr, pose : the capture camera (T_world_cam).
+    cfg : ``cull_top_fraction`` and ``splat_radius_px`` are used.
+    """
+    h, w = intr.shape
+    bp = backproject_depth(depth_m, intr, pose)
+    depth = np.where(bp.valid, np.asarray(depth_m, np.float32), np.float32(0.0))
+    grad = depth_gradient(depth)
+    thr = cull_threshold(grad, bp.valid, cfg.cull_top_fraction)
+    # A zero gradient is never suspicious (a flat map would otherwise be culled whole).
+    cull = bp.valid & (grad >= thr) & (grad > 0)
+
+    tris = grid_triangles(h, w)
+    bad_pixel = (cull | ~bp.valid).ravel()
+    dropped = bad_pixel[tris].any(axis=1)
+    kept = tris[~dropped]
+
+    in_dropped = np.zeros(h * w, bool)
+    in_dropped[tris[dropped].ravel()] = True
+    splat_idx = np.flatnonzero(in_dropped & bp.valid.ravel())
+
+    verts = bp.points.reshape(-1, 3)
+    rays_world = pixel_rays(intr).reshape(-1, 3)[splat_idx] @ pose.R.T
+    half = cfg.splat_radius_px * depth.ravel()[splat_idx].astype(np.float64) / intr.fx
+    corners, sfaces = splat_squares(verts[splat_idx], rays_world, half)
+    vertices = np.concatenate([verts, corners], axis=0)
+    faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32)
+    return PaintMesh(vertices, faces, int(len(kept)), int(dropped.sum()), int(len(splat_idx)),
+                     cull.reshape(h, w), grad, thr)
+
+
+paint = paint_reference
