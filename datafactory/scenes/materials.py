@@ -30,48 +30,75 @@ _HX = np.uint32(0x8DA6B343)
 _HY = np.uint32(0xD8163841)
 _HS = np.uint32(0xCB1AB31F)
 _HM = np.uint32(0x2C1B3C6D)
-_INV24 = np.float32(1.0 / (1 << 24))
+_S16 = np.uint32(16)
+_INV32 = np.float32(2.0**-32)
+_M2 = np.float32(-2.0)
+_P3 = np.float32(3.0)
+# Points are textured in chunks: temporaries under glibc's 128 KiB mmap threshold
+# come from the heap, larger ones from fresh zeroed pages (2-3x slower overall).
+_CHUNK = 30000
 
 
 # -- noise ----------------------------------------------------------------------
-def _mix(h: np.ndarray) -> np.ndarray:
-    """uint32 avalanche, then the top 24 bits as float32 in [0, 1)."""
-    h = h ^ (h >> np.uint32(15))
-    h = h * _HM
-    h = h ^ (h >> np.uint32(13))
-    return (h >> np.uint32(8)).astype(np.float32) * _INV24
+def _mix(h: np.ndarray) -> F32:
+    """uint32 avalanche (in place), as float32 in [0, 2**32): scale by _INV32 later."""
+    h *= _HM
+    h ^= h >> _S16
+    return h.astype(np.float32)
 
 
-def _cell_hash(ix: np.ndarray, iy: np.ndarray, seed_h: np.ndarray) -> np.ndarray:
-    """float32 in [0, 1) per integer lattice cell; ``seed_h`` is ``seed * _HS``."""
-    return _mix((ix.astype(np.uint32) * _HX) ^ (iy.astype(np.uint32) * _HY) ^ seed_h)
+def _cell_hash(ix: np.ndarray, iy: np.ndarray, seed_h: np.ndarray) -> F32:
+    """float32 in [0, 1] per integer lattice cell; ``seed_h`` is ``seed * _HS``."""
+    h = ix.astype(np.int32).view(np.uint32) * _HX
+    h ^= iy.astype(np.int32).view(np.uint32) * _HY
+    h ^= seed_h
+    f = _mix(h)
+    f *= _INV32
+    return f
 
 
 def value_noise(u: F32, v: F32, seed_h: np.ndarray) -> F32:
-    """Smooth 2D value noise in [0, 1): a hashed lattice, smoothstep-interpolated.
+    """Smooth 2D value noise in [0, 1]: a hashed lattice, smoothstep-interpolated.
 
     u, v : (N,) float32, lattice units
     seed_h : (N,) uint32, the material seed times the seed multiplier
     """
+    # in-place arithmetic throughout: this runs on every textured pixel
     fu = np.floor(u)
     fv = np.floor(v)
-    # lattice corners' linear hash terms: (i + 1) * A = i * A + A, no second multiply
-    ax0 = fu.astype(np.int32).view(np.uint32) * _HX
-    ax1 = ax0 + _HX
-    iy = fv.astype(np.int32).view(np.uint32) * _HY
-    by0 = iy ^ seed_h
-    by1 = (iy + _HY) ^ seed_h
+    ax0 = fu.astype(np.int32).view(np.uint32)
+    ax0 *= _HX
+    ax1 = ax0 + _HX  # (i + 1) * A = i * A + A: no second multiply
+    by0 = fv.astype(np.int32).view(np.uint32)
+    by0 *= _HY
+    by1 = by0 + _HY
+    by0 ^= seed_h
+    by1 ^= seed_h
     tu = u - fu
     tv = v - fv
-    tu = tu * tu * (3.0 - 2.0 * tu)
-    tv = tv * tv * (3.0 - 2.0 * tv)
+    np.multiply(tu, _M2, out=fu)
+    fu += _P3
+    tu *= tu
+    tu *= fu
+    np.multiply(tv, _M2, out=fv)
+    fv += _P3
+    tv *= tv
+    tv *= fv
     h00 = _mix(ax0 ^ by0)
     h10 = _mix(ax1 ^ by0)
     h01 = _mix(ax0 ^ by1)
     h11 = _mix(ax1 ^ by1)
-    a = h00 + (h10 - h00) * tu
-    b = h01 + (h11 - h01) * tu
-    return a + (b - a) * tv
+    h10 -= h00
+    h10 *= tu
+    h10 += h00
+    h11 -= h01
+    h11 *= tu
+    h11 += h01
+    h11 -= h10
+    h11 *= tv
+    h11 += h10
+    h11 *= _INV32
+    return h11
 
 
 # -- patterns (u, v in pattern periods) -------------------------------------------
@@ -146,39 +173,70 @@ def albedo(materials: Materials, material_id: I32, points: np.ndarray, normals: 
     """
     mid = np.asarray(material_id, dtype=np.intp)
     p = np.asarray(points)
-    an = np.abs(np.asarray(normals))
+    nrm = np.asarray(normals)
     n_pts = len(mid)
+    out = np.empty((n_pts, 3), np.float32)
     if n_pts == 0:
-        return np.zeros((0, 3), np.float32)
-    dom_x = (an[:, 0] >= an[:, 1]) & (an[:, 0] >= an[:, 2])
-    dom_z = ~dom_x & (an[:, 2] >= an[:, 1])
-    inv_scale = (1.0 / np.maximum(materials.scale_m, 1e-4)).astype(np.float32)[mid]
-    u = np.where(dom_x, p[:, 1], p[:, 0]).astype(np.float32) * inv_scale
-    v = np.where(dom_z, p[:, 1], p[:, 2]).astype(np.float32) * inv_scale
-    seed_h = materials.seed.astype(np.int32).view(np.uint32)[mid] * _HS
-
-    pat = materials.pattern[mid]
-    counts = np.bincount(pat, minlength=len(_PATTERNS))
-    t = np.empty(n_pts, np.float32)
-    for code, fn in _PATTERNS.items():
-        c = counts[code] if code < len(counts) else 0
-        if c == 0:
-            continue
-        if c == n_pts:
-            t = fn(u, v, seed_h)
-            break
-        sel = np.flatnonzero(pat == code)
-        t[sel] = fn(u[sel], v[sel], seed_h[sel])
-    if counts.sum() != n_pts:  # an unknown pattern code: show colour a rather than garbage
-        known = np.isin(pat, np.array([int(k) for k in _PATTERNS]))
-        t[~known] = 0.0
-    np.clip(t, 0.0, 1.0, out=t)
-
-    a = materials.color_a.astype(np.float32)[mid]
-    b = materials.color_b.astype(np.float32)[mid]
-    out = a + (b - a) * t[:, None]
-    out *= np.float32(1.0 / 255.0)
+        return out
+    inv_scale = (1.0 / np.maximum(materials.scale_m.astype(np.float64), 1e-4)).astype(np.float32)
+    seed_h = materials.seed.astype(np.int32).view(np.uint32) * _HS
+    pattern = materials.pattern.astype(np.intp)
+    a = materials.color_a.astype(np.float32) / np.float32(255.0)
+    d = materials.color_b.astype(np.float32) / np.float32(255.0) - a
+    cols = [(np.ascontiguousarray(a[:, c]), np.ascontiguousarray(d[:, c])) for c in range(3)]
+    n_chunks = -(-n_pts // _CHUNK)
+    step = -(-n_pts // n_chunks)
+    for i0 in range(0, n_pts, step):
+        i1 = min(i0 + step, n_pts)
+        m = mid[i0:i1]
+        t = _pattern_value(p[i0:i1], nrm[i0:i1], m, inv_scale, seed_h, pattern)
+        for c, (ac, dc) in enumerate(cols):
+            o = np.take(dc, m)
+            o *= t
+            o += np.take(ac, m)
+            out[i0:i1, c] = o
     return out
+
+
+def _pattern_value(
+    p: np.ndarray,
+    nrm: np.ndarray,
+    m: np.ndarray,
+    inv_scale: F32,
+    seed_h: np.ndarray,
+    pattern: np.ndarray,
+) -> F32:
+    """(n,) float32 pattern value in [0, 1] of one chunk of points."""
+    n_pts = len(m)
+    ax = np.abs(nrm[:, 0])
+    ay = np.abs(nrm[:, 1])
+    az = np.abs(nrm[:, 2])
+    dom_x = (ax >= ay) & (ax >= az)
+    dom_z = az >= ay
+    dom_z &= ~dom_x
+    sc = np.take(inv_scale, m)
+    x = p[:, 0].astype(np.float32)
+    y = p[:, 1].astype(np.float32)
+    u = np.where(dom_x, y, x)
+    u *= sc
+    v = np.where(dom_z, y, p[:, 2].astype(np.float32))
+    v *= sc
+    sh = np.take(seed_h, m)
+    pat = np.take(pattern, m)
+    lo, hi = int(pat.min()), int(pat.max())
+    fn = _PATTERNS.get(lo)
+    if lo == hi and fn is not None:  # the common case: one surface, one pattern
+        t = fn(u, v, sh)
+    else:
+        t = np.zeros(n_pts, np.float32)  # unknown pattern codes show colour a
+        for code in range(lo, hi + 1):
+            fn = _PATTERNS.get(code)
+            sel = np.flatnonzero(pat == code)
+            if fn is None or len(sel) == 0:
+                continue
+            t[sel] = fn(u[sel], v[sel], sh[sel])
+    np.clip(t, 0.0, 1.0, out=t)
+    return t
 
 
 # -- red check -------------------------------------------------------------------
@@ -215,7 +273,9 @@ def _delta_e(a_u8: np.ndarray, b_u8: np.ndarray) -> float:
 
 # -- palettes --------------------------------------------------------------------
 def _hsv_u8(h_deg: float, s: float, v: float) -> np.ndarray:
-    r, g, b = colorsys.hsv_to_rgb((h_deg % 360.0) / 360.0, min(max(s, 0.0), 1.0), min(max(v, 0.0), 1.0))
+    r, g, b = colorsys.hsv_to_rgb(
+        (h_deg % 360.0) / 360.0, min(max(s, 0.0), 1.0), min(max(v, 0.0), 1.0)
+    )
     return np.rint(np.array([r, g, b]) * 255.0).astype(np.uint8)
 
 
@@ -262,7 +322,11 @@ def _draw(rng: np.random.Generator, kind: str) -> tuple[Pattern, float, np.ndarr
             return Pattern.BRICK, _u(rng, 0.075, 0.25), a, b
         if pick < 0.85:  # striped wallpaper
             a = _hsv_u8(hue, _u(rng, 0.1, 0.5), _u(rng, 0.6, 0.95))
-            b = _hsv_u8(hue + _u(rng, 30, 180) * (1 if rng.random() < 0.5 else -1), _u(rng, 0.1, 0.5), _u(rng, 0.5, 0.95))
+            b = _hsv_u8(
+                hue + _u(rng, 30, 180) * (1 if rng.random() < 0.5 else -1),
+                _u(rng, 0.1, 0.5),
+                _u(rng, 0.5, 0.95),
+            )
             return Pattern.STRIPES, _u(rng, 0.04, 0.3), a, b
         v = _u(rng, 0.6, 0.95)  # wall tiles
         a = _hsv_u8(hue, _u(rng, 0.05, 0.4), v)
@@ -284,15 +348,24 @@ def _draw(rng: np.random.Generator, kind: str) -> tuple[Pattern, float, np.ndarr
         hm = _u(rng, 180, 240) if rng.random() < 0.5 else hue
         v = _u(rng, 0.35, 0.85)
         a = _hsv_u8(hm, _u(rng, 0.0, 0.15), v)
-        b = _hsv_u8(hm, _u(rng, 0.0, 0.15), v + (_u(rng, 0.15, 0.3) if v < 0.6 else -_u(rng, 0.15, 0.3)))
+        b = _hsv_u8(
+            hm, _u(rng, 0.0, 0.15), v + (_u(rng, 0.15, 0.3) if v < 0.6 else -_u(rng, 0.15, 0.3))
+        )
         if pick < 0.7:
             return Pattern.NOISE, _u(rng, 0.02, 0.1), a, b
         return Pattern.STRIPES, _u(rng, 0.03, 0.12), a, b
     if kind == "furniture":
         a = _hsv_u8(hue, _u(rng, 0.1, 0.8), _u(rng, 0.2, 0.9))
         b = _hsv_u8(hue + _u(rng, -60, 60), _u(rng, 0.1, 0.8), _u(rng, 0.2, 0.9))
-        pattern = (Pattern.NOISE, Pattern.STRIPES, Pattern.CHECKER, Pattern.GRAIN)[int(rng.integers(4))]
-        scale = {Pattern.NOISE: (0.05, 0.4), Pattern.STRIPES: (0.03, 0.2), Pattern.CHECKER: (0.05, 0.3), Pattern.GRAIN: (0.05, 0.2)}[pattern]
+        pattern = (Pattern.NOISE, Pattern.STRIPES, Pattern.CHECKER, Pattern.GRAIN)[
+            int(rng.integers(4))
+        ]
+        scale = {
+            Pattern.NOISE: (0.05, 0.4),
+            Pattern.STRIPES: (0.03, 0.2),
+            Pattern.CHECKER: (0.05, 0.3),
+            Pattern.GRAIN: (0.05, 0.2),
+        }[pattern]
         return pattern, _u(rng, *scale), a, b
     if kind == "_cool":  # fallback far from red: blues, greens, greys
         h = _u(rng, 100, 260)
