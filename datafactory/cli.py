@@ -114,6 +114,54 @@ def run(
     typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
 
 
+@app.command()
+@domain_errors
+def label(run_dir: Annotated[Path, typer.Argument(help="A run's output directory (has run.json).")]) -> None:
+    """Stages 3-7: (re)compute the Goto/Lookat labels of every complete shard in DIR."""
+    import json
+
+    import numpy as np
+    from rich import progress as rp
+
+    from datafactory.errors import ShardError
+    from datafactory.io.lock import RunLock
+    from datafactory.io.shard import open_shard, read_manifest, shard_paths, write_shard
+    from datafactory.manifest import parse_manifest
+    from datafactory.pipeline import make_plan, renderer_for, shard_is_complete
+    from datafactory.stages.capture import Capture
+    from datafactory.stages.label import label_capture
+
+    state = read_manifest(run_dir / "run.json")
+    if state is None:
+        raise ShardError(f"{run_dir}: no run.json; label a directory written by `datafactory run` or `capture`")
+    man = parse_manifest(state["manifest"], f"{run_dir / 'run.json'} [manifest]")
+    index = run_dir / "dataset.json"
+    if not index.is_file():
+        raise ShardError(f"{run_dir}: no dataset.json (the run has not finished); run it again first")
+    scenes = json.loads(index.read_text())["scenes"]
+    plan = make_plan(man, run_dir, tuple(scenes[k] for k in sorted(scenes, key=int)))
+    with RunLock(run_dir):
+        done = [i for i in range(man.run.shards) if shard_is_complete(plan, i)]
+        total = sum(man.run.samples_in_shard(i) for i in done)
+        with rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(), rp.MofNCompleteColumn(),
+                         rp.TimeRemainingColumn(), transient=False) as bar:
+            task = bar.add_task(f"labels ({len(done)} shards)", total=total)
+            for sid in done:
+                group = open_shard(plan.shards_dir, sid)
+                arrays = {k: np.asarray(group[k][...]) for k in group.array_keys()}
+                cap = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
+                renderer = renderer_for(plan, int(arrays["scene_id"][0]))
+                lab, stats = label_capture(renderer, plan.intrinsics, cap, man, sid,
+                                           progress=lambda n: bar.advance(task, n))
+                arrays.update(lab)
+                rec = read_manifest(shard_paths(plan.shards_dir, sid)[1]) or {}
+                meta = {k: v for k, v in rec.items() if k not in ("format", "shard_id", "path", "arrays")}
+                meta["counts"] = {**meta.get("counts", {}), **stats}
+                meta["stages"] = sorted({*meta.get("stages", ["capture"]), "label"})
+                write_shard(plan.shards_dir, sid, arrays, meta)
+    typer.echo(f"labelled {total} samples in {len(done)} shards of {run_dir}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from datafactory.camera import Intrinsics, Pose, backproject
+from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.types import F32, F64, Bool
 
 
@@ -17,6 +18,14 @@ class BackProjection:
 
     points: F64
     valid: Bool
+
+
+@lru_cache(maxsize=8)
+def camera_rays(intr: Intrinsics) -> F64:
+    """(H, W, 3) float64 unit pixel rays in the camera frame, cached per camera (read-only)."""
+    rays = pixel_rays(intr)
+    rays.flags.writeable = False
+    return rays
 
 
 def backproject_depth(depth_m: F32, intr: Intrinsics, pose: Pose) -> BackProjection:
@@ -30,5 +39,7 @@ def backproject_depth(depth_m: F32, intr: Intrinsics, pose: Pose) -> BackProject
     depth = np.asarray(depth_m, dtype=np.float32)
     assert depth.shape == intr.shape, (depth.shape, intr.shape)
     valid = np.isfinite(depth) & (depth > 0)
-    points = backproject(np.where(valid, depth, 0.0).astype(np.float32), intr, pose)
+    # camera.backproject with the rays cached: they cost more than the rest of it
+    p_cam = camera_rays(intr) * np.where(valid, depth, 0.0)[..., None].astype(np.float64)
+    points = p_cam @ pose.R.T + pose.t
     return BackProjection(points, valid)

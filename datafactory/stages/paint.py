@@ -20,13 +20,14 @@ does not matter.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
-from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.camera import Intrinsics, Pose
 from datafactory.manifest import LabelsSection
-from datafactory.stages.backproject import backproject_depth
+from datafactory.stages.backproject import backproject_depth, camera_rays
 from datafactory.types import F32, F64, I32, Bool
 
 
@@ -72,6 +73,7 @@ def cull_threshold(gradient: F32, valid: Bool, cull_top_fraction: float) -> floa
     return float(np.quantile(g, 1.0 - cull_top_fraction))
 
 
+@lru_cache(maxsize=8)
 def grid_triangles(height: int, width: int) -> I32:
     """(2 (H-1)(W-1), 3) int32 pixel-index triangles, two per 2x2 quad.
 
@@ -84,7 +86,9 @@ def grid_triangles(height: int, width: int) -> I32:
     i10 = idx[1:, :-1].ravel()
     i11 = idx[1:, 1:].ravel()
     tris = np.stack([np.stack([i00, i10, i01], 1), np.stack([i01, i10, i11], 1)], axis=1)
-    return tris.reshape(-1, 3)
+    tris = tris.reshape(-1, 3)
+    tris.flags.writeable = False  # cached
+    return tris
 
 
 def splat_squares(points: F64, rays_world: F64, half_size_m: F64) -> tuple[F64, I32]:
@@ -124,17 +128,26 @@ def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSecti
     # A zero gradient is never suspicious (a flat map would otherwise be culled whole).
     cull = bp.valid & (grad >= thr) & (grad > 0)
 
-    tris = grid_triangles(h, w)
-    bad_pixel = (cull | ~bp.valid).ravel()
-    dropped = bad_pixel[tris].any(axis=1)
-    kept = tris[~dropped]
+    # Per quad, on the pixel grid (same order as grid_triangles): triangle A is
+    # (r,c) (r+1,c) (r,c+1), triangle B is (r,c+1) (r+1,c) (r+1,c+1).
+    bad = cull | ~bp.valid
+    b00, b01, b10, b11 = bad[:-1, :-1], bad[:-1, 1:], bad[1:, :-1], bad[1:, 1:]
+    shared = b01 | b10
+    drop_a, drop_b = shared | b00, shared | b11
+    dropped = np.stack([drop_a, drop_b], axis=-1).ravel()
+    kept = grid_triangles(h, w)[~dropped]
 
-    in_dropped = np.zeros(h * w, bool)
-    in_dropped[tris[dropped].ravel()] = True
-    splat_idx = np.flatnonzero(in_dropped & bp.valid.ravel())
+    # A pixel becomes a splat when it is a vertex of a dropped triangle and has depth.
+    either = drop_a | drop_b
+    in_dropped = np.zeros((h, w), bool)
+    in_dropped[:-1, :-1] |= drop_a
+    in_dropped[1:, :-1] |= either
+    in_dropped[:-1, 1:] |= either
+    in_dropped[1:, 1:] |= drop_b
+    splat_idx = np.flatnonzero(in_dropped & bp.valid)
 
     verts = bp.points.reshape(-1, 3)
-    rays_world = pixel_rays(intr).reshape(-1, 3)[splat_idx] @ pose.R.T
+    rays_world = camera_rays(intr).reshape(-1, 3)[splat_idx] @ pose.R.T
     half = cfg.splat_radius_px * depth.ravel()[splat_idx].astype(np.float64) / intr.fx
     corners, sfaces = splat_squares(verts[splat_idx], rays_world, half)
     vertices = np.concatenate([verts, corners], axis=0)
