@@ -56,3 +56,22 @@ def rng() -> np.random.Generator:
 @pytest.fixture
 def room() -> SceneMesh:
     return box_room()
+
+
+def cam_pose(pos, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0):  # noqa: ANN001, ANN201
+    """A :class:`~datafactory.camera.Pose` at ``pos`` (metres) with yaw/pitch/roll in radians (z up)."""
+    from datafactory.camera import Pose, rotation_from_ypr
+
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_ypr(yaw, pitch, roll)
+    T[:3, 3] = pos
+    return Pose(T)
+
+
+def paint_overlay(renderer, depth_m, intr, pose, cfg=None):  # noqa: ANN001, ANN201
+    """(PaintMesh, overlay) of a capture, painted with ``cfg`` (default LabelsSection())."""
+    from datafactory.manifest import LabelsSection
+    from datafactory.stages.paint import paint
+
+    pm = paint(depth_m, intr, pose, cfg or LabelsSection())
+    return pm, renderer.make_overlay(pm.vertices, pm.faces)
