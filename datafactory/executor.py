@@ -7,6 +7,7 @@ starts and stops itself, or on an existing cluster (``--scheduler``).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -14,7 +15,7 @@ import queue
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -146,35 +147,48 @@ def run_distributed(plan: RunPlan, shard_ids: Sequence[int], workers: int | None
     if not shard_ids:
         return []
     distributed = _import_distributed()
-    import dask
-
     # Workers elsewhere resolve a relative OUT against their own cwd.
     plan = replace(plan, out=str(Path(plan.out).resolve()))
-    with dask.config.set(DASK_OVERRIDES):
-        if client is not None:
-            return _map_shards(client, plan, shard_ids, progress, on_done, retries)
-        if scheduler:
-            with distributed.Client(scheduler, timeout="30s", set_as_default=False) as c:
-                _warn_malloc_trim(c)
-                return _map_shards(c, plan, shard_ids, progress, on_done, retries)
-        n = min(workers or default_workers(), len(shard_ids))
-        saved = {k: os.environ.get(k) for k in dask.config.get("distributed.nanny.pre-spawn-environ")}
-        try:
-            with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                          dashboard_address=":0" if dashboard else None,
-                                          silence_logs=logging.ERROR) as cluster, \
-                    distributed.Client(cluster, set_as_default=False) as c:
-                if dashboard:
-                    log.warning("dask dashboard: %s", c.dashboard_link)
-                return _map_shards(c, plan, shard_ids, progress, on_done, retries)
-        finally:
-            # The nanny exports its pre-spawn variables (OMP_NUM_THREADS=1, ...) into
-            # this process too; give the driver its own environment back.
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+    if client is not None:
+        return _map_shards(client, plan, shard_ids, progress, on_done, retries)
+    if scheduler:
+        with distributed.Client(scheduler, timeout="30s", set_as_default=False) as c:
+            _warn_malloc_trim(c)
+            return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+    n = min(workers or default_workers(), len(shard_ids))
+    with local_cluster(n, dashboard) as cluster, distributed.Client(cluster, set_as_default=False) as c:
+        if dashboard:
+            log.warning("dask dashboard: %s", c.dashboard_link)
+        return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+
+
+@contextlib.contextmanager
+def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
+    """A LocalCluster of ``n_workers`` single-threaded worker processes, quiet, no dashboard.
+
+    Its workers run without the nanny's MALLOC_TRIM_THRESHOLD_ (see ``DASK_OVERRIDES``).
+    """
+    distributed = _import_distributed()
+    import dask
+
+    saved = {k: os.environ.get(k) for k in dask.config.get("distributed.nanny.pre-spawn-environ")}
+    try:
+        # Each nanny reads its pre-spawn environment once, when it is made; a worker it
+        # restarts gets the same.
+        with dask.config.set(DASK_OVERRIDES):
+            cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                               dashboard_address=":0" if dashboard else None,
+                                               silence_logs=logging.ERROR)
+        with cluster:
+            yield cluster
+    finally:
+        # The nanny exports its pre-spawn variables (OMP_NUM_THREADS=1, ...) into this
+        # process too; give the driver its own environment back.
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _warn_malloc_trim(client) -> None:  # noqa: ANN001

@@ -1,0 +1,129 @@
+"""The Dask executor: determinism across executors and worker counts, a killed worker,
+a shard that fails deterministically, progress fed from the workers, MALLOC_TRIM."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import dask
+import numpy as np
+import pytest
+from distributed import Client
+from tiny_runs import checksums, write_manifest
+
+from datafactory.errors import ShardError
+from datafactory.executor import DASK_OVERRIDES, local_cluster, run_distributed, run_in_process
+from datafactory.manifest import load_manifest
+from datafactory.pipeline import scene_path
+from datafactory.progress import QuietProgress
+from datafactory.run import pending_shards, plan_run, run_dataset
+
+
+@pytest.fixture(scope="module")
+def client():
+    """Two single-threaded worker processes, shared by the tests of this module."""
+    with local_cluster(2) as cluster, Client(cluster, set_as_default=False) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> tuple[Path, dict]:
+    """The tiny manifest made in-process: the checksums every executor must give."""
+    tmp = tmp_path_factory.mktemp("ref")
+    man_path = write_manifest(tmp, shards=4, samples=2)
+    run_dataset(load_manifest(man_path), tmp / "out", workers=0, progress_factory=QuietProgress)
+    return man_path, checksums(tmp / "out")
+
+
+def test_same_checksums_in_process_and_on_dask_with_1_or_2_workers(reference, tmp_path):
+    man_path, ref = reference
+    man = load_manifest(man_path)
+    assert len(ref) == man.run.shards
+    for workers in (1, 2):
+        prog_box = {}
+
+        def factory(m, box=prog_box):  # noqa: ANN001, ANN202
+            box["p"] = QuietProgress(m)
+            return box["p"]
+
+        res = run_dataset(man, tmp_path / f"w{workers}", workers=workers, progress_factory=factory)
+        assert res["made"] == man.run.shards
+        assert checksums(tmp_path / f"w{workers}") == ref
+        assert prog_box["p"].samples == man.run.samples  # fed from the workers, counted once
+    # Different shards draw different samples.
+    assert ref[0]["rgb"] != ref[1]["rgb"] and ref[0]["pose"] != ref[2]["pose"]
+
+
+def test_a_killed_worker_is_replaced_and_the_run_completes_identically(tmp_path):
+    man = load_manifest(write_manifest(tmp_path, shards=8, samples=2))
+    plan = plan_run(man, tmp_path / "out")
+    ref_out = tmp_path / "ref"
+    run_in_process(plan_run(man, ref_out), range(man.run.shards))
+    with local_cluster(2) as cluster, Client(cluster, set_as_default=False) as c:
+        killed = []
+
+        def kill_a_busy_worker(rec: dict) -> None:
+            if killed:
+                return
+            busy = [w for w, keys in c.processing().items() if keys] or list(c.processing())
+            pid = c.run(os.getpid, workers=[busy[0]])[busy[0]]
+            os.kill(pid, signal.SIGKILL)
+            killed.append(pid)
+
+        recs = run_distributed(plan, list(range(man.run.shards)), client=c, on_done=kill_a_busy_worker)
+        assert killed
+    assert sorted(r["shard_id"] for r in recs) == list(range(man.run.shards))
+    assert pending_shards(plan) == []
+    assert checksums(tmp_path / "out") == checksums(ref_out)
+
+
+def _break_scene(out: Path, scene_id: int, how: str) -> None:
+    p = scene_path(out, scene_id)
+    if how == "garbage":  # np.load fails: a SceneError, not retried
+        p.write_bytes(b"not a scene")
+    else:  # loads, lacks arrays: a KeyError, retried, then reported
+        np.savez(p, vertices=np.zeros((0, 3)))
+
+
+@pytest.mark.parametrize("how", ["garbage", "missing-arrays"])
+def test_a_failing_shard_fails_the_run_after_the_others_finish(client, tmp_path, how):
+    man = load_manifest(write_manifest(tmp_path, shards=4, samples=2))
+    plan = plan_run(man, tmp_path / "out")
+    _break_scene(tmp_path / "out", 1, how)  # shards 1 and 3 use scene 1
+    with pytest.raises(ShardError) as err:
+        run_distributed(plan, list(range(4)), client=client, retries=1)
+    msg = str(err.value)
+    assert msg.startswith("2 shard(s) failed")
+    assert "shard 1: " in msg and "shard 3: " in msg and "shard 0" not in msg
+    assert ("SceneError" if how == "garbage" else "KeyError") in msg
+    assert pending_shards(plan) == [1, 3]  # the good shards were finished and kept
+
+
+def test_in_process_failures_name_the_shard_too(tmp_path):
+    man = load_manifest(write_manifest(tmp_path, shards=3, samples=1))
+    plan = plan_run(man, tmp_path / "out")
+    _break_scene(tmp_path / "out", 1, "garbage")
+    with pytest.raises(ShardError, match=r"1 shard\(s\) failed:\nshard 1: SceneError: cannot read scene"):
+        run_in_process(plan, [0, 1, 2])
+    assert pending_shards(plan) == [1]
+
+
+def test_workers_do_not_inherit_the_nannys_malloc_trim_threshold(client):
+    # Without the override the nanny would export 65536 to every worker.
+    assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") == 65536
+    with dask.config.set(DASK_OVERRIDES):
+        assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") is None
+    got = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+    assert len(got) == 2 and "65536" not in got.values()
+    # The nanny's other variables still apply (one BLAS thread per worker).
+    assert client.run(os.environ.get, "OMP_NUM_THREADS") == dict.fromkeys(got, "1")
+
+
+def test_the_local_cluster_leaves_the_driver_environment_alone(tmp_path, monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    with local_cluster(1):
+        pass
+    assert "OMP_NUM_THREADS" not in os.environ
+    assert os.environ.get("MALLOC_TRIM_THRESHOLD_") != "65536"
