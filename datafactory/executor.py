@@ -176,9 +176,12 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
         # Each nanny reads its pre-spawn environment once, when it is made; a worker it
         # restarts gets the same.
         with dask.config.set(DASK_OVERRIDES):
+            # Without a dashboard the scheduler still serves health routes over HTTP, on
+            # port 8787 unless told otherwise: a free loopback port, so nothing warns.
+            http = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
             cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=":0" if dashboard else None,
-                                               silence_logs=logging.ERROR)
+                                               dashboard_address=":8787" if dashboard else None,
+                                               silence_logs=logging.ERROR, scheduler_kwargs=http)
         with cluster:
             yield cluster
     finally:

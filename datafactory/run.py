@@ -76,6 +76,7 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
 
     out = Path(out)
     with RunLock(out):
+        check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)
         with prog:
             plan = plan_run(man, out, force, render_threads=0, scene_progress=prog.scene_done)
