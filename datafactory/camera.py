@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -51,19 +52,29 @@ def pixel_grid(intr: Intrinsics) -> tuple[F64, F64]:
     return u, v
 
 
+@lru_cache(maxsize=16)
+def _image_rays(intr: Intrinsics) -> F64:
+    u, v = pixel_grid(intr)
+    rays = _unit_rays(intr, u, v)
+    rays.setflags(write=False)  # shared by every caller
+    return rays
+
+
+def _unit_rays(intr: Intrinsics, u: F64, v: F64) -> F64:
+    d = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
 def pixel_rays(intr: Intrinsics, u: F64 | None = None, v: F64 | None = None) -> F64:
     """Unit ray directions in the camera frame.
 
     Returns
     -------
-    rays : (..., 3) float64, unit vectors; (H, W, 3) when u, v are omitted.
+    rays : (..., 3) float64, unit vectors; (H, W, 3) read-only (cached) when u, v are omitted.
     """
     if u is None or v is None:
-        u, v = pixel_grid(intr)
-    u = np.asarray(u, dtype=np.float64)
-    v = np.asarray(v, dtype=np.float64)
-    d = np.stack([(u - intr.cx) / intr.fx, (v - intr.cy) / intr.fy, np.ones_like(u)], axis=-1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+        return _image_rays(intr)
+    return _unit_rays(intr, np.asarray(u, dtype=np.float64), np.asarray(v, dtype=np.float64))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+"""Benchmarks (`datafactory bench`). Speed is measured here, never asserted by tests."""
