@@ -195,7 +195,7 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
 
 
 def _warn_malloc_trim(client) -> None:  # noqa: ANN001
-    got = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+    got = client.run(os.getenv, "MALLOC_TRIM_THRESHOLD_")
     slow = sorted(w for w, v in got.items() if v == "65536")
     if slow:
         log.warning("%d worker(s) run with MALLOC_TRIM_THRESHOLD_=65536 (e.g. %s), which slows "

@@ -115,10 +115,10 @@ def test_workers_do_not_inherit_the_nannys_malloc_trim_threshold(client):
     assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") == 65536
     with dask.config.set(DASK_OVERRIDES):
         assert dask.config.get("distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_") is None
-    got = client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_")
+    got = client.run(os.getenv, "MALLOC_TRIM_THRESHOLD_")
     assert len(got) == 2 and "65536" not in got.values()
     # The nanny's other variables still apply (one BLAS thread per worker).
-    assert client.run(os.environ.get, "OMP_NUM_THREADS") == dict.fromkeys(got, "1")
+    assert client.run(os.getenv, "OMP_NUM_THREADS") == dict.fromkeys(got, "1")
 
 
 def test_the_local_cluster_leaves_the_driver_environment_alone(tmp_path, monkeypatch):
