@@ -104,7 +104,7 @@ def shard_task(plan: RunPlan, shard_id: int, topic: str = "") -> dict:
     try:
         return make_shard(plan, shard_id, progress)
     except DatafactoryError as exc:
-        return {"shard_id": shard_id, "error": _cause(exc), "traceback": traceback.format_exc()}
+        return {"shard_id": shard_id, "error": _cause(exc)}
 
 
 def _import_distributed():  # noqa: ANN202
@@ -253,13 +253,14 @@ def _map_shards(client, plan: RunPlan, shard_ids: Sequence[int], progress: Progr
                     exc = fut.exception()
                     tb = "".join(traceback.format_tb(fut.traceback())) if fut.traceback() else ""
                     failures.append((sid, _cause(exc)))
+                    # Unexpected: the remote traceback, once (Dask keeps only the last try's).
                     log.error("shard %d failed: %s\n%s", sid, _cause(exc), tb.rstrip())
                     continue
                 rec = fut.result()
                 fut.release()
-                if "error" in rec:
+                if "error" in rec:  # a domain error: its message says it all, no traceback
                     failures.append((sid, rec["error"]))
-                    log.error("shard %d failed: %s\n%s", sid, rec["error"], rec["traceback"].rstrip())
+                    log.error("shard %d failed: %s", sid, rec["error"])
                     continue
                 drain()
                 advance(sid, totals[sid])
