@@ -109,6 +109,12 @@ class RaycastRenderer:
             rgb[hit] = a * s[:, None]
         return rgb
 
+    def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
+        """(H, W) float32 metres along the pixel ray, 0 = no hit: one ray cast, no shading."""
+        dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+        t = self._bvh.cast_rays(_rays(pose.t, dirs), nthreads=self.threads)["t_hit"].numpy()
+        return np.where(np.isfinite(t), t, 0.0).astype(np.float32).reshape(intr.shape)
+
     def render(self, intr: Intrinsics, pose: Pose, overlay: RaycastOverlay | None = None) -> Frame:
         dirs = (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)
         hits = self.cast(pose.t, dirs)

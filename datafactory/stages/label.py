@@ -104,10 +104,10 @@ def goto_lookat(counts: np.ndarray, centroids: F32, pixels: F32, depth_m: F32, h
 
 
 def _check_method(man: Manifest) -> None:
-    if man.labels.method != "paint":
+    if man.labels.method not in ("paint", "geometric"):
         raise ManifestError(
-            f"[labels].method = {man.labels.method!r}: not implemented by the label stage yet; "
-            "accepted here: 'paint'"
+            f"[labels].method = {man.labels.method!r}: not implemented by the label stage; "
+            "accepted here: 'paint', 'geometric'"
         )
 
 
@@ -122,6 +122,10 @@ def label_sample(renderer: Renderer, intr: Intrinsics, rgb: U8, depth_m: F32, po
     pose : (4, 4) T_world_cam of the capture, or a :class:`Pose`.
     """
     _check_method(man)
+    if man.labels.method == "geometric":  # exact visibility, no paint (stages/visibility.py)
+        from datafactory.stages.visibility import label_sample_geometric
+
+        return label_sample_geometric(renderer, intr, depth_m, pose, man)
     cfg = man.labels
     pose = pose if isinstance(pose, Pose) else Pose(pose)
     kx, ky = cfg.grid

@@ -1,0 +1,182 @@
+"""Exact visibility (`[labels] method = "geometric"`): seen or unseen from geometry alone.
+
+A candidate pixel is SEEN from the capture pose when its world point (the candidate's
+depth back-projected) projects into the capture image and its ray distance from the
+capture centre agrees with the capture depth there, within ``tol_m + tol_rel * d``.
+UNSEEN = the candidate ray hits geometry and the pixel is not seen. This replaces
+paint, render and ΔE counting by one depth render per candidate; it is also the
+reference the paint method is audited against (`datafactory audit visibility`).
+
+Capture depth at a projected point (u, v), which lies between pixel centres:
+
+- in frame means inside the capture image's pixel areas, -0.5 <= u < W - 0.5 (and v
+  likewise); the half-pixel border takes its value from the edge pixels;
+- bilinear interpolation of *inverse z* (z = depth along the optical axis) over the
+  2x2 capture pixels around (u, v) when all four have depth: perspective-correct, so
+  exact on a plane, at any slant;
+- or nearest-of-four: the point is also seen when any one of those four pixels'
+  depths agrees. At a depth discontinuity the bilinear value mixes foreground and
+  background and matches neither; the point belongs to one of the sides, and is seen
+  when that side is among the four. This makes an occlusion boundary fuzzy by at most
+  one capture pixel, as the painted splats (``splat_radius_px``) do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from datafactory.camera import Intrinsics, Pose
+from datafactory.manifest import Manifest
+from datafactory.render.base import Renderer
+from datafactory.stages.backproject import backproject_depth, camera_rays
+from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+from datafactory.types import F32, F64, Bool
+
+
+@dataclass(frozen=True)
+class Reprojection:
+    """Candidate pixels mapped into the capture camera.
+
+    uv : (H, W, 2) float64 capture pixel coordinates (NaN behind the capture camera).
+    ray_dist_m : (H, W) float64 distance of each candidate point from the capture centre.
+    hit : (H, W) bool, the candidate ray hit geometry.
+    in_frame : (H, W) bool, hit and projected inside the capture image.
+    seen : (H, W) bool, in frame and the capture depth agrees there.
+    """
+
+    uv: F64
+    ray_dist_m: F64
+    hit: Bool
+    in_frame: Bool
+    seen: Bool
+
+
+def _as_pose(p: F64 | Pose) -> Pose:
+    return p if isinstance(p, Pose) else Pose(p)
+
+
+def reproject(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: F64 | Pose,
+              intr: Intrinsics, tol_m: float, tol_rel: float) -> Reprojection:
+    """Map a candidate view into the capture camera and decide which pixels are seen.
+
+    Parameters
+    ----------
+    cand_depth, cap_depth : (H, W) float32, metres along the pixel ray, 0 = no hit.
+    cand_pose, cap_pose : (4, 4) T_world_cam, or :class:`~datafactory.camera.Pose`.
+    intr : the camera of both views.
+    tol_m, tol_rel : a point is seen when |its ray distance - capture depth| <= tol_m + tol_rel * d.
+    """
+    cand_pose, cap_pose = _as_pose(cand_pose), _as_pose(cap_pose)
+    h, w = intr.shape
+    bp = backproject_depth(cand_depth, intr, cand_pose)
+    p_cam = (bp.points - cap_pose.t) @ cap_pose.R
+    z = p_cam[..., 2]
+    dist = np.linalg.norm(p_cam, axis=-1)
+    front = bp.valid & (z > 1e-9)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(front, intr.fx * p_cam[..., 0] / z + intr.cx, np.nan)
+        v = np.where(front, intr.fy * p_cam[..., 1] / z + intr.cy, np.nan)
+    in_frame = front & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5)
+
+    cap = np.asarray(cap_depth, np.float64)
+    cap_valid = np.isfinite(cap) & (cap > 0)
+    cap = np.where(cap_valid, cap, 0.0)
+    inv_z = np.where(cap_valid, 1.0 / np.maximum(cap * camera_rays(intr)[..., 2], 1e-12), 0.0)
+
+    seen = np.zeros((h, w), bool)
+    idx = np.flatnonzero(in_frame)
+    if idx.size:
+        uc = np.clip(u.ravel()[idx], 0.0, w - 1.0)
+        vc = np.clip(v.ravel()[idx], 0.0, h - 1.0)
+        c0 = np.minimum(np.floor(uc).astype(np.int64), max(w - 2, 0))
+        r0 = np.minimum(np.floor(vc).astype(np.int64), max(h - 2, 0))
+        c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
+        fu, fv = uc - c0, vc - r0
+        d = dist.ravel()[idx]
+        tol = tol_m + tol_rel * d
+        corners = [(r0, c0, (1 - fu) * (1 - fv)), (r0, c1, fu * (1 - fv)),
+                   (r1, c0, (1 - fu) * fv), (r1, c1, fu * fv)]
+        ok = np.zeros(idx.size, bool)
+        all_valid = np.ones(idx.size, bool)
+        iz = np.zeros(idx.size)
+        for r, c, wt in corners:
+            cv = cap_valid[r, c]
+            all_valid &= cv
+            iz += wt * inv_z[r, c]
+            ok |= cv & (np.abs(d - cap[r, c]) <= tol)  # nearest-of-four
+        zi = z.ravel()[idx]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pred = np.where(all_valid & (iz > 0), d / (iz * zi), np.inf)  # ray distance at (u, v)
+        ok |= np.abs(d - pred) <= tol
+        seen.ravel()[idx] = ok
+    uv = np.stack([u, v], axis=-1)
+    return Reprojection(uv, dist, bp.valid, in_frame, seen)
+
+
+def geometric_unseen(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: F64 | Pose,
+                     intr: Intrinsics, tol_m: float, tol_rel: float) -> Bool:
+    """(H, W) bool: candidate pixels that hit geometry the capture did not see.
+
+    See :func:`reproject` for the parameters and the module doc for the test.
+    """
+    r = reproject(cand_depth, cand_pose, cap_depth, cap_pose, intr, tol_m, tol_rel)
+    return r.hit & ~r.seen
+
+
+def render_depth(renderer: Renderer, intr: Intrinsics, pose: Pose) -> F32:
+    """(H, W) float32 depth of a view; a depth-only path when the backend has one."""
+    fast = getattr(renderer, "render_depth", None)
+    return fast(intr, pose) if fast is not None else renderer.render(intr, pose).depth_m
+
+
+def mask_count_centroid(mask: Bool) -> tuple[int, F32]:
+    """Pixels in a mask and their centroid (x, y), NaN when empty (as count_unseen)."""
+    n = int(mask.sum())
+    if n == 0:
+        return 0, np.full(2, np.nan, np.float32)
+    rows, cols = np.nonzero(mask)
+    return n, np.array([cols.mean(), rows.mean()], np.float32)
+
+
+def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose,
+                           man: Manifest):  # noqa: ANN201 - SampleLabels (label.py imports us)
+    """Labels of one capture from exact visibility; counting and weighting as the paint method.
+
+    Parameters
+    ----------
+    depth_m : (H, W) float32 capture depth, metres along the pixel ray, 0 = no hit.
+    pose : (4, 4) T_world_cam of the capture, or a :class:`Pose`.
+    man : ``[labels]`` grid, step, clearance and non-exposing fraction; the tolerance is
+        ``[audit].visibility_tolerance_m`` / ``_rel``.
+
+    Returns
+    -------
+    :class:`~datafactory.stages.label.SampleLabels`; the painter's counts are 0.
+    """
+    from datafactory.stages.label import SampleLabels, goto_lookat
+
+    cfg, aud = man.labels, man.audit
+    pose = _as_pose(pose)
+    kx, ky = cfg.grid
+    pixels = candidate_pixels(intr, kx, ky)
+    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
+    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    k = len(pixels)
+    counts = np.zeros(k, np.int32)
+    centroids = np.full((k, 2), np.nan, np.float32)
+    cand_rgb = np.zeros((k, *intr.shape, 3), np.uint8) if cfg.store_candidate_rgb else None
+    for i in np.flatnonzero(valid):
+        cp = Pose(poses[i])
+        if cand_rgb is not None:
+            frame = renderer.render(intr, cp)
+            cand_rgb[i], cd = frame.rgb, frame.depth_m
+        else:
+            cd = render_depth(renderer, intr, cp)
+        mask = geometric_unseen(cd, cp, depth_m, pose, intr, aud.visibility_tolerance_m,
+                                aud.visibility_tolerance_rel)
+        counts[i], centroids[i] = mask_count_centroid(mask)
+    goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, depth_m, intr.shape,
+                                        cfg.non_exposing_fraction)
+    return SampleLabels(goto, lookat, non_exp, counts, centroids, valid, cand_rgb, 0, 0, 0)

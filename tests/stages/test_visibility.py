@@ -1,0 +1,100 @@
+"""Exact visibility: the capture pose sees nothing unseen, a sideways move reveals what the
+box hid, the mask agrees with rays cast from the capture, and the geometric labeller."""
+
+from __future__ import annotations
+
+import numpy as np
+from conftest import cam_pose, room_with_box
+
+from datafactory.camera import Intrinsics, backproject
+from datafactory.manifest import parse_manifest
+from datafactory.render.raycast import RaycastRenderer
+from datafactory.stages.label import label_sample
+from datafactory.stages.visibility import geometric_unseen, label_sample_geometric, reproject
+
+TOL_M, TOL_REL = 0.03, 0.01
+BOX_Y = (1.5, 2.5)  # room_with_box's box: x in [2.5, 3.5], y in [1.5, 2.5], z in [0, 2]
+
+
+def _setup(intr):  # noqa: ANN001, ANN202
+    r = RaycastRenderer(room_with_box())
+    cap = cam_pose([0.8, 2.0, 1.2])
+    return r, cap, r.render_depth(intr, cap)
+
+
+def test_render_depth_is_the_render_depth(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    assert depth.dtype == np.float32 and depth.shape == tiny_intr.shape
+    np.testing.assert_array_equal(depth, r.render(tiny_intr, cap).depth_m)
+
+
+def test_capture_pose_sees_nothing_unseen(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    assert not geometric_unseen(depth, cap, depth, cap, tiny_intr, TOL_M, TOL_REL).any()
+    # even without tolerance: points land on pixel centres, bilinear gives the depth back
+    assert geometric_unseen(depth, cap, depth, cap.T_world_cam, tiny_intr, 1e-4, 0.0).sum() == 0
+
+
+def test_sideways_move_reveals_the_wall_behind_the_box(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    cand = cap.translated_cam([0.8, 0.0, 0.0])  # 0.8 m to the right (world -y)
+    cd = r.render_depth(tiny_intr, cand)
+    rp = reproject(cd, cand, depth, cap, tiny_intr, TOL_M, TOL_REL)
+    unseen = rp.hit & ~rp.seen
+    pts = backproject(cd, tiny_intr, cand)
+    in_shadow = unseen & rp.in_frame
+    assert in_shadow.sum() > 0.03 * unseen.size
+    p = pts[in_shadow]
+    box_side = np.abs(p[:, 1] - BOX_Y[0]) < 1e-3  # the face the move turned towards
+    behind = p[~box_side]
+    assert (behind[:, 0] > 6.0 - 1e-3).sum() > 0.5 * len(behind)  # mostly the back wall
+    # every other unseen point is hidden by the box: the segment from the capture
+    # centre to it passes through the box (slab test, 2 cm slack)
+    lo, hi = np.array([2.5, BOX_Y[0], 0.0]) - 0.02, np.array([3.5, BOX_Y[1], 2.0]) + 0.02
+    d = behind - cap.t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - cap.t) / d, (hi - cap.t) / d
+    t_in = np.nanmax(np.minimum(t0, t1), axis=1)
+    t_out = np.nanmin(np.maximum(t0, t1), axis=1)
+    assert np.all((t_in <= t_out) & (t_in < 1.0) & (t_out > 0.0))
+    # out of the capture's frame: only on the right, the side the camera moved to
+    out = rp.hit & ~rp.in_frame
+    assert out.any() and np.all(np.nonzero(out)[1] > tiny_intr.cx)
+
+
+def test_mask_agrees_with_rays_cast_from_the_capture(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    for offset in ([0.8, 0.0, 0.0], [-0.5, 0.3, 0.6], [0.0, -0.4, 0.9]):
+        cand = cap.translated_cam(offset)
+        cd = r.render_depth(tiny_intr, cand)
+        rp = reproject(cd, cand, depth, cap, tiny_intr, TOL_M, TOL_REL)
+        sel = rp.in_frame
+        pts = backproject(cd, tiny_intr, cand)[sel]
+        dirs = pts - cap.t
+        dist = np.linalg.norm(dirs, axis=1)
+        hits = r.cast(cap.t, dirs / dist[:, None])
+        truth = np.abs(hits.t_m - dist) <= TOL_M + TOL_REL * dist
+        agree = np.mean(truth == rp.seen[sel])
+        assert agree > 0.98, (offset, agree)
+
+
+def _manifest(method: str):  # noqa: ANN202
+    return parse_manifest({"camera": {"width": 64, "height": 48},
+                           "labels": {"method": method}, "poses": {"clearance_m": 0.2}})
+
+
+def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    man = _manifest("geometric")
+    lab = label_sample_geometric(r, tiny_intr, depth, cap, man)
+    assert lab.unseen_count.shape == (9,) and lab.unseen_count.dtype == np.int32
+    assert not lab.non_exposing and lab.candidate_valid.any()
+    assert np.all(lab.unseen_count[~lab.candidate_valid] == 0)
+    assert np.all(np.isnan(lab.unseen_centroid[lab.unseen_count == 0]))
+    via = label_sample(r, tiny_intr, None, depth, cap.T_world_cam, man)
+    np.testing.assert_array_equal(via.unseen_count, lab.unseen_count)
+    np.testing.assert_array_equal(via.goto, lab.goto)
+    # paint and geometry see the same scene: similar counts, nearly the same labels
+    paint = label_sample(r, tiny_intr, None, depth, cap, _manifest("paint"))
+    np.testing.assert_allclose(paint.unseen_count, lab.unseen_count, atol=0.2 * lab.unseen_count.max())
+    assert np.hypot(*(paint.goto - lab.goto)) < 3.0
