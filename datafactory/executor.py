@@ -152,7 +152,7 @@ def run_distributed(plan: RunPlan, shard_ids: Sequence[int], workers: int | None
     if client is not None:
         return _map_shards(client, plan, shard_ids, progress, on_done, retries)
     if scheduler:
-        with distributed.Client(scheduler, timeout="30s", set_as_default=False) as c:
+        with _connect(distributed, scheduler) as c:
             _warn_malloc_trim(c)
             return _map_shards(c, plan, shard_ids, progress, on_done, retries)
     n = min(workers or default_workers(), len(shard_ids))
@@ -192,6 +192,22 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout_s: float = 60.0):  # noqa: ANN001, ANN202
+    """A Client of the scheduler at ``address`` that has at least one worker, or a clear error."""
+    try:
+        client = distributed.Client(address, timeout=f"{timeout_s}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise DatafactoryError(f"cannot reach the Dask scheduler at {address!r} (--scheduler or "
+                               f"DASK_SCHEDULER_ADDRESS): {exc}") from None
+    try:
+        client.wait_for_workers(1, timeout=workers_timeout_s)
+    except TimeoutError:
+        client.close()
+        raise DatafactoryError(f"the Dask scheduler at {address!r} has had no worker for "
+                               f"{workers_timeout_s:.0f} s; start some with `dask worker {address}`") from None
+    return client
 
 
 def _warn_malloc_trim(client) -> None:  # noqa: ANN001
@@ -255,6 +271,9 @@ def _map_shards(client, plan: RunPlan, shard_ids: Sequence[int], progress: Progr
                     failures.append((sid, _cause(exc)))
                     # Unexpected: the remote traceback, once (Dask keeps only the last try's).
                     log.error("shard %d failed: %s\n%s", sid, _cause(exc), tb.rstrip())
+                    continue
+                if fut.status != "finished":  # cancelled: the scheduler restarted or went away
+                    failures.append((sid, f"task {fut.status} on the Dask cluster"))
                     continue
                 rec = fut.result()
                 fut.release()

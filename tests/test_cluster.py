@@ -9,7 +9,9 @@ import os
 import subprocess
 from pathlib import Path
 
+import distributed
 import psutil
+import pytest
 from distributed import Client
 from tiny_runs import (
     VENV_BIN,
@@ -21,7 +23,8 @@ from tiny_runs import (
     write_manifest,
 )
 
-from datafactory.executor import DASK_YAML
+from datafactory.errors import DatafactoryError
+from datafactory.executor import DASK_YAML, _connect
 from datafactory.manifest import load_manifest
 from datafactory.progress import QuietProgress
 from datafactory.run import run_dataset
@@ -91,3 +94,8 @@ def test_datafactory_run_on_a_dask_scheduler_and_two_dask_workers(tmp_path):
                 p.kill()
             except psutil.NoSuchProcess:
                 pass
+
+
+def test_an_unreachable_scheduler_is_one_clear_error():
+    with pytest.raises(DatafactoryError, match=r"cannot reach the Dask scheduler at 'tcp://127.0.0.1:1'"):
+        _connect(distributed, "tcp://127.0.0.1:1", timeout_s=1)
