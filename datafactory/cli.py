@@ -162,6 +162,55 @@ def label(run_dir: Annotated[Path, typer.Argument(help="A run's output directory
     typer.echo(f"labelled {total} samples in {len(done)} shards of {run_dir}")
 
 
+DirArg = Annotated[Path, typer.Argument(help="A finished run's output directory (has dataset.json).")]
+audit_app = typer.Typer(no_args_is_help=True, help="Audits of a finished run (written to DIR/audit/).")
+app.add_typer(audit_app, name="audit")
+
+
+@audit_app.command("density")
+@domain_errors
+def audit_density_cmd(run_dir: DirArg) -> None:
+    """Dense (k=9, argmax) versus sparse (k=3, weighted) labels, beside the paper's table."""
+    from datafactory.stages.audit import audit_density, density_table
+
+    typer.echo(density_table(audit_density(run_dir)))
+
+
+@audit_app.command("visibility")
+@domain_errors
+def audit_visibility_cmd(run_dir: DirArg) -> None:
+    """Paint-based unseen masks versus exact visibility: IoU, label error, disagreements."""
+    from datafactory.stages.audit import audit_visibility, visibility_table
+
+    typer.echo(visibility_table(audit_visibility(run_dir)))
+
+
+@app.command()
+@domain_errors
+def verify(run_dir: DirArg) -> None:
+    """Check every shard: checksums, schema, value ranges, labels against their counts."""
+    from datafactory.verify import verify_dataset
+
+    reports = verify_dataset(run_dir)
+    bad = [r for r in reports if not r.ok]
+    for r in bad:
+        typer.echo(f"{r.name}: BAD")
+        for p in r.problems:
+            typer.echo(f"  {p}")
+    typer.echo(f"{len(reports) - len(bad)} of {len(reports)} shards good in {run_dir}")
+    if bad:
+        raise typer.Exit(1)
+
+
+@app.command()
+@domain_errors
+def report(run_dir: DirArg) -> None:
+    """Write DIR/report/index.html: mosaics, label statistics, timings, the audits."""
+    from datafactory.report import write_report
+
+    typer.echo(f"wrote {write_report(run_dir)}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 
