@@ -78,7 +78,7 @@ def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
 def capture(
     manifest: ManifestArg,
     out: OutOpt = None,
-    workers: Annotated[int, typer.Option(help="0 = in-process.")] = 0,
+    workers: Annotated[int | None, typer.Option(help="Worker processes; 0 = in-process, default = one per core.")] = None,
     force: Annotated[bool, typer.Option(help="Regenerate everything.")] = False,
 ) -> None:
     """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels."""

@@ -8,6 +8,7 @@ so a shard is bit-identical whichever worker makes it, in whatever order.
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -96,22 +97,33 @@ def make_plan(man: Manifest, out: Path, scene_files: tuple[str, ...], render_thr
     return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
 
 
-_SCENE_CACHE: dict[tuple[str, int], object] = {}
+_SCENE_CACHE: OrderedDict[tuple, object] = OrderedDict()
+SCENE_CACHE_SIZE = 4
+"""Renderers kept per process: Dask does not pin a worker to one scene, and a
+procedural scene's BVH is a few MB, so a small LRU avoids rebuilds on switches."""
 
 
 def renderer_for(plan: RunPlan, scene_id: int):  # noqa: ANN201
-    """A renderer per (run, scene), cached per process: BVH builds are not free."""
-    key = (plan.out, scene_id)
+    """A renderer per (run, scene, threads, tolerances), cached per process (LRU)."""
+    lab = plan.manifest.labels
+    path = plan.out_dir / plan.scene_files[scene_id]
+    if not path.is_file():
+        raise SceneError(f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes")
+    st = path.stat()  # a regenerated (--force) scene file must not hit a stale entry
+    key = (str(path), st.st_mtime_ns, st.st_size, plan.render_threads, lab.paint_tolerance_m,
+           lab.paint_tolerance_rel)
     r = _SCENE_CACHE.get(key)
     if r is None:
         from datafactory.render.raycast import RaycastRenderer
 
-        scene = SceneMesh.load(plan.out_dir / plan.scene_files[scene_id])
-        lab = plan.manifest.labels
+        scene = SceneMesh.load(path)
         r = RaycastRenderer(scene, threads=plan.render_threads, paint_tol_m=lab.paint_tolerance_m,
                             paint_tol_rel=lab.paint_tolerance_rel)
-        _SCENE_CACHE.clear()  # one scene at a time per process bounds memory
         _SCENE_CACHE[key] = r
+        while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
+            _SCENE_CACHE.popitem(last=False)
+    else:
+        _SCENE_CACHE.move_to_end(key)
     return r
 
 
@@ -180,12 +192,22 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     return arrays, meta
 
 
+def worker_stats() -> dict:
+    """The process that made a shard: pid, peak RSS so far (MiB) and when it finished (epoch s)."""
+    import os
+    import resource
+
+    rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return {"pid": os.getpid(), "peak_rss_mib": round(rss_kib / 1024.0, 1), "finished": time.time()}
+
+
 def make_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> dict:
     """Compute and write one shard; returns its manifest record."""
     t0 = time.perf_counter()
     arrays, meta = compute_shard(plan, shard_id, progress)
     t1 = time.perf_counter()
     meta["timings"]["compute_s"] = t1 - t0
+    meta["worker"] = worker_stats()
     record = write_shard(plan.shards_dir, shard_id, arrays, meta)
     record["timings"]["write_s"] = time.perf_counter() - t1
     return record

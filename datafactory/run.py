@@ -12,7 +12,13 @@ from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.lock import RunLock
 from datafactory.io.shard import read_manifest, shard_paths
 from datafactory.manifest import Manifest
-from datafactory.pipeline import RunPlan, make_plan, prepare_scenes, shard_is_complete, write_dataset_index
+from datafactory.pipeline import (
+    RunPlan,
+    make_plan,
+    prepare_scenes,
+    shard_is_complete,
+    write_dataset_index,
+)
 
 RUN_STATE = "run.json"
 

@@ -5,7 +5,13 @@ import json
 import numpy as np
 import zarr
 
-from datafactory.io.shard import array_checksum, checksum_problems, read_manifest, shard_paths, write_shard
+from datafactory.io.shard import (
+    array_checksum,
+    checksum_problems,
+    read_manifest,
+    shard_paths,
+    write_shard,
+)
 
 
 def _arrays(rng):
