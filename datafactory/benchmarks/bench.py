@@ -1,0 +1,356 @@
+"""`datafactory bench`: what one sample costs, per stage, and how it scales with workers.
+
+A fixed workload (64 samples = 8 shards x 8, K = 9, 224x224, the default procedural
+scenes unless a manifest gives its own ``[scenes]``), measured ``repeats`` times;
+every figure reported is the median over the repeats.
+
+- Stage costs, in this process with one ray-cast thread, on the first
+  ``stage_samples`` captures: capture, back-projection, painting (mesh and its BVH),
+  the reference labeller's candidate renders and CIELAB counting, the default (fast)
+  paint labeller, the geometric labeller and the dense audit (K = 81).
+- Throughput: the 64 samples made by ``run_distributed`` on a LocalCluster of 1 and
+  of 2 single-threaded workers (cluster start and imports outside the clock, scenes
+  built beforehand), the scaling efficiency sps(2) / (2 sps(1)), and a full
+  ``run_dataset(workers=2)`` with the cluster start inside the clock.
+- Peak RSS per worker (``ru_maxrss``, recorded in every shard manifest), first and
+  last shard per worker, to show it does not grow with samples; bytes per sample.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import shutil
+import statistics
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from datafactory.manifest import Manifest
+
+SHARDS = 8
+SAMPLES_PER_SHARD = 8
+GRID = 3
+SIZE = 224
+
+
+def bench_manifest(base: Manifest | None = None) -> Manifest:
+    """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only."""
+    man = Manifest()
+    upd = {
+        "run": man.run.model_copy(update={"name": "bench", "seed": 0, "shards": SHARDS,
+                                           "samples_per_shard": SAMPLES_PER_SHARD}),
+        "camera": man.camera.model_copy(update={"width": SIZE, "height": SIZE}),
+        "labels": man.labels.model_copy(update={"kx": GRID, "ky": GRID, "mode": "3d"}),
+    }
+    if base is not None:
+        upd["scenes"] = base.scenes
+    return man.model_copy(update=upd)
+
+
+def machine() -> dict:
+    import os
+
+    cpu = "?"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import psutil
+
+        ram_gib = psutil.virtual_memory().total / 2**30
+        load = os.getloadavg()
+    except (ImportError, OSError):
+        ram_gib, load = float("nan"), (float("nan"),) * 3
+    return {"nproc": os.cpu_count(), "cpu": cpu, "ram_gib": round(ram_gib, 1),
+            "python": platform.python_version(), "loadavg_at_start": [round(x, 2) for x in load]}
+
+
+def _timed(fn: Callable[[], object]) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    out = fn()
+    return time.perf_counter() - t0, out
+
+
+def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
+    """Seconds per sample of each stage, on the first shard's captures, one thread."""
+    from datafactory.camera import Pose
+    from datafactory.pipeline import renderer_for
+    from datafactory.render.base import PAINT_RGB
+    from datafactory.seeding import Stage, rng_for
+    from datafactory.stages.backproject import backproject_depth
+    from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+    from datafactory.stages.capture import capture
+    from datafactory.stages.count import count_unseen
+    from datafactory.stages.label_fast import label_sample_fast
+    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.poses import sample_poses
+
+    plan1 = replace(plan, render_threads=1)
+    man = plan1.manifest
+    intr = plan1.intrinsics
+    cfg = man.labels
+    r = renderer_for(plan1, plan1.scene_for_shard(0))
+    draws = sample_poses(r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0))
+    t = {}
+    t["capture"], cap = _timed(lambda: capture(r, intr, draws.poses))
+    bp = paint = renders = counting = fast = 0.0
+    for i in range(n_samples):
+        pose = Pose(cap.pose[i])
+        bp += _timed(lambda: backproject_depth(cap.depth_m[i], intr, pose))[0]  # noqa: B023
+
+        def painted():  # noqa: ANN202
+            pm = paint_reference(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
+            ov = r.make_overlay(pm.vertices, pm.faces)
+            ov.cast_t(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))  # the BVH is built on first use
+            return ov
+
+        dt, overlay = _timed(painted)
+        paint += dt
+        pixels = candidate_pixels(intr, *cfg.grid)
+        valid = candidate_valid(cap.depth_m[i], pixels, cfg.step_m, man.poses.clearance_m)
+        cposes = candidate_poses(pose, intr, pixels, cfg.step_m)
+        for k in np.flatnonzero(valid):
+            dt, frame = _timed(lambda: r.render(intr, Pose(cposes[k]), overlay))  # noqa: B023
+            renders += dt
+            counting += _timed(lambda: count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB,  # noqa: B023
+                                                    cfg.delta_e_threshold))[0]
+        fast += _timed(lambda: label_sample_fast(r, intr, cap.rgb[i], cap.depth_m[i], pose, man))[0]  # noqa: B023
+    n = float(n_samples)
+    t = {"capture": t["capture"] / n, "backproject": bp / n, "paint": paint / n,
+         "candidate_renders": renders / n, "cielab_counting": counting / n,
+         "label_reference": (paint + renders + counting) / n, "label_paint_fast": fast / n}
+    t.update(_geometric_cost(r, intr, cap, man))
+    t.update(_dense_cost(r, intr, cap, man))
+    return t
+
+
+def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # noqa: ANN001
+    try:
+        from datafactory.stages.visibility import label_sample_geometric
+    except ImportError:
+        return {"label_geometric": None}
+    n = len(cap.pose)
+    dt = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], man))[0]  # noqa: B023
+             for i in range(n))
+    return {"label_geometric": dt / n}
+
+
+def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
+    """K = 81: the default paint labeller at a 9x9 grid, and `audit density`'s own sample."""
+    from datafactory.stages.label_fast import label_sample_fast
+
+    dense = man.model_copy(update={"labels": man.labels.model_copy(update={"kx": 9, "ky": 9})})
+    n = min(n, len(cap.pose))
+    out: dict[str, float | None] = {}
+    out["label_paint_fast_k81"] = sum(
+        _timed(lambda: label_sample_fast(r, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], dense))[0]  # noqa: B023
+        for i in range(n)) / n
+    try:
+        from datafactory.camera import Pose
+        from datafactory.stages.audit import density_sample
+    except ImportError:
+        out["audit_density_sample"] = None
+        return out
+    out["audit_density_sample"] = sum(
+        _timed(lambda: density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), man))[0]  # noqa: B023
+        for i in range(n)) / n
+    return out
+
+
+def _fresh_plan(man: Manifest, root: Path, name: str, scenes: Path):  # noqa: ANN202
+    from datafactory.run import plan_run
+
+    out = root / name
+    shutil.rmtree(out, ignore_errors=True)
+    shutil.copytree(scenes, out / "scenes")
+    return plan_run(man, out)
+
+
+def _dir_bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def _warm_worker() -> int:
+    import open3d  # noqa: F401
+    import skimage.color  # noqa: F401
+    import zarr  # noqa: F401
+
+    import datafactory.pipeline  # noqa: F401
+    import datafactory.stages.label_fast  # noqa: F401
+
+    return 0
+
+
+def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> dict:
+    """samples/s of ``run_distributed`` on ``workers`` single-threaded workers, per repeat."""
+    import distributed
+
+    from datafactory.executor import local_cluster, run_distributed
+
+    runs = []
+    with local_cluster(workers) as cluster, distributed.Client(cluster, set_as_default=False) as client:
+        client.run(_warm_worker)
+        for rep in range(repeats):
+            plan = _fresh_plan(man, root, f"w{workers}-r{rep}", scenes)
+            dt, recs = _timed(lambda: run_distributed(replace(plan, render_threads=1),  # noqa: B023
+                                                      list(range(man.run.shards)), client=client))
+            n = sum(r["samples"] for r in recs)
+            per_worker: dict[int, list[float]] = {}
+            for rec in sorted(recs, key=lambda r: r.get("worker", {}).get("finished", 0.0)):
+                w = rec.get("worker", {})
+                if "pid" in w:
+                    per_worker.setdefault(w["pid"], []).append(w["peak_rss_mib"])
+            runs.append({
+                "seconds": dt, "samples": n, "samples_per_s": n / dt,
+                "write_s_per_sample": sum(r["timings"]["write_s"] for r in recs) / n,
+                "bytes_per_sample": _dir_bytes(plan.shards_dir) / n,
+                "peak_rss_mib_first_last": {str(pid): [v[0], v[-1]] for pid, v in per_worker.items()},
+                "peak_rss_mib_max": max((max(v) for v in per_worker.values()), default=None),
+            })
+            shutil.rmtree(plan.out_dir, ignore_errors=True)
+    return {"runs": runs, "samples_per_s": statistics.median(r["samples_per_s"] for r in runs)}
+
+
+def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> float:
+    """Median samples/s of ``run_dataset(workers=N)``, the cluster start inside the clock."""
+    from datafactory.run import run_dataset
+
+    class _Quiet:
+        def __init__(self, man: Manifest) -> None: ...
+        def __enter__(self):  # noqa: ANN204
+            return self
+        def __exit__(self, *exc) -> None: ...  # noqa: ANN002
+        def scene_done(self, n: int) -> None: ...
+        def start_shards(self, total_samples: int, already: int) -> None: ...
+        def samples_done(self, n: int) -> None: ...
+
+    sps = []
+    for rep in range(repeats):
+        out = root / f"e2e-r{rep}"
+        shutil.rmtree(out, ignore_errors=True)
+        shutil.copytree(scenes, out / "scenes")
+        dt, res = _timed(lambda: run_dataset(man, out, workers=workers, progress_factory=_Quiet))  # noqa: B023
+        sps.append(res["samples"] / dt)
+        shutil.rmtree(out, ignore_errors=True)
+    return statistics.median(sps)
+
+
+def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: Path | None = None,
+              log: Callable[[str], None] = lambda s: None) -> dict:
+    """Every figure of the benchmark (medians over ``repeats``), as a JSON-ready dict."""
+    from datafactory.pipeline import prepare_scenes
+    from datafactory.run import plan_run
+
+    root = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="datafactory-bench-"))
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        scenes_out = root / "scenes-cache"
+        log("building scenes")
+        prepare_scenes(man, scenes_out)
+        scenes = scenes_out / "scenes"
+        stages: list[dict] = []
+        for rep in range(repeats):
+            log(f"stage costs, repeat {rep + 1}/{repeats}")
+            plan = plan_run(man, root / "stages")
+            stages.append(stage_costs(plan, stage_samples))
+        med = {k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
+               for k in stages[0]}
+        tp = {}
+        for w in (1, 2):
+            log(f"throughput, {w} worker(s)")
+            tp[w] = throughput(man, root, scenes, w, repeats)
+        log("end to end, 2 workers")
+        e2e = end_to_end(man, root, scenes, 2, repeats)
+        runs2 = tp[2]["runs"]
+        med["write"] = statistics.median(r["write_s_per_sample"] for r in runs2)
+        s1, s2 = tp[1]["samples_per_s"], tp[2]["samples_per_s"]
+        geo, fast = med.get("label_geometric"), med["label_paint_fast"]
+        return {
+            "workload": {"samples": man.run.samples, "k": GRID * GRID, "width": SIZE, "height": SIZE,
+                         "scenes": man.scenes.count if not man.scenes.files else len(man.scenes.files),
+                         "repeats": repeats, "stage_samples": stage_samples},
+            "machine": machine(),
+            "seconds_per_sample": med,
+            "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},
+            "scaling_efficiency_1_to_2": s2 / (2.0 * s1),
+            "geometric_speedup_vs_paint": (fast / geo) if geo else None,
+            "paint_fast_speedup_vs_reference": med["label_reference"] / fast,
+            "peak_rss_mib_per_worker": {w: statistics.median(r["peak_rss_mib_max"] for r in tp[w]["runs"])
+                                        for w in tp},
+            "peak_rss_mib_first_last_shard": {w: tp[w]["runs"][-1]["peak_rss_mib_first_last"] for w in tp},
+            "bytes_per_sample": statistics.median(r["bytes_per_sample"] for r in runs2),
+            "runs": {f"workers_{w}": tp[w]["runs"] for w in tp},
+        }
+    finally:
+        if workdir is None:
+            shutil.rmtree(root, ignore_errors=True)
+
+
+STAGE_ROWS = [
+    ("capture", "capture (RGB-D render)"),
+    ("backproject", "back-projection"),
+    ("paint", "painting (mesh + BVH)"),
+    ("candidate_renders", "candidate renders (reference)"),
+    ("cielab_counting", "CIELAB counting (reference)"),
+    ("label_reference", "labels, reference labeller"),
+    ("label_paint_fast", "labels, fast paint labeller (default)"),
+    ("label_geometric", "labels, geometric labeller"),
+    ("label_paint_fast_k81", "labels, K = 81, fast paint labeller"),
+    ("audit_density_sample", "dense audit sample (K = 9 + 81, audit.density_sample)"),
+    ("write", "writing (zarr shard)"),
+]
+
+
+def print_table(res: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"datafactory bench: {res['workload']['samples']} samples, K = {res['workload']['k']}, "
+                    f"{res['workload']['width']}x{res['workload']['height']}, medians of {res['workload']['repeats']}")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    sec = res["seconds_per_sample"]
+    for key, name in STAGE_ROWS:
+        v = sec.get(key)
+        t.add_row(f"{name}, ms/sample", "not yet available" if v is None else f"{1e3 * v:.1f}")
+    sps = res["samples_per_s"]
+    t.add_row("samples/s, 1 worker", f"{sps['workers_1']:.2f}")
+    t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}")
+    t.add_row("samples/s, run_dataset(workers=2) incl. cluster start", f"{sps['run_dataset_workers_2']:.2f}")
+    t.add_row("scaling efficiency 1 -> 2 workers", f"{res['scaling_efficiency_1_to_2']:.2f}")
+    g = res["geometric_speedup_vs_paint"]
+    t.add_row("geometric labeller speed-up vs paint (fast)", "n/a" if g is None else f"{g:.1f}x")
+    t.add_row("fast paint labeller speed-up vs reference", f"{res['paint_fast_speedup_vs_reference']:.1f}x")
+    for w, v in res["peak_rss_mib_per_worker"].items():
+        t.add_row(f"peak RSS per worker ({w} worker(s)), MiB", "?" if v is None else f"{v:.0f}")
+    t.add_row("bytes per sample on disk", f"{res['bytes_per_sample']:,.0f}")
+    m = res["machine"]
+    Console().print(t)
+    Console().print(f"machine: {m['nproc']} x {m['cpu']}, {m['ram_gib']} GiB, load at start {m['loadavg_at_start']}")
+
+
+def main(manifest: Path | None = None, json_path: Path = Path("out/bench/bench.json"), repeats: int = 3,
+         stage_samples: int = 8) -> dict:
+    from datafactory.manifest import load_manifest
+
+    man = bench_manifest(load_manifest(manifest) if manifest else None)
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    res = run_bench(man, repeats=repeats, stage_samples=stage_samples,
+                    log=lambda s: console.log(s))
+    json_path = Path(json_path)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(res, indent=2, default=str))
+    print_table(res)
+    Console().print(f"wrote {json_path}")
+    return res
