@@ -1,0 +1,98 @@
+"""Audits on a tiny labelled run: the density table's arithmetic and the visibility audit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import cam_pose, room_with_box
+
+from datafactory.camera import Intrinsics
+from datafactory.manifest import parse_manifest
+from datafactory.progress import QuietProgress
+from datafactory.render.raycast import RaycastRenderer
+from datafactory.run import run_dataset
+from datafactory.stages.audit import (
+    PAPER_DENSITY,
+    audit_density,
+    audit_visibility,
+    dense_label,
+    density_table,
+    visibility_sample,
+    visibility_table,
+)
+
+TINY = {
+    "run": {"name": "aud", "seed": 4, "shards": 2, "samples_per_shard": 2},
+    "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
+    "camera": {"width": 64, "height": 48},
+    "audit": {"density_samples": 3},
+}
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("audit") / "run"
+    run_dataset(parse_manifest(TINY), out, workers=0, progress_factory=QuietProgress)
+    return out
+
+
+def test_dense_label_is_the_argmax_candidate():
+    counts = np.array([5, 90, 90, 0])
+    cent = np.array([[1, 1], [10, 20], [30, 40], [np.nan, np.nan]], np.float32)
+    pix = np.array([[0, 0], [5, 5], [9, 9], [3, 3]], np.float32)
+    depth = np.ones((10, 10), np.float32)
+    g, m, ne = dense_label(counts, cent, pix, depth, (10, 10), 0.015)
+    assert not ne and g.tolist() == [5, 5] and m.tolist() == [10, 20]  # first of the tie
+    g, m, ne = dense_label(np.zeros(4), cent, pix, depth, (10, 10), 0.015)
+    assert ne and g.tolist() == m.tolist() == [0, 0]  # deepest pixel (all equal: the first)
+
+
+def test_density_audit(made: Path):
+    s = audit_density(made)
+    assert s["samples"] == 3 and s["dense_k"] == 9
+    arr = np.load(made / "audit" / "density.npz")
+    assert arr["dense_count"].shape == (3, 81)
+    diag = np.hypot(64, 48)
+    np.testing.assert_allclose(arr["goto_distance"],
+                               np.hypot(*(arr["sparse_goto"] - arr["dense_goto"]).T) / diag)
+    keep = ~(arr["sparse_non_exposing"] | arr["dense_non_exposing"])
+    assert s["samples_in_table"] == keep.sum()
+    if keep.any():
+        assert s["goto"]["mean"] == pytest.approx(arr["goto_distance"][keep].mean())
+    # the sparse label is the stored (3x3 paint) label
+    from datafactory import open_dataset
+
+    np.testing.assert_allclose(arr["sparse_goto"], open_dataset(made).array("goto")[:3], atol=1e-4)
+    assert json.loads((made / "audit" / "density.json").read_text()) == s
+    table = density_table(s)
+    assert f"{PAPER_DENSITY['goto'][0]} ± {PAPER_DENSITY['goto'][1]}" in table
+
+
+def test_visibility_audit(made: Path):
+    s = audit_visibility(made)
+    arr = np.load(made / "audit" / "visibility.npz")
+    assert s["samples"] == 3 and arr["iou"].shape == (3,)
+    assert np.all((arr["iou"] >= 0) & (arr["iou"] <= 1))
+    b, p, g = (arr[k].sum(1) for k in ("both_unseen", "paint_unseen", "geometric_unseen"))
+    assert np.all(b <= np.minimum(p, g))
+    assert set(s["disagreement"]) == {"culled_edge", "depth_edge", "frame_border", "grazing", "other"}
+    assert "iou of unseen" in visibility_table(s)
+
+
+def test_paint_and_geometry_agree_in_a_simple_room(tiny_intr: Intrinsics):
+    r = RaycastRenderer(room_with_box())
+    pose = cam_pose([0.8, 2.0, 1.2])
+    man = parse_manifest({"camera": {"width": 64, "height": 48}, "poses": {"clearance_m": 0.2}})
+    s = visibility_sample(r, tiny_intr, r.render_depth(tiny_intr, pose), pose, man)
+    iou = s["both"].sum() / (s["paint"].sum() + s["geometric"].sum() - s["both"].sum())
+    # 0.78 here: the paint misses seen surface where the capture culled slanted (not
+    # discontinuous) pixels and only ray-facing splats remain; that is where they disagree
+    assert iou > 0.7
+    dis = {c: sum(v) for c, v in s["disagree"].items()}
+    assert max(dis, key=dis.get) == "culled_edge"
+    gp, lp, _ = s["labels"]["paint"]
+    gg, lg, _ = s["labels"]["geometric"]
+    assert np.hypot(*(gp - gg)) < 3.0
