@@ -181,9 +181,12 @@ def label_capture(renderer: Renderer, intr: Intrinsics, cap: Capture, man: Manif
     kx, ky = man.labels.grid
     pixels = candidate_pixels(intr, kx, ky)
     n = len(cap.pose)
+    # The paint method's fast path (stages/label_fast.py) gives label_sample's labels exactly.
+    from datafactory.stages.label_fast import label_sample_fast
+
     labels = []
     for i in range(n):
-        labels.append(label_sample(renderer, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], man))
+        labels.append(label_sample_fast(renderer, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], man))
         if progress:
             progress(1)
     k = len(pixels)
