@@ -396,14 +396,14 @@ def visibility_table(summary: dict) -> str:
     def f(s: dict, key: str = "median", fmt: str = ".3f") -> str:
         return "n/a" if s.get(key) is None else format(s[key], fmt)
 
-    lines = ["| paint vs geometric (per sample) | median | mean | min/max |", "|---|---|---|---|"]
+    lines = ["| paint vs geometric (per sample) | median | mean | max |", "|---|---|---|---|"]
     for key in ("iou", "precision", "recall"):
         s = summary[key]
-        lines.append(f"| {key} of unseen | {f(s)} | {f(s, 'mean')} | max {f(s, 'max')} |")
+        lines.append(f"| {key} of unseen | {f(s)} | {f(s, 'mean')} | {f(s, 'max')} |")
     for key in ("goto_error_px", "lookat_error_px"):
         s = summary[key]
         lines.append(f"| {key.replace('_px', '')} (px) | {f(s, fmt='.2f')} | {f(s, 'mean', '.2f')} | "
-                     f"max {f(s, 'max', '.2f')} |")
+                     f"{f(s, 'max', '.2f')} |")
     lines += ["", "| disagreeing pixels | paint only | geometric only | share |", "|---|---|---|---|"]
     for c, v in summary["disagreement"].items():
         lines.append(f"| {c} | {v['paint_only']} | {v['geometric_only']} | {100 * v['share']:.1f}% |")
