@@ -97,6 +97,13 @@ class RaycastRenderer:
     def make_overlay(self, vertices: F64, faces) -> RaycastOverlay:
         return RaycastOverlay(vertices, faces, self.threads)
 
+    def unpainted_hits(self, overlay: RaycastOverlay, origins: F64, dirs: F64):  # noqa: ANN201
+        """Rays of (G, 3) origins x (N, 3) dirs that show the scene, not paint, as
+        :meth:`render` composites them: see :mod:`datafactory.render.raycast_batch`."""
+        from datafactory.render.raycast_batch import unpainted_hits
+
+        return unpainted_hits(self, overlay, origins, dirs)
+
     # -- images ------------------------------------------------------------------
     def shade(self, points: F64, hits: Hits) -> F32:
         """(N, 3) float32 sRGB in [0, 1] of hit points; black where nothing was hit."""

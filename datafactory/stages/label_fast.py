@@ -42,6 +42,9 @@ MAX_RAYS_PER_CALL = 460_000
 """Rays per backend call: nine 224x224 candidates, ~25 MB of rays and results; bounds
 memory at K = 81 (the dense audit)."""
 
+ABS_MARGIN_M = 1e-4
+"""Float32 slack of :func:`reachable_faces`'s plane tests, besides its pixel margin."""
+
 _LUTS: dict[tuple[tuple[int, int, int], float], np.ndarray] = {}
 
 
@@ -69,11 +72,67 @@ def far_from_paint(rgb_u8: U8, paint_rgb: tuple[int, int, int], threshold: float
     return got.astype(bool)
 
 
+def reachable_faces(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Pose, origins: F64,
+                    margin_px: float = 1.0) -> Bool:
+    """(F,) bool: triangles some candidate ray can hit.
+
+    Every ray of a candidate at ``origins[i]`` (orientation ``pose.R``) lies inside the
+    pyramid from that origin through the image's corner pixel centres. A triangle whose
+    three vertices are all outside one face of that pyramid (widened by ``margin_px``,
+    far above float32 rounding, plus :data:`ABS_MARGIN_M`), or all behind the camera, misses every one of that
+    candidate's rays; dropping the triangles that do so for every candidate leaves each
+    ray's closest paint hit unchanged, and makes the paint BVH smaller (often by half)
+    to build and to traverse.
+    """
+    h, w = intr.shape
+    lx0, lx1 = (-margin_px - intr.cx) / intr.fx, (w - 1 + margin_px - intr.cx) / intr.fx
+    ly0, ly1 = (-margin_px - intr.cy) / intr.fy, (h - 1 + margin_px - intr.cy) / intr.fy
+    f = np.asarray(faces)
+    pc = np.asarray(vertices, np.float64) @ pose.R  # camera axes; shifted per candidate
+    x0, y0, z0 = (np.ascontiguousarray(pc[:, i], np.float32) for i in range(3))
+    off = (np.asarray(origins, np.float64) @ pose.R).astype(np.float32)
+    outside = np.full(len(f), True)
+    bits = np.empty(len(pc), np.uint8)
+    f0, f1, f2 = (np.ascontiguousarray(f[:, i]) for i in range(3))
+    for ox, oy, oz in off:
+        x, y, z = x0 - ox, y0 - oy, z0 - oz
+        # one bit per pyramid face a vertex is outside of
+        np.less_equal(z, -ABS_MARGIN_M, out=bits.view(bool))
+        bits |= (x < lx0 * z - ABS_MARGIN_M).view(np.uint8) << 1
+        bits |= (x > lx1 * z + ABS_MARGIN_M).view(np.uint8) << 2
+        bits |= (y < ly0 * z - ABS_MARGIN_M).view(np.uint8) << 3
+        bits |= (y > ly1 * z + ABS_MARGIN_M).view(np.uint8) << 4
+        outside &= (bits[f0] & bits[f1] & bits[f2]) != 0
+    return ~outside
+
+
 def _fast_path_supported(renderer: Renderer, man: Manifest) -> bool:
     # The paint test needs the backend's compositing tolerances; anything else renders.
     return (man.labels.method == "paint" and not man.labels.store_candidate_rgb
             and hasattr(renderer, "paint_tol_m") and hasattr(renderer, "paint_tol_rel")
             and hasattr(renderer, "shade"))
+
+
+def _unpainted(renderer: Renderer, overlay, org: F64, dirs: F64) -> tuple[np.ndarray, Hits]:  # noqa: ANN001
+    """Flat indices (ascending) of the rays of ``org`` x ``dirs`` that hit the scene
+    (depth > 0) where paint does not win, and their hits."""
+    fast = getattr(renderer, "unpainted_hits", None)
+    if fast is not None:  # the backend's own query (render/raycast_batch.py)
+        idx, t, prim, normal = fast(overlay, org, dirs)
+        keep = t > 0
+        return idx[keep], Hits(t[keep], prim[keep], normal[keep])
+    g, n = len(org), len(dirs)
+    d = np.broadcast_to(dirs, (g, n, 3))
+    o = org[:, None, :]
+    hits = renderer.cast(o, d)
+    t = hits.t_m
+    tp = overlay.cast_t(o, d)
+    finite = np.isfinite(t)
+    # The reference's compositing, same float32 expression: paint wins within tolerance.
+    limit = np.where(finite, t + renderer.paint_tol_m + renderer.paint_tol_rel * t, np.inf)
+    painted = np.isfinite(tp) & (tp <= limit)
+    cand = np.flatnonzero(finite & (t > 0) & ~painted)
+    return cand, Hits(t[cand], hits.prim[cand], hits.normal[cand])
 
 
 def unseen_counts(renderer: Renderer, overlay, intr: Intrinsics, pose: Pose, origins: F64,  # noqa: ANN001
@@ -102,21 +161,10 @@ def unseen_counts(renderer: Renderer, overlay, intr: Intrinsics, pose: Pose, ori
     for g0 in range(0, c, per_call):
         org = np.asarray(origins[g0:g0 + per_call], np.float64)
         g = len(org)
-        d = np.broadcast_to(dirs, (g, n, 3))
-        o = org[:, None, :]
-        hits = renderer.cast(o, d)
-        t = hits.t_m.reshape(g, n)
-        tp = overlay.cast_t(o, d).reshape(g, n)
-        finite = np.isfinite(t)
-        # The reference's compositing, same float32 expression: paint wins within tolerance.
-        limit = np.where(finite, t + renderer.paint_tol_m + renderer.paint_tol_rel * t, np.inf)
-        painted = np.isfinite(tp) & (tp <= limit)
-        cand = np.flatnonzero(finite & (t > 0) & ~painted)  # hit (depth > 0), not painted
+        cand, sub = _unpainted(renderer, overlay, org, dirs)
         if cand.size:
             gi, pix = np.divmod(cand, n)
-            tt = t.reshape(-1)[cand]
-            points = org[gi] + dirs[pix] * tt[:, None].astype(np.float64)
-            sub = Hits(tt, hits.prim[cand], hits.normal[cand])
+            points = org[gi] + dirs[pix] * sub.t_m[:, None].astype(np.float64)
             rgb = np.clip(np.rint(renderer.shade(points, sub) * 255.0), 0, 255).astype(np.uint8)
             far = far_from_paint(rgb, PAINT_RGB, threshold)
             gi, pix = gi[far], pix[far]
@@ -151,11 +199,12 @@ def label_sample_fast(renderer: Renderer, intr: Intrinsics, rgb: U8, depth_m: F3
     k = len(pixels)
 
     pm = paint_reference(depth_m, intr, pose, cfg)
-    overlay = renderer.make_overlay(pm.vertices, pm.faces)
     counts = np.zeros(k, np.int32)
     centroids = np.full((k, 2), np.nan, np.float32)
     idx = np.flatnonzero(valid)
     if idx.size:
+        faces = pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, poses[idx, :3, 3])]
+        overlay = renderer.make_overlay(pm.vertices, faces)
         counts[idx], centroids[idx] = unseen_counts(renderer, overlay, intr, pose, poses[idx, :3, 3],
                                                     cfg.delta_e_threshold)
     goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, depth_m, intr.shape,
