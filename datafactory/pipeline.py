@@ -197,7 +197,13 @@ def worker_stats() -> dict:
     import os
     import resource
 
-    rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    # VmHWM, this process's own peak: ru_maxrss survives exec, so a spawned Dask worker
+    # would report its parent's peak when that is higher.
+    try:
+        with open("/proc/self/status") as fh:
+            rss_kib = next(int(line.split()[1]) for line in fh if line.startswith("VmHWM:"))
+    except (OSError, StopIteration):
+        rss_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return {"pid": os.getpid(), "peak_rss_mib": round(rss_kib / 1024.0, 1), "finished": time.time()}
 
 

@@ -69,6 +69,32 @@ def test_label_capture_uses_labels_equal_to_the_reference(procedural_captures):
         np.testing.assert_array_equal(arrays["lookat"][i], ref.lookat)
 
 
+class _PlainBackend:
+    """The renderer without its batched query: the fast labeller's generic path."""
+
+    def __init__(self, inner: RaycastRenderer) -> None:
+        self._inner = inner
+        self.paint_tol_m, self.paint_tol_rel = inner.paint_tol_m, inner.paint_tol_rel
+
+    def cast(self, origins, dirs):  # noqa: ANN001, ANN201
+        return self._inner.cast(origins, dirs)
+
+    def shade(self, points, hits):  # noqa: ANN001, ANN201
+        return self._inner.shade(points, hits)
+
+    def make_overlay(self, vertices, faces):  # noqa: ANN001, ANN201
+        return self._inner.make_overlay(vertices, faces)
+
+
+def test_generic_backend_path_equals_the_reference(procedural_captures):
+    renderer, intr, cap, man = procedural_captures
+    plain = _PlainBackend(renderer)
+    for i in range(2):
+        ref = label_sample(renderer, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], man)
+        fast = label_sample_fast(plain, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], man)
+        assert_same_labels(ref, fast)
+
+
 def test_stored_candidate_images_fall_back_to_the_reference(procedural_captures):
     renderer, intr, cap, man = procedural_captures
     store = man.model_copy(update={"labels": man.labels.model_copy(update={"store_candidate_rgb": True})})
