@@ -121,6 +121,9 @@ class LabelsSection(_Strict):
     non_exposing_fraction: Annotated[float, Field(ge=0, le=1)] = 0.015
     splat_radius_px: PosFloat = 0.75
     """Half-size of a painted point's splat, in capture-image pixels at its depth."""
+    splat_orientation: Literal["surface", "ray"] = "surface"
+    """``surface``: splats lie on the local surface plane (estimated from the depth);
+    ``ray``: splats face the capture ray (they stand off slanted surfaces)."""
     paint_tolerance_m: Annotated[float, Field(ge=0)] = 0.02
     paint_tolerance_rel: Annotated[float, Field(ge=0)] = 0.01
     store_candidate_rgb: bool = False

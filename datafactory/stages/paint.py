@@ -91,8 +91,17 @@ def grid_triangles(height: int, width: int) -> I32:
     return tris
 
 
-def splat_squares(points: F64, rays_world: F64, half_size_m: F64) -> tuple[F64, I32]:
-    """Squares centred at ``points`` (P, 3), perpendicular to their unit rays (P, 3).
+def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
+                  normals: F64 | None = None, origin: F64 | None = None) -> tuple[F64, I32]:
+    """Squares centred at ``points`` (P, 3), seen from the capture as a square of
+    ``2 half_size_m`` across, perpendicular to their unit rays (P, 3).
+
+    With ``normals`` (P, 3) (NaN rows = unknown) and the camera centre ``origin`` (3,),
+    each corner is then slid along its own ray from the camera onto the surface plane
+    through the square's point, so that the square lies *on* the surface
+    it marks: from the capture camera it covers the same pixels, and from another pose
+    it covers the surface patch that was seen, instead of a sliver standing off a
+    slanted wall (the visibility audit measured the difference: see the module doc).
 
     Returns (4P, 3) float64 corners and (2P, 3) int32 faces (indices from 0).
     """
@@ -105,10 +114,62 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64) -> tuple[F64, 
     b = np.cross(rays_world, a)
     a *= half_size_m[:, None]
     b *= half_size_m[:, None]
-    corners = np.stack([points - a - b, points + a - b, points + a + b, points - a + b], axis=1)
+    offsets = np.stack([-a - b, a - b, a + b, -a + b], axis=1)  # (P, 4, 3)
+    corners = points[:, None, :] + offsets
+    if normals is not None:
+        assert origin is not None
+        n = np.where(np.isfinite(normals), normals, 0.0)
+        cos = np.einsum("ij,ij->i", n, rays_world)
+        ok = np.abs(cos) >= SPLAT_MIN_COS
+        rel = corners - origin  # each corner's own ray from the camera centre
+        num = np.einsum("pj,pj->p", points - origin, n)[:, None]
+        den = np.einsum("pkj,pj->pk", rel, n)
+        scale = num / np.where(ok[:, None] & (np.abs(den) > 1e-12), den, 1.0)
+        corners = np.where(ok[:, None, None], origin + scale[..., None] * rel, corners)
     base = (4 * np.arange(p, dtype=np.int32))[:, None]
     faces = np.concatenate([base + np.array([0, 1, 2], np.int32), base + np.array([0, 2, 3], np.int32)], axis=1)
     return corners.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+SPLAT_MIN_COS = 0.05
+"""Below this |cos| between ray and surface normal (~87 degrees) a splat stays facing
+the ray. Above it, a splat covers exactly its capture pixel's footprint on the surface
+plane, however elongated; the visibility audit on the smoke run measured the median
+IoU of paint against exact visibility at 0.846 with ray-facing splats, 0.865 with
+this at 0.2, 0.925 at 0.05 (grazing floors far down a corridor need it)."""
+
+
+def surface_normals(points: F64, depth_m: F32, valid: Bool) -> F64:
+    """(H, W, 3) float64 unit surface normals from a back-projected depth map.
+
+    Each axis uses the one-sided difference towards the neighbour whose depth is
+    closer to the pixel's (the same surface at an occlusion edge); NaN where a pixel
+    has no valid neighbour along an axis.
+    """
+    d = np.where(valid, depth_m.astype(np.float64), np.nan)
+
+    def tangent(axis: int) -> F64:
+        n = d.shape[axis]
+        fwd_p = np.diff(points, axis=axis)  # p[i+1] - p[i]
+        fwd_j = np.abs(np.diff(d, axis=axis))
+        pad_p = [(0, 0)] * 3
+        pad_j = [(0, 0)] * 2
+        pad_p[axis] = (0, 1)
+        pad_j[axis] = (0, 1)
+        f_p = np.pad(fwd_p, pad_p, constant_values=np.nan)  # forward at i
+        f_j = np.pad(fwd_j, pad_j, constant_values=np.nan)
+        pad_p[axis] = (1, 0)
+        pad_j[axis] = (1, 0)
+        b_p = np.pad(fwd_p, pad_p, constant_values=np.nan)  # backward at i
+        b_j = np.pad(fwd_j, pad_j, constant_values=np.nan)
+        assert f_p.shape[axis] == n
+        use_fwd = np.where(np.isnan(b_j), True, np.where(np.isnan(f_j), False, f_j <= b_j))
+        return np.where(use_fwd[..., None], f_p, b_p)
+
+    n = np.cross(tangent(1), tangent(0))
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 1e-12, n / norm, np.nan)
 
 
 def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> PaintMesh:
@@ -149,7 +210,10 @@ def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSecti
     verts = bp.points.reshape(-1, 3)
     rays_world = camera_rays(intr).reshape(-1, 3)[splat_idx] @ pose.R.T
     half = cfg.splat_radius_px * depth.ravel()[splat_idx].astype(np.float64) / intr.fx
-    corners, sfaces = splat_squares(verts[splat_idx], rays_world, half)
+    normals = None
+    if cfg.splat_orientation == "surface":
+        normals = surface_normals(bp.points, depth, bp.valid).reshape(-1, 3)[splat_idx]
+    corners, sfaces = splat_squares(verts[splat_idx], rays_world, half, normals, pose.t)
     vertices = np.concatenate([verts, corners], axis=0)
     faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32)
     return PaintMesh(vertices, faces, int(len(kept)), int(dropped.sum()), int(len(splat_idx)),

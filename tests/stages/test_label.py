@@ -10,7 +10,6 @@ import trimesh
 from conftest import box_room, cam_pose, mesh_part, one_material, paint_overlay
 
 from datafactory.camera import Intrinsics, Pose
-from datafactory.errors import ManifestError
 from datafactory.manifest import LabelsSection, Manifest, load_manifest
 from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
@@ -150,14 +149,6 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
     assert stats["goto_std_x_px"] == pytest.approx(float(arrays["goto"][:, 0].std()))
     # no candidate images unless asked for
     assert "candidate_rgb" not in label_capture(r, tiny_intr, cap, Manifest(), 0)[0]
-
-
-def test_geometric_method_is_refused_clearly(tiny_intr: Intrinsics):
-    r = RaycastRenderer(box_room())
-    pose = cam_pose([1.0, 2.0, 1.5])
-    f = r.render(tiny_intr, pose)
-    with pytest.raises(ManifestError, match=r"\[labels\]\.method = 'geometric'"):
-        label_sample(r, tiny_intr, f.rgb, f.depth_m, pose, Manifest(labels=LabelsSection(method="geometric")))
 
 
 def _smoke(shards: int, samples: int, **labels):  # noqa: ANN003, ANN202

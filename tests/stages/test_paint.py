@@ -14,7 +14,7 @@ from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.count import count_unseen, delta_e
-from datafactory.stages.paint import grid_triangles, paint
+from datafactory.stages.paint import SPLAT_MIN_COS, grid_triangles, paint
 from datafactory.stages.poses import sample_poses
 
 CFG = LabelsSection()
@@ -79,26 +79,54 @@ def test_paint_matches_the_definition_on_a_real_capture(tiny_intr: Intrinsics):
     assert not np.isin(pm.faces[: pm.kept_triangles], hole).any()
 
 
-def test_splats_are_squares_on_the_point_facing_the_ray(tiny_intr: Intrinsics):
+def _splats_on_a_slanted_plane(tiny_intr: Intrinsics, cfg: LabelsSection):  # noqa: ANN202
     plane = _plane([5, 0, 0], [0, 1, 0], [0, 0, 1])
     r = RaycastRenderer(mesh_part(plane))
     pose = cam_pose([0.0, 0.0, 0.0], yaw=0.4, pitch=0.2)
     depth = _capture(r, tiny_intr, pose)
-    pm = paint(depth, tiny_intr, pose, CFG)
+    pm = paint(depth, tiny_intr, pose, cfg)
     assert pm.splat_points > 0
     hw = tiny_intr.width * tiny_intr.height
     corners = pm.vertices[hw:].reshape(-1, 4, 3)
     centre = corners.mean(axis=1)
-    # centres are back-projected pixel points; the splat plane is perpendicular to their ray
+    # centres are back-projected pixel points (for surface splats, up to perspective)
     pts = backproject_depth(depth, tiny_intr, pose).points.reshape(-1, 3)
-    idx = np.argmin(np.linalg.norm(pts[None] - centre[:5, None], axis=-1), axis=1)
-    np.testing.assert_allclose(centre[:5], pts[idx], atol=1e-9)
+    idx = np.argmin(np.linalg.norm(pts[None] - centre[:, None], axis=-1), axis=1)
+    if cfg.splat_orientation == "ray":
+        np.testing.assert_allclose(centre, pts[idx], atol=1e-9)
     ray = (pixel_rays(tiny_intr).reshape(-1, 3) @ pose.R.T)[idx]
-    normal = np.cross(corners[:5, 1] - corners[:5, 0], corners[:5, 3] - corners[:5, 0])
+    normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 3] - corners[:, 0])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return pose, depth, corners, centre, idx, ray, normal
+
+
+def test_ray_splats_are_squares_on_the_point_facing_the_ray(tiny_intr: Intrinsics):
+    cfg = LabelsSection(splat_orientation="ray")
+    _, depth, corners, centre, idx, ray, normal = _splats_on_a_slanted_plane(tiny_intr, cfg)
     np.testing.assert_allclose(np.abs((normal * ray).sum(1)), 1.0, atol=1e-9)
-    half = np.linalg.norm(corners[:5, 0] - centre[:5], axis=1) / np.sqrt(2)
-    np.testing.assert_allclose(half, CFG.splat_radius_px * depth.ravel()[idx] / tiny_intr.fx, rtol=1e-6)
+    half = np.linalg.norm(corners[:, 0] - centre, axis=1) / np.sqrt(2)
+    np.testing.assert_allclose(half, cfg.splat_radius_px * depth.ravel()[idx] / tiny_intr.fx, rtol=1e-6)
+
+
+def test_surface_splats_lie_on_the_surface_and_keep_their_footprint(tiny_intr: Intrinsics):
+    cfg = LabelsSection()
+    assert cfg.splat_orientation == "surface"
+    pose, _, corners, centre, idx, ray, normal = _splats_on_a_slanted_plane(tiny_intr, cfg)
+    cos = np.abs(ray[:, 0])  # the plane's normal is x
+    on = cos >= SPLAT_MIN_COS
+    assert on.sum() > 50 and cos[on].min() < 0.2  # strongly slanted parts
+    # on the plane x = 5 (to the float32 depth's precision), whatever the slant of the view ...
+    np.testing.assert_allclose(corners[on][..., 0], 5.0, atol=2e-5)
+    np.testing.assert_allclose(np.abs(normal[on, 0]), 1.0, atol=1e-5)
+    # ... except at grazing angles, where they keep facing the ray
+    if (~on).any():
+        np.testing.assert_allclose(np.abs((normal[~on] * ray[~on]).sum(1)), 1.0, atol=1e-9)
+    # ... and seen from the capture camera, they cover the pixels of the ray-facing square
+    _, _, ray_corners, _, ray_idx, _, _ = _splats_on_a_slanted_plane(tiny_intr, LabelsSection(splat_orientation="ray"))
+    assert np.array_equal(idx, ray_idx)
+    uv, _ = project(corners.reshape(-1, 3), tiny_intr, pose)
+    uv_ray, _ = project(ray_corners.reshape(-1, 3), tiny_intr, pose)
+    np.testing.assert_allclose(uv, uv_ray, atol=1e-4)
 
 
 def _self_view(renderer, intr, pose):  # noqa: ANN001, ANN202
