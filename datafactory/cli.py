@@ -112,6 +112,8 @@ def run(
         workers = 0 if workers is None else workers
     res = run_dataset(man, _out(man, out), workers=workers, force=force, scheduler=scheduler)
     typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
+    if res["report"]:
+        typer.echo(f"QA report: {res['report']}")
 
 
 @app.command()

@@ -39,6 +39,12 @@ class RunProgress:
         if self._samples is not None:
             self._p.advance(self._samples, n)
 
+    def start_audits(self, total: int) -> None:
+        self._audits = self._p.add_task("audits (density, visibility)", total=total)
+
+    def audit_done(self, n: int) -> None:
+        self._p.advance(self._audits, n)
+
 
 class QuietProgress(RunProgress):
     """For tests and library use: counts, prints nothing."""
@@ -62,3 +68,9 @@ class QuietProgress(RunProgress):
 
     def samples_done(self, n: int) -> None:
         self.samples += n
+
+    def start_audits(self, total: int) -> None:
+        self.audits = 0
+
+    def audit_done(self, n: int) -> None:
+        self.audits += n

@@ -99,7 +99,17 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
 
                 run_distributed(replace(plan, render_threads=1), todo, workers=workers,
                                 scheduler=scheduler, progress=prog.samples_done)
-        records = finished_records(plan)
-        index = write_dataset_index(plan, records)
+            records = finished_records(plan)
+            index = write_dataset_index(plan, records)
+            report = None
+            if man.labels.enabled and man.audit.density_samples > 0:
+                from datafactory.stages.audit import run_audits
+
+                prog.start_audits(total=2 * min(man.audit.density_samples, man.run.samples))
+                run_audits(out, progress=prog.audit_done)
+            if man.labels.enabled:
+                from datafactory.report import write_report
+
+                report = write_report(out)
     return {"made": len(todo), "skipped": skipped, "samples": sum(r["samples"] for r in records),
-            "index": str(index), "plan": plan}
+            "index": str(index), "report": str(report) if report else None, "plan": plan}
