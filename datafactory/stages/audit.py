@@ -43,7 +43,8 @@ from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
 from datafactory.stages.count import count_unseen
-from datafactory.stages.label import deepest_pixel, goto_lookat, label_sample
+from datafactory.stages.label import deepest_pixel, goto_lookat
+from datafactory.stages.label_fast import label_sample_fast
 from datafactory.stages.paint import paint_reference
 from datafactory.stages.visibility import reproject
 from datafactory.types import F32, Bool
@@ -135,9 +136,10 @@ def density_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pos
                    man: Manifest) -> dict[str, np.ndarray]:
     """Sparse (3x3, weighted) and dense (``dense_k`` squared, argmax N) labels of one capture,
     both with the manifest's labelling method."""
-    sparse = label_sample(renderer, intr, None, depth_m, pose, _with_grid(man, 3))
+    # The fast labeller gives the reference's labels exactly (tests/stages/test_label_fast.py).
+    sparse = label_sample_fast(renderer, intr, None, depth_m, pose, _with_grid(man, 3))
     k = man.audit.dense_k
-    dense = label_sample(renderer, intr, None, depth_m, pose, _with_grid(man, k))
+    dense = label_sample_fast(renderer, intr, None, depth_m, pose, _with_grid(man, k))
     d_goto, d_look, d_non = dense_label(dense.unseen_count, dense.unseen_centroid,
                                         candidate_pixels(intr, k, k), depth_m, intr.shape,
                                         man.labels.non_exposing_fraction)
