@@ -72,3 +72,17 @@ def test_index_reader_and_shard_manifest(tmp_path):
     assert np.array_equal(ds.array("depth")[4], s["depth"])
     assert ds.intrinsics.shape == (3, 3) and np.isclose(ds.intrinsics[0, 0], 32.0)
     assert ds.scene_path(int(s["scene_id"])).is_file()
+
+
+def test_reader_with_labels_keeps_shard_level_arrays_apart(tmp_path):
+    data = json.loads(json.dumps(SMALL))
+    data["run"].update(shards=1, samples_per_shard=2)
+    data["labels"] = {"enabled": True}
+    data["audit"] = {"density_samples": 0}
+    _, out, res = _run(tmp_path, "e", data)
+    ds = datafactory.open_dataset(out)
+    assert "candidate_pixels" not in ds.arrays and {"goto", "lookat", "unseen_count"} <= set(ds.arrays)
+    s = ds[1]  # fewer samples (2) than candidates (9): per-sample arrays only
+    assert s["goto"].shape == (2,) and s["unseen_count"].shape == (9,)
+    assert ds.shard_array("candidate_pixels").shape == (9, 2)
+    assert res["report"] is not None and (out / "report" / "index.html").is_file()

@@ -10,6 +10,7 @@ import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
+from datafactory.io.shard import SHARD_LEVEL_ARRAYS
 
 
 class Dataset:
@@ -43,11 +44,15 @@ class Dataset:
     def arrays(self) -> list[str]:
         """Names of the per-sample arrays (first axis = sample)."""
         g = self._groups[0]
-        return sorted(k for k in g.array_keys() if k != "intrinsics")
+        return sorted(k for k in g.array_keys() if k not in SHARD_LEVEL_ARRAYS)
 
     @property
     def intrinsics(self) -> np.ndarray:
         return np.asarray(self._groups[0]["intrinsics"][...])
+
+    def shard_array(self, name: str, shard: int = 0) -> np.ndarray:
+        """An array stored once per shard (``intrinsics``, ``candidate_pixels``)."""
+        return np.asarray(self._groups[shard][name][...])
 
     def scene_path(self, scene_id: int) -> Path:
         return self.root / self.index["scenes"][str(scene_id)]

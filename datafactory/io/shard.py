@@ -13,6 +13,8 @@ from datafactory.errors import ShardError
 from datafactory.io.atomic import replace_dir, tmp_name, write_json
 
 SHARD_FORMAT = 1
+SHARD_LEVEL_ARRAYS = frozenset({"intrinsics", "candidate_pixels"})
+"""Arrays stored once per shard; every other array has the sample as its first axis."""
 
 
 def shard_name(shard_id: int) -> str:
