@@ -134,7 +134,7 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
 SPLAT_MIN_COS = 0.05
 """Below this |cos| between ray and surface normal (~87 degrees) a splat stays facing
 the ray. Above it, a splat covers exactly its capture pixel's footprint on the surface
-plane, however elongated; the visibility audit on the smoke run measured the median
+plane, however elongated; the visibility audit on 8 smoke-run samples measured the median
 IoU of paint against exact visibility at 0.846 with ray-facing splats, 0.865 with
 this at 0.2, 0.925 at 0.05 (grazing floors far down a corridor need it)."""
 
