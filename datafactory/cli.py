@@ -51,7 +51,7 @@ def _out(man, out: Path | None) -> Path:  # noqa: ANN001
 @app.command()
 @domain_errors
 def validate(manifest: ManifestArg) -> None:
-    """Check a manifest; print its resolved settings and hash. Writes nothing."""
+    """Check a manifest; print its hash and size. Writes nothing."""
     man = _load(manifest)
     typer.echo(f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
                f"{man.run.samples_per_shard} samples)")
