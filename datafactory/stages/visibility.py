@@ -24,10 +24,11 @@ Capture depth at a projected point (u, v), which lies between pixel centres:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from datafactory.camera import Intrinsics, Pose
+from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.manifest import Manifest
 from datafactory.render.base import Renderer
 from datafactory.stages.backproject import backproject_depth, camera_rays
@@ -140,9 +141,10 @@ def mask_count_centroid(mask: Bool) -> tuple[int, F32]:
     return n, np.array([cols.mean(), rows.mean()], np.float32)
 
 
-def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose,
-                           man: Manifest):  # noqa: ANN201 - SampleLabels (label.py imports us)
-    """Labels of one capture from exact visibility; counting and weighting as the paint method.
+def label_sample_geometric_reference(renderer: Renderer, intr: Intrinsics, depth_m: F32,
+                                     pose: F64 | Pose, man: Manifest):  # noqa: ANN201 - SampleLabels
+    """Labels of one capture from exact visibility, one render and :func:`reproject` per
+    candidate: the definition :func:`label_sample_geometric` reproduces bit for bit.
 
     Parameters
     ----------
@@ -180,3 +182,156 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
     goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, depth_m, intr.shape,
                                         cfg.non_exposing_fraction)
     return SampleLabels(goto, lookat, non_exp, counts, centroids, valid, cand_rgb, 0, 0, 0)
+
+
+MAX_RAYS_PER_CALL = 460_000
+"""Candidate rays per backend cast: nine 224x224 candidates (~11 MB of float32 rays)."""
+
+
+def _capture_tables(depth_m: F32, intr: Intrinsics) -> tuple[F64, Bool, F64]:
+    """Flat (N,) capture depth (0 where invalid), validity and inverse z, as in :func:`reproject`."""
+    cap = np.asarray(depth_m, np.float64)
+    cap_valid = np.isfinite(cap) & (cap > 0)
+    cap = np.where(cap_valid, cap, 0.0)
+    inv_z = np.where(cap_valid, 1.0 / np.maximum(cap * camera_rays(intr)[..., 2], 1e-12), 0.0)
+    return cap.ravel(), cap_valid.ravel(), inv_z.ravel()
+
+
+@lru_cache(maxsize=8)
+def _camera_rays_t(intr: Intrinsics) -> F64:
+    """(3, N) float64 :func:`camera_rays`, transposed (read-only)."""
+    rays = np.ascontiguousarray(camera_rays(intr).reshape(-1, 3).T)
+    rays.flags.writeable = False
+    return rays
+
+
+def _unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tuple[F64, Bool, F64],
+                   tol_m: float, tol_rel: float) -> np.ndarray:
+    """Flat indices (ascending) of ``geometric_unseen`` for a candidate at ``cand_t`` with the
+    capture's orientation, from its (N,) float32 ray distances ``t`` (inf = miss).
+
+    Every value that decides a pixel is :func:`reproject`'s own expression on the same
+    float64 inputs, evaluated on (3, N) coordinate rows and, after the frame test, only on
+    the pixels in frame. The 3x3 products are the transposed BLAS products: each output
+    is the same three-term dot product (equal bit for bit, which the equality test checks).
+    """
+    h, w = intr.shape
+    cap, cap_valid, inv_z = tables
+    depth = np.where(np.isfinite(t), t, np.float32(0.0))  # render_depth's float32 depth
+    valid = depth > 0
+    p = _camera_rays_t(intr) * depth.astype(np.float64)  # backproject_depth, camera frame
+    p = pose.R @ p  # world: p_cam @ R.T + t
+    p += cand_t[:, None]
+    p -= pose.t[:, None]  # into the capture camera: (points - t_cap) @ R_cap
+    p = pose.R.T @ p
+    x, y, z = p[0], p[1], p[2]
+    front = valid & (z > 1e-9)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        u = intr.fx * x
+        u /= z
+        u += intr.cx
+        v = intr.fy * y
+        v /= z
+        v += intr.cy
+    in_frame = front & (u >= -0.5)
+    in_frame &= u < w - 0.5
+    in_frame &= v >= -0.5
+    in_frame &= v < h - 0.5
+    idx = np.flatnonzero(in_frame)
+    unseen = valid
+    if idx.size:
+        uc = np.clip(u[idx], 0.0, w - 1.0)
+        vc = np.clip(v[idx], 0.0, h - 1.0)
+        c0 = np.minimum(uc.astype(np.int64), max(w - 2, 0))  # uc >= 0: truncation is floor
+        r0 = np.minimum(vc.astype(np.int64), max(h - 2, 0))
+        c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
+        fu, fv = uc - c0, vc - r0
+        gu, gv = 1 - fu, 1 - fv
+        r0 *= w
+        r1 *= w
+        xi, yi, zi = x[idx], y[idx], z[idx]
+        d = xi * xi
+        d += yi * yi
+        d += zi * zi
+        np.sqrt(d, out=d)  # np.linalg.norm's sqrt((x^2 + y^2) + z^2)
+        tol = tol_m + tol_rel * d
+        ok = np.zeros(idx.size, bool)
+        all_valid = np.ones(idx.size, bool)
+        iz = np.zeros(idx.size)
+        for rr, cc, wt in ((r0, c0, gu * gv), (r0, c1, fu * gv), (r1, c0, gu * fv), (r1, c1, fu * fv)):
+            flat = rr + cc
+            cv = cap_valid[flat]
+            all_valid &= cv
+            wt *= inv_z[flat]
+            iz += wt
+            diff = d - cap[flat]
+            np.abs(diff, out=diff)
+            ok |= cv & (diff <= tol)  # nearest-of-four
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pred = np.where(all_valid & (iz > 0), d / (iz * zi), np.inf)  # ray distance at (u, v)
+        pred = d - pred
+        np.abs(pred, out=pred)
+        ok |= pred <= tol
+        unseen[idx[ok]] = False
+    return np.flatnonzero(unseen)
+
+
+def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose,
+                           man: Manifest):  # noqa: ANN201 - SampleLabels (label.py imports us)
+    """Labels of one capture from exact visibility; counting and weighting as the paint method.
+
+    Identical to :func:`label_sample_geometric_reference` (tests/stages/test_visibility.py),
+    with less work: the candidates share the capture's orientation, so their rays are one
+    direction table and go to the backend in one cast (``cast_t_shared``, distances only,
+    in chunks of :data:`MAX_RAYS_PER_CALL`); the capture's side of the depth test is
+    computed once per sample; the reprojection runs on flat arrays without the unused
+    outputs. Falls back to the reference for stored candidate images or a backend without
+    ``cast_t_shared``.
+
+    Parameters
+    ----------
+    depth_m : (H, W) float32 capture depth, metres along the pixel ray, 0 = no hit.
+    pose : (4, 4) T_world_cam of the capture, or a :class:`Pose`.
+    man : ``[labels]`` grid, step, clearance and non-exposing fraction; the tolerance is
+        ``[audit].visibility_tolerance_m`` / ``_rel``.
+
+    Returns
+    -------
+    :class:`~datafactory.stages.label.SampleLabels`; the painter's counts are 0.
+    """
+    from datafactory.stages.label import SampleLabels, goto_lookat
+
+    cfg, aud = man.labels, man.audit
+    cast = getattr(renderer, "cast_t_shared", None)
+    if cast is None or cfg.store_candidate_rgb:
+        return label_sample_geometric_reference(renderer, intr, depth_m, pose, man)
+    pose = _as_pose(pose)
+    h, w = intr.shape
+    n = h * w
+    kx, ky = cfg.grid
+    pixels = candidate_pixels(intr, kx, ky)
+    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
+    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    k = len(pixels)
+    counts = np.zeros(k, np.int32)
+    centroids = np.full((k, 2), np.nan, np.float32)
+    todo = np.flatnonzero(valid)
+    if todo.size:
+        # render_depth's directions: every candidate has the capture's rotation, bit for bit
+        dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+        tables = _capture_tables(depth_m, intr)
+        per_call = max(1, MAX_RAYS_PER_CALL // n)
+        for g0 in range(0, todo.size, per_call):
+            group = todo[g0:g0 + per_call]
+            origins = poses[group, :3, 3]
+            t = cast(origins, dirs)
+            for j, i in enumerate(group):
+                pix = _unseen_pixels(t[j], origins[j], pose, intr, tables, aud.visibility_tolerance_m,
+                                     aud.visibility_tolerance_rel)
+                if pix.size:
+                    rows, cols = np.divmod(pix, w)
+                    counts[i] = pix.size
+                    centroids[i] = np.array([cols.mean(), rows.mean()], np.float32)
+    goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, depth_m, intr.shape,
+                                        cfg.non_exposing_fraction)
+    return SampleLabels(goto, lookat, non_exp, counts, centroids, valid, None, 0, 0, 0)

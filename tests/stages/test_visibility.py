@@ -4,13 +4,23 @@ box hid, the mask agrees with rays cast from the capture, and the geometric labe
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from conftest import cam_pose, room_with_box
 
 from datafactory.camera import Intrinsics, backproject
-from datafactory.manifest import parse_manifest
+from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.raycast import RaycastRenderer
+from datafactory.scenes.procedural import ProceduralConfig, generate_scene
+from datafactory.stages import visibility
+from datafactory.stages.capture import capture
 from datafactory.stages.label import label_sample
-from datafactory.stages.visibility import geometric_unseen, label_sample_geometric, reproject
+from datafactory.stages.poses import sample_poses
+from datafactory.stages.visibility import (
+    geometric_unseen,
+    label_sample_geometric,
+    label_sample_geometric_reference,
+    reproject,
+)
 
 TOL_M, TOL_REL = 0.03, 0.01
 BOX_Y = (1.5, 2.5)  # room_with_box's box: x in [2.5, 3.5], y in [1.5, 2.5], z in [0, 2]
@@ -98,3 +108,58 @@ def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
     paint = label_sample(r, tiny_intr, None, depth, cap, _manifest("paint"))
     np.testing.assert_allclose(paint.unseen_count, lab.unseen_count, atol=0.2 * lab.unseen_count.max())
     assert np.hypot(*(paint.goto - lab.goto)) < 3.0
+
+
+FIELDS = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_valid",
+          "candidate_rgb", "kept_triangles", "culled_triangles", "splat_points")
+
+
+@pytest.fixture(scope="module")
+def procedural_captures():  # noqa: ANN201
+    rng = np.random.default_rng(np.random.SeedSequence(2025))
+    scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
+    renderer = RaycastRenderer(scene, threads=1)
+    intr = Intrinsics.from_fov(96, 72, 90.0)
+    man = parse_manifest({"labels": {"method": "geometric"}})
+    draws = sample_poses(renderer, scene.bounds, man.poses, 8, rng)
+    return renderer, intr, capture(renderer, intr, draws.poses), man
+
+
+def assert_same_labels(a, b) -> None:  # noqa: ANN001
+    for f in FIELDS:
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        assert x.dtype == y.dtype and x.shape == y.shape, f
+        np.testing.assert_array_equal(x, y, err_msg=f)  # exact; NaN centroids match NaN
+
+
+def test_fast_geometric_labels_equal_the_reference(procedural_captures):  # noqa: ANN001
+    renderer, intr, cap, man = procedural_captures
+    unseen = exposing = 0
+    for i in range(len(cap.pose)):
+        ref = label_sample_geometric_reference(renderer, intr, cap.depth_m[i], cap.pose[i], man)
+        fast = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], man)
+        assert_same_labels(ref, fast)
+        unseen += int(ref.unseen_count.sum())
+        exposing += int(not ref.non_exposing)
+    assert exposing >= 3 and unseen > 0  # the comparison covered real, weighted labels
+
+
+def test_fast_geometric_labels_in_chunks_at_k81_and_tight_tolerance(procedural_captures, monkeypatch):  # noqa: ANN001
+    renderer, intr, cap, man = procedural_captures
+    dense = man.model_copy(update={"labels": man.labels.model_copy(update={"kx": 9, "ky": 9}),
+                                   "audit": man.audit.model_copy(update={"visibility_tolerance_m": 1e-3,
+                                                                         "visibility_tolerance_rel": 0.0})})
+    monkeypatch.setattr(visibility, "MAX_RAYS_PER_CALL", 5 * intr.width * intr.height)  # 5 per call
+    for i in range(2):
+        ref = label_sample_geometric_reference(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
+        fast = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
+        assert_same_labels(ref, fast)
+        assert ref.unseen_count.sum() > 0
+
+
+def test_fast_geometric_falls_back_for_candidate_images(tiny_intr: Intrinsics):
+    r, cap, depth = _setup(tiny_intr)
+    man = Manifest().model_copy(update={"labels": _manifest("geometric").labels.model_copy(
+        update={"store_candidate_rgb": True})})
+    lab = label_sample_geometric(r, tiny_intr, depth, cap, man)
+    assert lab.candidate_rgb is not None and lab.candidate_rgb.shape[0] == 9
