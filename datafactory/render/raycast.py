@@ -122,15 +122,17 @@ class RaycastRenderer:
         t = self._bvh.cast_rays(_rays(pose.t, dirs), nthreads=self.threads)["t_hit"].numpy()
         return np.where(np.isfinite(t), t, 0.0).astype(np.float32).reshape(intr.shape)
 
-    def cast_t_shared(self, origins: F64, dirs: F64) -> F32:
+    def cast_t_shared(self, origins: F64, dirs: F64, faces: np.ndarray | None = None) -> F32:
         """(G, N) float32 closest-hit distance (inf = miss) of every ray of (G, 3) origins
         x (N, 3) shared directions, in one cast: the same float32 rays, so the same t,
-        as :meth:`render_depth` of each origin."""
+        as :meth:`render_depth` of each origin. ``faces`` (bool per triangle): cast
+        against those triangles only, in a BVH built for the call."""
         g, n = len(origins), len(dirs)
         rays = np.empty((g, n, 6), np.float32)
         rays[..., :3] = np.asarray(origins, np.float32)[:, None, :]
         rays[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
-        out = self._bvh.cast_rays(o3d.core.Tensor.from_numpy(rays.reshape(-1, 6)), nthreads=self.threads)
+        bvh = self._bvh if faces is None else _bvh(self.scene.vertices, self.scene.faces[faces])
+        out = bvh.cast_rays(o3d.core.Tensor.from_numpy(rays.reshape(-1, 6)), nthreads=self.threads)
         return out["t_hit"].numpy().reshape(g, n)
 
     def render(self, intr: Intrinsics, pose: Pose, overlay: RaycastOverlay | None = None) -> Frame:

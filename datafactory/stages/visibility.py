@@ -185,7 +185,12 @@ def label_sample_geometric_reference(renderer: Renderer, intr: Intrinsics, depth
 
 
 MAX_RAYS_PER_CALL = 460_000
-"""Candidate rays per backend cast: nine 224x224 candidates (~11 MB of float32 rays)."""
+"""Candidate rays per backend cast: nine 224x224 candidates (one culled BVH per sample);
+bounds memory at K = 81. Three per call measured the same within noise."""
+
+CULL_FACES = True
+"""Cast against the triangles some candidate ray can reach (``reachable_faces``), in a
+BVH built per call: ~10% less traversal on the bench scenes."""
 
 
 def _capture_tables(depth_m: F32, intr: Intrinsics) -> tuple[F64, Bool, F64]:
@@ -244,36 +249,53 @@ def _unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tu
         vc = np.clip(v[idx], 0.0, h - 1.0)
         c0 = np.minimum(uc.astype(np.int64), max(w - 2, 0))  # uc >= 0: truncation is floor
         r0 = np.minimum(vc.astype(np.int64), max(h - 2, 0))
-        c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
-        fu, fv = uc - c0, vc - r0
-        gu, gv = 1 - fu, 1 - fv
-        r0 *= w
-        r1 *= w
         xi, yi, zi = x[idx], y[idx], z[idx]
         d = xi * xi
         d += yi * yi
         d += zi * zi
         np.sqrt(d, out=d)  # np.linalg.norm's sqrt((x^2 + y^2) + z^2)
         tol = tol_m + tol_rel * d
-        ok = np.zeros(idx.size, bool)
-        all_valid = np.ones(idx.size, bool)
-        iz = np.zeros(idx.size)
-        for rr, cc, wt in ((r0, c0, gu * gv), (r0, c1, fu * gv), (r1, c0, gu * fv), (r1, c1, fu * fv)):
-            flat = rr + cc
-            cv = cap_valid[flat]
-            all_valid &= cv
-            wt *= inv_z[flat]
-            iz += wt
-            diff = d - cap[flat]
-            np.abs(diff, out=diff)
-            ok |= cv & (diff <= tol)  # nearest-of-four
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pred = np.where(all_valid & (iz > 0), d / (iz * zi), np.inf)  # ray distance at (u, v)
-        pred = d - pred
-        np.abs(pred, out=pred)
-        ok |= pred <= tol
+        # seen by the first corner's nearest-of-four test: most points, and decided
+        f00 = r0 * w
+        f00 += c0
+        diff = d - cap[f00]
+        np.abs(diff, out=diff)
+        ok = cap_valid[f00] & (diff <= tol)
+        rest = np.flatnonzero(~ok)
+        if rest.size:  # the full test on the others (the first corner again, for the bilinear)
+            uc, vc, c0, r0, d, tol, zi = (a[rest] for a in (uc, vc, c0, r0, d, tol, zi))
+            ok[rest] = _seen_in_frame(uc, vc, c0, r0, d, tol, zi, w, h, tables)
         unseen[idx[ok]] = False
     return np.flatnonzero(unseen)
+
+
+def _seen_in_frame(uc: F64, vc: F64, c0: np.ndarray, r0: np.ndarray, d: F64, tol: F64, zi: F64,
+                   w: int, h: int, tables: tuple[F64, Bool, F64]) -> Bool:
+    """:func:`reproject`'s bilinear and nearest-of-four test of in-frame points."""
+    cap, cap_valid, inv_z = tables
+    c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)
+    fu, fv = uc - c0, vc - r0
+    gu, gv = 1 - fu, 1 - fv
+    r0 = r0 * w
+    r1 *= w
+    ok = np.zeros(d.size, bool)
+    all_valid = np.ones(d.size, bool)
+    iz = np.zeros(d.size)
+    for rr, cc, wt in ((r0, c0, gu * gv), (r0, c1, fu * gv), (r1, c0, gu * fv), (r1, c1, fu * fv)):
+        flat = rr + cc
+        cv = cap_valid[flat]
+        all_valid &= cv
+        wt *= inv_z[flat]
+        iz += wt
+        diff = d - cap[flat]
+        np.abs(diff, out=diff)
+        ok |= cv & (diff <= tol)  # nearest-of-four
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pred = np.where(all_valid & (iz > 0), d / (iz * zi), np.inf)  # ray distance at (u, v)
+    pred = d - pred
+    np.abs(pred, out=pred)
+    ok |= pred <= tol
+    return ok
 
 
 def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose,
@@ -282,11 +304,14 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
 
     Identical to :func:`label_sample_geometric_reference` (tests/stages/test_visibility.py),
     with less work: the candidates share the capture's orientation, so their rays are one
-    direction table and go to the backend in one cast (``cast_t_shared``, distances only,
-    in chunks of :data:`MAX_RAYS_PER_CALL`); the capture's side of the depth test is
-    computed once per sample; the reprojection runs on flat arrays without the unused
-    outputs. Falls back to the reference for stored candidate images or a backend without
-    ``cast_t_shared``.
+    direction table and go to the backend in few casts (``cast_t_shared``, distances
+    only, in chunks of :data:`MAX_RAYS_PER_CALL`), against only the triangles a candidate
+    ray can reach (:data:`CULL_FACES`; as in the fast paint labeller, dropping triangles
+    no ray can hit leaves every ray's closest hit, and its float32 distance, unchanged);
+    the capture's side of the depth test is computed once per sample; the reprojection
+    runs on coordinate rows, without the unused outputs, and the full corner test only
+    on the points the first corner does not already show seen. Falls back to the
+    reference for stored candidate images or a backend without ``cast_t_shared``.
 
     Parameters
     ----------
@@ -320,11 +345,18 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
         # render_depth's directions: every candidate has the capture's rotation, bit for bit
         dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
         tables = _capture_tables(depth_m, intr)
+        faces = None
+        if CULL_FACES and hasattr(renderer, "scene"):
+            from datafactory.stages.label_fast import reachable_faces
+
+            faces = reachable_faces(renderer.scene.vertices, renderer.scene.faces, intr, pose,
+                                    poses[todo, :3, 3])
+            faces = None if faces.all() else faces
         per_call = max(1, MAX_RAYS_PER_CALL // n)
         for g0 in range(0, todo.size, per_call):
             group = todo[g0:g0 + per_call]
             origins = poses[group, :3, 3]
-            t = cast(origins, dirs)
+            t = cast(origins, dirs) if faces is None else cast(origins, dirs, faces)
             for j, i in enumerate(group):
                 pix = _unseen_pixels(t[j], origins[j], pose, intr, tables, aud.visibility_tolerance_m,
                                      aud.visibility_tolerance_rel)
