@@ -46,6 +46,8 @@ def bench_manifest(base: Manifest | None = None) -> Manifest:
                                            "samples_per_shard": SAMPLES_PER_SHARD}),
         "camera": man.camera.model_copy(update={"width": SIZE, "height": SIZE}),
         "labels": man.labels.model_copy(update={"kx": GRID, "ky": GRID, "mode": "3d"}),
+        # the audits are timed on their own (dense audit row); keep them out of samples/s
+        "audit": man.audit.model_copy(update={"density_samples": 0}),
     }
     if base is not None:
         upd["scenes"] = base.scenes
@@ -222,23 +224,15 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
 
 def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> float:
     """Median samples/s of ``run_dataset(workers=N)``, the cluster start inside the clock."""
+    from datafactory.progress import QuietProgress
     from datafactory.run import run_dataset
-
-    class _Quiet:
-        def __init__(self, man: Manifest) -> None: ...
-        def __enter__(self):  # noqa: ANN204
-            return self
-        def __exit__(self, *exc) -> None: ...  # noqa: ANN002
-        def scene_done(self, n: int) -> None: ...
-        def start_shards(self, total_samples: int, already: int) -> None: ...
-        def samples_done(self, n: int) -> None: ...
 
     sps = []
     for rep in range(repeats):
         out = root / f"e2e-r{rep}"
         shutil.rmtree(out, ignore_errors=True)
         shutil.copytree(scenes, out / "scenes")
-        dt, res = _timed(lambda: run_dataset(man, out, workers=workers, progress_factory=_Quiet))  # noqa: B023
+        dt, res = _timed(lambda: run_dataset(man, out, workers=workers, progress_factory=QuietProgress))  # noqa: B023
         sps.append(res["samples"] / dt)
         shutil.rmtree(out, ignore_errors=True)
     return statistics.median(sps)
