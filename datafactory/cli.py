@@ -227,6 +227,9 @@ def bench(
     bench_main(manifest, json_path, repeats, stage_samples)
 
 
+from datafactory import cli_stages  # noqa: E402, F401 - registers the per-stage commands
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()
 
