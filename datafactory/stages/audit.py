@@ -41,7 +41,7 @@ from datafactory.io.atomic import tmp_name, write_json
 from datafactory.io.dataset import Dataset, open_dataset
 from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.base import PAINT_RGB, Renderer
-from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+from datafactory.stages.candidates import candidate_pixels, plan_candidates
 from datafactory.stages.count import count_unseen
 from datafactory.stages.label import deepest_pixel, goto_lookat
 from datafactory.stages.label_fast import label_sample_fast
@@ -293,10 +293,7 @@ def visibility_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: 
     geometric_only]} pixel counts.
     """
     cfg, aud = man.labels, man.audit
-    kx, ky = cfg.grid
-    pixels = candidate_pixels(intr, kx, ky)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels, valid, poses = plan_candidates(depth_m, intr, pose, man)
     k = len(pixels)
     pm = paint_reference(depth_m, intr, pose, cfg)
     overlay = renderer.make_overlay(pm.vertices, pm.faces)

@@ -20,7 +20,7 @@ from datafactory.camera import Intrinsics, Pose
 from datafactory.errors import ManifestError
 from datafactory.manifest import Manifest
 from datafactory.render.base import PAINT_RGB, Renderer
-from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+from datafactory.stages.candidates import candidate_pixels, plan_candidates
 from datafactory.stages.capture import Capture
 from datafactory.stages.count import count_unseen
 from datafactory.stages.paint import paint_reference
@@ -128,10 +128,7 @@ def label_sample(renderer: Renderer, intr: Intrinsics, rgb: U8, depth_m: F32, po
         return label_sample_geometric(renderer, intr, depth_m, pose, man)
     cfg = man.labels
     pose = pose if isinstance(pose, Pose) else Pose(pose)
-    kx, ky = cfg.grid
-    pixels = candidate_pixels(intr, kx, ky)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels, valid, poses = plan_candidates(depth_m, intr, pose, man)
     k = len(pixels)
 
     pm = paint_reference(depth_m, intr, pose, cfg)

@@ -33,7 +33,7 @@ import numpy as np
 from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.manifest import Manifest
 from datafactory.render.base import PAINT_RGB, Hits, Renderer
-from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+from datafactory.stages.candidates import plan_candidates
 from datafactory.stages.count import delta_e
 from datafactory.stages.paint import paint_reference
 from datafactory.types import F32, F64, U8, Bool
@@ -192,10 +192,7 @@ def label_sample_fast(renderer: Renderer, intr: Intrinsics, rgb: U8, depth_m: F3
         return label_sample(renderer, intr, rgb, depth_m, pose, man)
     cfg = man.labels
     pose = pose if isinstance(pose, Pose) else Pose(pose)
-    kx, ky = cfg.grid
-    pixels = candidate_pixels(intr, kx, ky)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels, valid, poses = plan_candidates(depth_m, intr, pose, man)
     k = len(pixels)
 
     pm = paint_reference(depth_m, intr, pose, cfg)

@@ -32,7 +32,7 @@ from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.manifest import Manifest
 from datafactory.render.base import Renderer
 from datafactory.stages.backproject import backproject_depth, camera_rays
-from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
+from datafactory.stages.candidates import plan_candidates
 from datafactory.types import F32, F64, Bool
 
 
@@ -161,10 +161,7 @@ def label_sample_geometric_reference(renderer: Renderer, intr: Intrinsics, depth
 
     cfg, aud = man.labels, man.audit
     pose = _as_pose(pose)
-    kx, ky = cfg.grid
-    pixels = candidate_pixels(intr, kx, ky)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels, valid, poses = plan_candidates(depth_m, intr, pose, man)
     k = len(pixels)
     counts = np.zeros(k, np.int32)
     centroids = np.full((k, 2), np.nan, np.float32)
@@ -333,10 +330,7 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
     pose = _as_pose(pose)
     h, w = intr.shape
     n = h * w
-    kx, ky = cfg.grid
-    pixels = candidate_pixels(intr, kx, ky)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    poses = candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels, valid, poses = plan_candidates(depth_m, intr, pose, man)
     k = len(pixels)
     counts = np.zeros(k, np.int32)
     centroids = np.full((k, 2), np.nan, np.float32)
