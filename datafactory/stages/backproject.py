@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -20,12 +19,10 @@ class BackProjection:
     valid: Bool
 
 
-@lru_cache(maxsize=8)
 def camera_rays(intr: Intrinsics) -> F64:
-    """(H, W, 3) float64 unit pixel rays in the camera frame, cached per camera (read-only)."""
-    rays = pixel_rays(intr)
-    rays.flags.writeable = False
-    return rays
+    """(H, W, 3) float64 unit pixel rays in the camera frame (camera.pixel_rays' cached,
+    read-only table)."""
+    return pixel_rays(intr)
 
 
 def backproject_depth(depth_m: F32, intr: Intrinsics, pose: Pose) -> BackProjection:
