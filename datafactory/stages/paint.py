@@ -114,7 +114,10 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
     b = np.cross(rays_world, a)
     a *= half_size_m[:, None]
     b *= half_size_m[:, None]
-    offsets = np.stack([-a - b, a - b, a + b, -a + b], axis=1)  # (P, 4, 3)
+    # The square is shifted by a tenth of its half-size along ``a``: the diagonal that
+    # splits it into two triangles then misses the point, so the capture's own ray
+    # through the point hits a triangle's interior, not an edge a ray cast may miss.
+    offsets = np.stack([-a - b, a - b, a + b, -a + b], axis=1) + SPLAT_SHIFT * a[:, None, :]  # (P, 4, 3)
     corners = points[:, None, :] + offsets
     if normals is not None:
         assert origin is not None
@@ -130,6 +133,9 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
     faces = np.concatenate([base + np.array([0, 1, 2], np.int32), base + np.array([0, 2, 3], np.int32)], axis=1)
     return corners.reshape(-1, 3), faces.reshape(-1, 3)
 
+
+SPLAT_SHIFT = 0.1
+"""Offset of a splat square from its point, in units of its half-size (see splat_squares)."""
 
 SPLAT_MIN_COS = 0.05
 """Below this |cos| between ray and surface normal (~87 degrees) a splat stays facing
@@ -205,7 +211,12 @@ def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSecti
     in_dropped[1:, :-1] |= either
     in_dropped[:-1, 1:] |= either
     in_dropped[1:, 1:] |= drop_b
-    splat_idx = np.flatnonzero(in_dropped & bp.valid)
+    # The image border's pixels are splats too: the mesh ends at their centres, and a
+    # ray along a mesh's boundary edge may miss it, but their pixels were seen whole.
+    border = np.zeros((h, w), bool)
+    border[[0, -1], :] = True
+    border[:, [0, -1]] = True
+    splat_idx = np.flatnonzero((in_dropped | border) & bp.valid)
 
     verts = bp.points.reshape(-1, 3)
     rays_world = camera_rays(intr).reshape(-1, 3)[splat_idx] @ pose.R.T

@@ -14,7 +14,7 @@ from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.count import count_unseen, delta_e
-from datafactory.stages.paint import SPLAT_MIN_COS, grid_triangles, paint
+from datafactory.stages.paint import SPLAT_MIN_COS, SPLAT_SHIFT, grid_triangles, paint
 from datafactory.stages.poses import sample_poses
 
 CFG = LabelsSection()
@@ -26,11 +26,15 @@ CFG = LabelsSection()
 # candidate counts as exposing.
 SELF_VIEW_MAX_FRACTION = 0.002
 SELF_VIEW_MAX_OUTSIDE_CULL_PX = 2
-# At the exact capture pose every pixel ray passes through a mesh vertex (and the
-# border rays along the mesh's boundary), where the BVH's intersection test may miss
-# either way: up to 5% of a 64x48 image (1.6% at 224x224), all on the border, next
-# to the cull mask or in specks of at most 2 pixels.
-EXACT_SELF_VIEW_MAX_FRACTION = 0.06
+# At the exact capture pose every pixel ray passes through a mesh vertex, where the
+# BVH's intersection test may miss. The image border's pixels are splats (a ray along
+# the mesh's boundary edge used to miss half of them: 1.6% of a 224x224 image, 5% at
+# 64x48) and splats are shifted off their diagonal, so what is left are isolated
+# pixels where a ray runs through a vertex of the kept mesh. Measured worst cases over
+# 6 poses each in room_with_box and a 2x2 procedural scene: 0.20% at 64x48, 0.33% at
+# 224x224, none on the border. The bound leaves headroom and stays far below the 1.5%
+# at which a candidate counts as exposing: the capture pose is non-exposing.
+EXACT_SELF_VIEW_MAX_FRACTION = 0.005
 
 
 def _plane(p0, u, v, half=50.0) -> trimesh.Trimesh:
@@ -70,6 +74,9 @@ def test_paint_matches_the_definition_on_a_real_capture(tiny_intr: Intrinsics):
     assert pm.culled_triangles == dropped.sum() and pm.kept_triangles + pm.culled_triangles == len(tris)
     splat = np.zeros(h * w, bool)
     splat[tris[dropped].ravel()] = True
+    border = np.zeros((h, w), bool)
+    border[[0, -1], :] = border[:, [0, -1]] = True
+    splat |= border.ravel()  # the image border's pixels are splats too
     splat &= valid.ravel()
     assert pm.splat_points == splat.sum()
     assert len(pm.faces) == pm.kept_triangles + 2 * pm.splat_points
@@ -92,8 +99,10 @@ def _splats_on_a_slanted_plane(tiny_intr: Intrinsics, cfg: LabelsSection):  # no
     # centres are back-projected pixel points (for surface splats, up to perspective)
     pts = backproject_depth(depth, tiny_intr, pose).points.reshape(-1, 3)
     idx = np.argmin(np.linalg.norm(pts[None] - centre[:, None], axis=-1), axis=1)
-    if cfg.splat_orientation == "ray":
-        np.testing.assert_allclose(centre, pts[idx], atol=1e-9)
+    if cfg.splat_orientation == "ray":  # the square sits SPLAT_SHIFT half-sizes off its point
+        shift = centre - pts[idx]
+        half = cfg.splat_radius_px * depth.ravel()[idx] / tiny_intr.fx
+        np.testing.assert_allclose(np.linalg.norm(shift, axis=1), SPLAT_SHIFT * half, rtol=1e-6)
     ray = (pixel_rays(tiny_intr).reshape(-1, 3) @ pose.R.T)[idx]
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 3] - corners[:, 0])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
@@ -159,6 +168,7 @@ def test_self_view_sees_only_culled_edges(scene_kind: str, tiny_intr: Intrinsics
         assert u.count / n_px <= SELF_VIEW_MAX_FRACTION, u.count
         assert (u.mask & ~near_cull).sum() <= SELF_VIEW_MAX_OUTSIDE_CULL_PX
         assert u_exact.count / n_px <= EXACT_SELF_VIEW_MAX_FRACTION, u_exact.count
+        assert not (u_exact.mask & border).any()
         # what the exact pose misses off the border and the cull edges are specks of <= 2 px
         specks, n_specks = label(u_exact.mask & ~near_cull & ~border)
         assert n_specks == 0 or np.bincount(specks.ravel())[1:].max() <= 2
@@ -166,7 +176,8 @@ def test_self_view_sees_only_culled_edges(scene_kind: str, tiny_intr: Intrinsics
 
 def test_self_view_bound_at_paper_resolution(paper_intr: Intrinsics):
     r = RaycastRenderer(room_with_box())
-    _, u, near_cull = _self_view(r, paper_intr, cam_pose([0.8, 1.4, 1.3], yaw=0.25, pitch=-0.1))
+    u_exact, u, near_cull = _self_view(r, paper_intr, cam_pose([0.8, 1.4, 1.3], yaw=0.25, pitch=-0.1))
+    assert u_exact.count / (224 * 224) <= EXACT_SELF_VIEW_MAX_FRACTION
     assert u.count / (224 * 224) <= SELF_VIEW_MAX_FRACTION
     assert (u.mask & ~near_cull).sum() <= SELF_VIEW_MAX_OUTSIDE_CULL_PX
 
