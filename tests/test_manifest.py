@@ -72,3 +72,17 @@ def test_scene_files_resolve_relative_to_the_manifest(tmp_path):
 def test_hash_changes_with_any_setting():
     assert Manifest().hash() != Manifest.model_validate({"labels": {"kx": 4}}).hash()
     assert Manifest().hash() == Manifest.model_validate({}).hash()
+
+
+def test_procedural_section_mirrors_the_generator_config():
+    import dataclasses
+
+    from datafactory.manifest import ProceduralSection
+    from datafactory.scenes.procedural import ProceduralConfig
+
+    cfg = ProceduralConfig()
+    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ProceduralConfig)}
+    section = ProceduralSection().model_dump()
+    assert set(section) == set(fields)
+    assert {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in section.items()} == {
+        k: tuple(v) if isinstance(v, list | tuple) else v for k, v in fields.items()}
