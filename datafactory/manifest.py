@@ -113,6 +113,12 @@ class LabelsSection(_Strict):
     mode: Literal["3d", "2d"] = "3d"
     """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
     method: Literal["paint", "geometric"] = "paint"
+    geometric_stride: Literal[1, 2, 4, 8, 16] = 4
+    """``method = "geometric"`` only. 1: every candidate pixel is ray cast (exact). s > 1:
+    adaptive sampling: every s-th pixel is cast; a cell between four cast pixels takes
+    their state when all four hit the same plane with the same seen state, and is split
+    in four otherwise, down to single pixels (``stages/visibility.py``; BENCHMARKS.md
+    gives the measured error against s = 1 and the speed)."""
     kx: PosInt = 3
     ky: PosInt = 3
     step_m: PosFloat = 1.0

@@ -7,7 +7,9 @@ every figure reported is the median over the repeats.
 - Stage costs, in this process with one ray-cast thread, on the first
   ``stage_samples`` captures: capture, back-projection, painting (mesh and its BVH),
   the reference labeller's candidate renders and CIELAB counting, the default (fast)
-  paint labeller, the geometric labeller and the dense audit (K = 81).
+  paint labeller, the geometric labeller (exact, and adaptive at the manifest's
+  ``geometric_stride``, with its label error against the exact one on the same
+  captures) and the dense audit (K = 81).
 - Throughput: the 64 samples made by ``run_distributed`` on a LocalCluster of 1 and
   of 2 single-threaded workers (cluster start and imports outside the clock, scenes
   built beforehand), the scaling efficiency sps(2) / (2 sps(1)), and a full
@@ -136,14 +138,60 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
 
 
 def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # noqa: ANN001
+    """Seconds per sample of the geometric labeller, exact (stride 1) and adaptive (the
+    manifest's ``geometric_stride``, 4 by default; 4 if the manifest says 1)."""
     try:
         from datafactory.stages.visibility import label_sample_geometric
     except ImportError:
-        return {"label_geometric": None}
-    n = len(cap.pose)
-    dt = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], man))[0]  # noqa: B023
-             for i in range(n))
-    return {"label_geometric": dt / n}
+        return {"label_geometric": None, "label_geometric_exact": None}
+    stride = man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
+    out = {}
+    for key, s in (("label_geometric_exact", 1), ("label_geometric", stride)):
+        m = _with_stride(man, s)
+        n = len(cap.pose)
+        out[key] = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+                       for i in range(n)) / n
+    return out
+
+
+def _with_stride(man: Manifest, stride: int) -> Manifest:
+    return man.model_copy(update={"labels": man.labels.model_copy(update={"geometric_stride": stride})})
+
+
+def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
+    """How far the adaptive geometric labeller's labels are from the exact ones, on the
+    stage-cost captures (not timed): rays cast per pixel, and the Goto / Lookat distance
+    (pixels) and unseen-count error per candidate, median and max."""
+    from datafactory.pipeline import renderer_for
+    from datafactory.seeding import Stage, rng_for
+    from datafactory.stages.capture import capture
+    from datafactory.stages.poses import sample_poses
+    from datafactory.stages.visibility import label_sample_geometric
+
+    plan1 = replace(plan, render_threads=1)
+    man, intr = plan1.manifest, plan1.intrinsics
+    stride = man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
+    r = renderer_for(plan1, plan1.scene_for_shard(0))
+    draws = sample_poses(r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0))
+    cap = capture(r, intr, draws.poses)
+    st: dict = {}
+    goto, lookat, abs_err, rel_err = [], [], [], []
+    for i in range(len(cap.pose)):
+        ex = label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, 1))
+        ad = label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, stride), st)
+        goto.append(float(np.hypot(*(ad.goto - ex.goto))))
+        lookat.append(float(np.hypot(*(ad.lookat - ex.lookat))))
+        v = ex.candidate_valid
+        d = np.abs(ad.unseen_count[v].astype(np.int64) - ex.unseen_count[v])
+        abs_err += d.tolist()
+        rel_err += (d / np.maximum(ex.unseen_count[v], 1)).tolist()
+
+    def mm(x: list) -> dict:
+        return {"median": float(np.median(x)), "max": float(np.max(x))} if x else {"median": None, "max": None}
+
+    return {"stride": stride, "samples": len(cap.pose),
+            "rays_per_pixel": st["rays"] / st["pixels"] if st.get("pixels") else None,
+            "goto_px": mm(goto), "lookat_px": mm(lookat), "count_abs": mm(abs_err), "count_rel": mm(rel_err)}
 
 
 def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
@@ -258,6 +306,8 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
             stages.append(stage_costs(plan, stage_samples))
         med = {k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
                for k in stages[0]}
+        log("adaptive geometric labeller against the exact one")
+        adaptive = adaptive_error(plan_run(man, root / "stages"), stage_samples)
         tp = {}
         for w in (1, 2):
             log(f"throughput, {w} worker(s)")
@@ -267,7 +317,8 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
         runs2 = tp[2]["runs"]
         med["write"] = statistics.median(r["write_s_per_sample"] for r in runs2)
         s1, s2 = tp[1]["samples_per_s"], tp[2]["samples_per_s"]
-        geo, fast = med.get("label_geometric"), med["label_paint_fast"]
+        geo, fast, ref = med.get("label_geometric"), med["label_paint_fast"], med["label_reference"]
+        geo_x = med.get("label_geometric_exact")
         return {
             "workload": {"samples": man.run.samples, "k": GRID * GRID, "width": SIZE, "height": SIZE,
                          "scenes": man.scenes.count if not man.scenes.files else len(man.scenes.files),
@@ -277,6 +328,9 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
             "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},
             "scaling_efficiency_1_to_2": s2 / (2.0 * s1),
             "geometric_speedup_vs_paint": (fast / geo) if geo else None,
+            "geometric_exact_speedup_vs_paint": (fast / geo_x) if geo_x else None,
+            "geometric_speedup_vs_reference_paint": (ref / geo) if geo else None,
+            "geometric_adaptive": adaptive,
             "paint_fast_speedup_vs_reference": med["label_reference"] / fast,
             "peak_rss_mib_per_worker": {w: statistics.median(r["peak_rss_mib_max"] for r in tp[w]["runs"])
                                         for w in tp},
@@ -297,7 +351,8 @@ STAGE_ROWS = [
     ("cielab_counting", "CIELAB counting (reference)"),
     ("label_reference", "labels, reference labeller"),
     ("label_paint_fast", "labels, fast paint labeller (default)"),
-    ("label_geometric", "labels, geometric labeller"),
+    ("label_geometric_exact", "labels, geometric labeller, exact (stride 1)"),
+    ("label_geometric", "labels, geometric labeller, adaptive (default stride)"),
     ("label_paint_fast_k81", "labels, K = 81, fast paint labeller"),
     ("audit_density_sample", "dense audit sample (K = 9 + 81, audit.density_sample)"),
     ("write", "writing (zarr shard)"),
@@ -321,8 +376,21 @@ def print_table(res: dict) -> None:
     t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}")
     t.add_row("samples/s, run_dataset(workers=2) incl. cluster start", f"{sps['run_dataset_workers_2']:.2f}")
     t.add_row("scaling efficiency 1 -> 2 workers", f"{res['scaling_efficiency_1_to_2']:.2f}")
-    g = res["geometric_speedup_vs_paint"]
-    t.add_row("geometric labeller speed-up vs paint (fast)", "n/a" if g is None else f"{g:.1f}x")
+    for key, name in (("geometric_speedup_vs_paint", "geometric labeller (adaptive) speed-up vs fast paint"),
+                      ("geometric_exact_speedup_vs_paint", "geometric labeller (exact) speed-up vs fast paint"),
+                      ("geometric_speedup_vs_reference_paint",
+                       "geometric labeller (adaptive) speed-up vs reference paint")):
+        g = res.get(key)
+        t.add_row(name, "n/a" if g is None else f"{g:.1f}x")
+    a = res.get("geometric_adaptive")
+    if a and a.get("rays_per_pixel") is not None:
+        t.add_row(f"adaptive (stride {a['stride']}): rays cast per pixel", f"{a['rays_per_pixel']:.3f}")
+        for key, name in (("goto_px", "Goto"), ("lookat_px", "Lookat")):
+            t.add_row(f"adaptive vs exact: {name} distance, px, median / max",
+                      f"{a[key]['median']:.3f} / {a[key]['max']:.3f}")
+        t.add_row("adaptive vs exact: unseen count error per candidate, median / max",
+                  f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
+                  f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)")
     t.add_row("fast paint labeller speed-up vs reference", f"{res['paint_fast_speedup_vs_reference']:.1f}x")
     for w, v in res["peak_rss_mib_per_worker"].items():
         t.add_row(f"peak RSS per worker ({w} worker(s)), MiB", "?" if v is None else f"{v:.0f}")

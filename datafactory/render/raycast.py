@@ -58,6 +58,30 @@ class RaycastOverlay:
         return out["t_hit"].numpy()
 
 
+class RayCaster:
+    """Closest hits of (M, 6) float32 rays (origin, direction) in one BVH.
+
+    ``face_index`` maps the BVH's triangles to the scene's (None: the same)."""
+
+    def __init__(self, bvh: o3d.t.geometry.RaycastingScene, face_index: np.ndarray | None,
+                 threads: int) -> None:
+        self._bvh, self._index, self._threads = bvh, face_index, threads
+
+    def cast(self, rays: F32) -> tuple[F32, np.ndarray]:
+        """(M,) float32 distance (inf = miss) and (M,) int64 scene triangle (-1 = miss)."""
+        if len(rays) == 0:
+            return np.zeros(0, np.float32), np.zeros(0, np.int64)
+        out = self._bvh.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
+                                  nthreads=self._threads)
+        t = out["t_hit"].numpy()
+        prim = out["primitive_ids"].numpy().astype(np.int64)
+        hit = np.isfinite(t)
+        if self._index is not None:
+            prim[hit] = self._index[prim[hit]]
+        prim[~hit] = -1
+        return t, prim
+
+
 class RaycastRenderer:
     """Renders a :class:`SceneMesh` with procedural textures and Lambert shading.
 
@@ -75,11 +99,32 @@ class RaycastRenderer:
         self.paint_tol_m = paint_tol_m
         self.paint_tol_rel = paint_tol_rel
         self._bvh = _bvh(scene.vertices, scene.faces)
+        self._planes: np.ndarray | None = None
         tri = scene.vertices[scene.faces]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         self._face_normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
     # -- queries -----------------------------------------------------------------
+    def face_planes(self) -> np.ndarray:
+        """(F,) int64 plane label of every triangle: equal for coplanar triangles (unit
+        normal and offset rounded to 1e-4), computed once."""
+        if self._planes is None:
+            tri = np.asarray(self.scene.vertices, np.float64)[self.scene.faces]
+            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+            off = np.einsum("ij,ij->i", n, tri[:, 0])
+            key = np.round(np.column_stack([n, off]) * 1e4).astype(np.int64)
+            self._planes = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+        return self._planes
+
+    def caster(self, faces: np.ndarray | None = None) -> RayCaster:
+        """Closest-hit casts of arbitrary float32 rays against every triangle, or against
+        the triangles where ``faces`` (bool per triangle) is true, in a BVH built once."""
+        if faces is None:
+            return RayCaster(self._bvh, None, self.threads)
+        idx = np.flatnonzero(faces)
+        return RayCaster(_bvh(self.scene.vertices, self.scene.faces[idx]), idx, self.threads)
+
     def cast(self, origins: F64, dirs: F64) -> Hits:
         out = self._bvh.cast_rays(_rays(origins, dirs), nthreads=self.threads)
         t = out["t_hit"].numpy()

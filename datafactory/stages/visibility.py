@@ -1,5 +1,7 @@
 """Exact visibility (`[labels] method = "geometric"`): seen or unseen from geometry alone.
 
+(``geometric_stride`` > 1 samples it adaptively: see :func:`_adaptive_unseen`.)
+
 A candidate pixel is SEEN from the capture pose when its world point (the candidate's
 depth back-projected) projects into the capture image and its ray distance from the
 capture centre agrees with the capture depth there, within ``tol_m + tol_rel * d``.
@@ -210,10 +212,18 @@ def _camera_rays_t(intr: Intrinsics) -> F64:
 def _unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tuple[F64, Bool, F64],
                    tol_m: float, tol_rel: float) -> np.ndarray:
     """Flat indices (ascending) of ``geometric_unseen`` for a candidate at ``cand_t`` with the
-    capture's orientation, from its (N,) float32 ray distances ``t`` (inf = miss).
+    capture's orientation, from its (N,) float32 ray distances ``t`` (inf = miss)."""
+    return np.flatnonzero(_unseen_at(t, None, cand_t, pose, intr, tables, tol_m, tol_rel))
+
+
+def _unseen_at(t: F32, pix: np.ndarray | None, cand_t: F64, pose: Pose, intr: Intrinsics,
+               tables: tuple[F64, Bool, F64], tol_m: float, tol_rel: float) -> Bool:
+    """(M,) bool ``geometric_unseen`` of the candidate pixels ``pix`` (flat indices; None =
+    all N), from their float32 ray distances ``t`` (inf = miss), for a candidate at
+    ``cand_t`` (3,), or one per pixel (M, 3), with the capture's orientation.
 
     Every value that decides a pixel is :func:`reproject`'s own expression on the same
-    float64 inputs, evaluated on (3, N) coordinate rows and, after the frame test, only on
+    float64 inputs, evaluated on (3, M) coordinate rows and, after the frame test, only on
     the pixels in frame. The 3x3 products are the transposed BLAS products: each output
     is the same three-term dot product (equal bit for bit, which the equality test checks).
     """
@@ -221,9 +231,10 @@ def _unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tu
     cap, cap_valid, inv_z = tables
     depth = np.where(np.isfinite(t), t, np.float32(0.0))  # render_depth's float32 depth
     valid = depth > 0
-    p = _camera_rays_t(intr) * depth.astype(np.float64)  # backproject_depth, camera frame
+    rays = _camera_rays_t(intr) if pix is None else _camera_rays_t(intr)[:, pix]
+    p = rays * depth.astype(np.float64)  # backproject_depth, camera frame
     p = pose.R @ p  # world: p_cam @ R.T + t
-    p += cand_t[:, None]
+    p += cand_t[:, None] if cand_t.ndim == 1 else cand_t.T  # (3,) or per pixel (M, 3)
     p -= pose.t[:, None]  # into the capture camera: (points - t_cap) @ R_cap
     p = pose.R.T @ p
     x, y, z = p[0], p[1], p[2]
@@ -263,7 +274,7 @@ def _unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tu
             uc, vc, c0, r0, d, tol, zi = (a[rest] for a in (uc, vc, c0, r0, d, tol, zi))
             ok[rest] = _seen_in_frame(uc, vc, c0, r0, d, tol, zi, w, h, tables)
         unseen[idx[ok]] = False
-    return np.flatnonzero(unseen)
+    return unseen
 
 
 def _seen_in_frame(uc: F64, vc: F64, c0: np.ndarray, r0: np.ndarray, d: F64, tol: F64, zi: F64,
@@ -295,8 +306,185 @@ def _seen_in_frame(uc: F64, vc: F64, c0: np.ndarray, r0: np.ndarray, d: F64, tol
     return ok
 
 
+@dataclass(frozen=True)
+class _CSR:
+    """Items grouped by key: ``items[start[k]:start[k] + count[k]]`` belong to key ``k``."""
+
+    start: np.ndarray
+    count: np.ndarray
+    items: np.ndarray
+
+    @staticmethod
+    def build(keys: np.ndarray, items: np.ndarray, n_keys: int) -> _CSR:
+        order = np.argsort(keys, kind="stable")
+        count = np.bincount(keys, minlength=n_keys)
+        start = np.concatenate([[0], np.cumsum(count)[:-1]])
+        return _CSR(start, count, items[order])
+
+    def expand(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(which, item): the items of every key in ``keys``, ``which`` indexing ``keys``."""
+        cnt = self.count[keys]
+        total = int(cnt.sum())
+        which = np.repeat(np.arange(len(keys)), cnt)
+        first = np.repeat(self.start[keys] - (np.cumsum(cnt) - cnt), cnt)
+        return which, self.items[first + np.arange(total)]
+
+
+def _grid_lines(n: int, stride: int) -> np.ndarray:
+    return np.unique(np.r_[np.arange(0, n, stride), n - 1])
+
+
+@dataclass(frozen=True)
+class _Level:
+    """Cells of the grid at one stride and their links to the next, finer, stride.
+
+    ``corners``: (4, C) flat pixel index of every cell's corners; ``cell``: (N,) the cell
+    of each pixel (the one starting at its row and column when it lies on a grid line, so
+    a pixel's cells at successive levels are parent and child); ``new``: the finer
+    grid's points in each closed cell that are not its corners; ``children``: the finer
+    cells inside each cell.
+    """
+
+    corners: np.ndarray
+    cell: np.ndarray
+    new: _CSR
+    children: _CSR
+
+
+def _cells_of(x: np.ndarray, lines: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Both cells (equal when one) along one axis that contain coordinates ``x``."""
+    a = np.clip(np.searchsorted(lines, x, side="right") - 1, 0, len(lines) - 2)
+    b = np.clip(np.searchsorted(lines, x, side="left") - 1, 0, len(lines) - 2)
+    return a, b
+
+
+def _rect_csr(pix: np.ndarray, w: int, rows: np.ndarray, cols: np.ndarray) -> _CSR:
+    """``pix`` grouped by every closed cell of the grid (rows x cols) that contains it."""
+    r, c = np.divmod(pix, w)
+    ra, rb = _cells_of(r, rows)
+    ca, cb = _cells_of(c, cols)
+    nc = len(cols) - 1
+    keys = np.concatenate([a * nc + b for a, b in ((ra, ca), (ra, cb), (rb, ca), (rb, cb))])
+    items = np.tile(pix, 4)
+    keys, first = np.unique(keys * (w * 1 << 20) + items, return_index=True)  # drop repeats
+    return _CSR.build(keys // (w * 1 << 20), items[first], (len(rows) - 1) * nc)
+
+
+@lru_cache(maxsize=8)
+def adaptive_levels(h: int, w: int, stride: int) -> tuple[np.ndarray, tuple[_Level, ...]]:
+    """The first cast pixels and the levels of adaptive sampling from ``stride`` (a power
+    of two) down to 1, for an (h, w) image with h, w >= 2."""
+    levels = []
+    s = stride
+    all_pix = np.arange(h * w)
+    while s > 1:
+        rows, cols = _grid_lines(h, s), _grid_lines(w, s)
+        frows, fcols = _grid_lines(h, s // 2), _grid_lines(w, s // 2)
+        nr, nc = len(rows) - 1, len(cols) - 1
+        r0, c0 = np.meshgrid(rows[:-1], cols[:-1], indexing="ij")
+        r1, c1 = np.meshgrid(rows[1:], cols[1:], indexing="ij")
+        corners = np.stack([r0 * w + c0, r0 * w + c1, r1 * w + c0, r1 * w + c1]).reshape(4, -1)
+        on = np.zeros((h, w), bool)
+        on[np.ix_(frows, fcols)] = True
+        on[np.ix_(rows, cols)] = False
+        new = _rect_csr(np.flatnonzero(on), w, rows, cols)
+        fr = (frows[:-1] + frows[1:]) / 2.0  # a finer cell's centre lies in one coarser cell
+        fc = (fcols[:-1] + fcols[1:]) / 2.0
+        pr, pc = _cells_of(fr, rows)[0], _cells_of(fc, cols)[0]
+        parent = (pr[:, None] * nc + pc[None, :]).ravel()
+        children = _CSR.build(parent, np.arange(parent.size), nr * nc)
+        r, c = np.divmod(all_pix, w)
+        cell = _cells_of(r, rows)[0] * nc + _cells_of(c, cols)[0]
+        levels.append(_Level(corners, cell, new, children))
+        s //= 2
+    first = (_grid_lines(h, stride)[:, None] * w + _grid_lines(w, stride)[None, :]).ravel()
+    return first, tuple(levels)
+
+
+def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: int, w: int,  # noqa: ANN001
+                     stride: int, exact_unseen, stats: dict | None) -> tuple[Bool, Bool]:  # noqa: ANN001
+    """(G, N) bool unseen masks of the candidates at ``origins`` by adaptive sampling, and
+    (G, N) bool: the pixels that were ray cast.
+
+    ``exact_unseen(t, pix, origin_rows)`` is the exact test of pixels ``pix`` from their
+    ray distances. Every ``stride``-th pixel is cast first; then, level by level, a cell
+    whose four corners share seen state and plane (a miss is plane -1) takes their state
+    for all its pixels, and any other cell has the next finer grid's points in it cast
+    and is split in four, down to single pixels. A cell's rays lie in the cone of its
+    corner rays, so they meet the corners' plane inside the corners' quadrilateral: only
+    geometry that fits between two cast rays, and holes in a plane, can be missed. Every
+    cast pixel's state is the exact test's.
+    """
+    n = h * w
+    g = len(origins)
+    o32 = np.asarray(origins, np.float32)
+    o64 = np.asarray(origins, np.float64)
+    state = np.zeros(g * n, bool)
+    exact = np.zeros(g * n, bool)
+    plane = np.full(g * n, -1, np.int64)
+    rays_cast = 0
+
+    def cast(cand: np.ndarray, pix: np.ndarray) -> None:  # ``cand`` ascending
+        nonlocal rays_cast
+        per = np.bincount(cand, minlength=g)
+        rays = np.empty((len(pix), 6), np.float32)
+        rays[:, :3] = np.repeat(o32, per, axis=0)
+        rays[:, 3:] = dirs32[pix]
+        t, prim = caster.cast(rays)
+        flat = cand * n + pix
+        state[flat] = exact_unseen(t, pix, np.repeat(o64, per, axis=0))
+        exact[flat] = True
+        plane[flat] = np.where(prim >= 0, planes[np.maximum(prim, 0)], -1)
+        rays_cast += len(pix)
+
+    first, levels = adaptive_levels(h, w, stride)
+    cast(np.repeat(np.arange(g), len(first)), np.tile(first, g))
+    filled = np.full((g, n), -1, np.int8)  # the state of the uniform cell a pixel is in
+    n_cells = levels[0].corners.shape[1]
+    active = np.arange(g * n_cells)  # candidate * cells + cell
+    mark = np.zeros(g * n, bool)
+    for li, lev in enumerate(levels):
+        cand, cell = np.divmod(active, n_cells)
+        base = cand * n
+        c = lev.corners[:, cell] + base
+        s0, p0 = state[c[0]], plane[c[0]]
+        uniform = np.ones(len(active), bool)
+        for k in (1, 2, 3):
+            uniform &= (state[c[k]] == s0) & (plane[c[k]] == p0)
+        vals = np.full(g * n_cells, -1, np.int8)
+        vals[active[uniform]] = s0[uniform]
+        v = vals.reshape(g, n_cells).take(lev.cell, axis=1)
+        np.copyto(filled, v, where=v >= 0)
+        bad = np.flatnonzero(~uniform)
+        if not bad.size:
+            break
+        which, pix = lev.new.expand(cell[bad])
+        mark[base[bad][which] + pix] = True
+        mark &= ~exact
+        todo_c, todo_p = np.nonzero(mark.reshape(g, n))
+        mark[:] = False
+        cast(todo_c, todo_p)
+        if li + 1 < len(levels):
+            which, child = lev.children.expand(cell[bad])
+            n_cells = levels[li + 1].corners.shape[1]
+            active = cand[bad][which] * n_cells + child
+    state = np.where(exact, state, filled.ravel() == 1)
+    if stats is not None:
+        stats["rays"] = stats.get("rays", 0) + rays_cast
+        stats["pixels"] = stats.get("pixels", 0) + g * n
+    return state.reshape(g, n), exact.reshape(g, n)
+
+
+def _count_into(pix: np.ndarray, i: int, w: int, counts: np.ndarray, centroids: np.ndarray) -> None:
+    """Count and centroid (x, y) of candidate ``i``'s unseen flat pixel indices."""
+    if pix.size:
+        rows, cols = np.divmod(pix, w)
+        counts[i] = pix.size
+        centroids[i] = np.array([cols.mean(), rows.mean()], np.float32)
+
+
 def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose,
-                           man: Manifest):  # noqa: ANN201 - SampleLabels (label.py imports us)
+                           man: Manifest, stats: dict | None = None):  # noqa: ANN201 - SampleLabels
     """Labels of one capture from exact visibility; counting and weighting as the paint method.
 
     Identical to :func:`label_sample_geometric_reference` (tests/stages/test_visibility.py),
@@ -309,6 +497,11 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
     runs on coordinate rows, without the unused outputs, and the full corner test only
     on the points the first corner does not already show seen. Falls back to the
     reference for stored candidate images or a backend without ``cast_t_shared``.
+
+    ``[labels] geometric_stride`` > 1 (the default is 4) casts far fewer rays by adaptive
+    sampling (:func:`_adaptive_unseen`): every cast pixel still gets the exact test, but
+    pixels inside a cell whose corners agree are filled, so labels are within a measured
+    tolerance of stride 1's, not equal (tests/stages/test_visibility.py, BENCHMARKS.md).
 
     Parameters
     ----------
@@ -346,18 +539,28 @@ def label_sample_geometric(renderer: Renderer, intr: Intrinsics, depth_m: F32, p
             faces = reachable_faces(renderer.scene.vertices, renderer.scene.faces, intr, pose,
                                     poses[todo, :3, 3])
             faces = None if faces.all() else faces
-        per_call = max(1, MAX_RAYS_PER_CALL // n)
-        for g0 in range(0, todo.size, per_call):
-            group = todo[g0:g0 + per_call]
-            origins = poses[group, :3, 3]
-            t = cast(origins, dirs) if faces is None else cast(origins, dirs, faces)
-            for j, i in enumerate(group):
-                pix = _unseen_pixels(t[j], origins[j], pose, intr, tables, aud.visibility_tolerance_m,
-                                     aud.visibility_tolerance_rel)
-                if pix.size:
-                    rows, cols = np.divmod(pix, w)
-                    counts[i] = pix.size
-                    centroids[i] = np.array([cols.mean(), rows.mean()], np.float32)
+        tol_m, tol_rel = aud.visibility_tolerance_m, aud.visibility_tolerance_rel
+        stride = cfg.geometric_stride
+        if stride > 1 and h >= 2 and w >= 2 and hasattr(renderer, "caster"):
+            def exact(t_j: F32, pix: np.ndarray, origin_rows: F64) -> Bool:
+                return _unseen_at(t_j, pix, origin_rows, pose, intr, tables, tol_m, tol_rel)
+
+            masks, _ = _adaptive_unseen(renderer.caster(faces), renderer.face_planes(), poses[todo, :3, 3],
+                                     dirs.astype(np.float32), h, w, stride, exact, stats)
+            for i, mask in zip(todo, masks, strict=True):
+                _count_into(np.flatnonzero(mask), i, w, counts, centroids)
+        else:
+            per_call = max(1, MAX_RAYS_PER_CALL // n)
+            for g0 in range(0, todo.size, per_call):
+                group = todo[g0:g0 + per_call]
+                origins = poses[group, :3, 3]
+                t = cast(origins, dirs) if faces is None else cast(origins, dirs, faces)
+                for j, i in enumerate(group):
+                    pix = _unseen_pixels(t[j], origins[j], pose, intr, tables, tol_m, tol_rel)
+                    _count_into(pix, i, w, counts, centroids)
+            if stats is not None:
+                stats["rays"] = stats.get("rays", 0) + todo.size * n
+                stats["pixels"] = stats.get("pixels", 0) + todo.size * n
     goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, depth_m, intr.shape,
                                         cfg.non_exposing_fraction)
     return SampleLabels(goto, lookat, non_exp, counts, centroids, valid, None, 0, 0, 0)

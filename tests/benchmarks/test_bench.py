@@ -18,10 +18,15 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
     assert man.labels.grid == (3, 3) and man.audit.density_samples == 0
     res = run_bench(man, repeats=1, stage_samples=1, workdir=tmp_path)
     per = res["seconds_per_sample"]
-    for key in ("capture", "backproject", "paint", "label_reference", "label_paint_fast", "write"):
+    for key in ("capture", "backproject", "paint", "label_reference", "label_paint_fast", "label_geometric",
+                "label_geometric_exact", "write"):
         assert per[key] is not None and per[key] > 0, key
     sps = res["samples_per_s"]
     assert all(v > 0 for v in (sps["workers_1"], sps["workers_2"], sps["run_dataset_workers_2"]))
     assert math.isfinite(res["scaling_efficiency_1_to_2"])
     assert res["bytes_per_sample"] > 48 * 48 * 3
     assert all(v > 0 for v in res["peak_rss_mib_per_worker"].values())
+    ada = res["geometric_adaptive"]
+    assert ada["stride"] == 4 and ada["samples"] == 1
+    if ada["rays_per_pixel"] is not None:  # None when no candidate was valid
+        assert 0 < ada["rays_per_pixel"] <= 1 and ada["goto_px"]["max"] >= 0

@@ -120,7 +120,7 @@ def procedural_captures():  # noqa: ANN201
     scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
     renderer = RaycastRenderer(scene, threads=1)
     intr = Intrinsics.from_fov(96, 72, 90.0)
-    man = parse_manifest({"labels": {"method": "geometric"}})
+    man = parse_manifest({"labels": {"method": "geometric", "geometric_stride": 1}})
     draws = sample_poses(renderer, scene.bounds, man.poses, 8, rng)
     return renderer, intr, capture(renderer, intr, draws.poses), man
 
@@ -163,3 +163,140 @@ def test_fast_geometric_falls_back_for_candidate_images(tiny_intr: Intrinsics):
         update={"store_candidate_rgb": True})})
     lab = label_sample_geometric(r, tiny_intr, depth, cap, man)
     assert lab.candidate_rgb is not None and lab.candidate_rgb.shape[0] == 9
+
+
+# -- adaptive sampling (geometric_stride > 1) -----------------------------------------
+
+
+def _with_stride(man: Manifest, stride: int) -> Manifest:
+    return man.model_copy(update={"labels": man.labels.model_copy(update={"geometric_stride": stride})})
+
+
+class _FakeCaster:
+    """Every ray hits at 1 m; the plane of a ray is ``plane_of(its direction index)``."""
+
+    def __init__(self, dirs32, plane_of):  # noqa: ANN001
+        self.dirs32, self.plane_of, self.rays = dirs32, plane_of, 0
+
+    def cast(self, rays):  # noqa: ANN001, ANN202
+        self.rays += len(rays)
+        pix = self._pix(rays[:, 3:])
+        return np.ones(len(rays), np.float32), self.plane_of(pix)
+
+    def _pix(self, d):  # noqa: ANN001, ANN202
+        key = {tuple(v): i for i, v in enumerate(self.dirs32)}
+        return np.array([key[tuple(v)] for v in d], np.int64)
+
+
+@pytest.mark.parametrize(("h", "w", "stride"), [(13, 9, 8), (12, 16, 4), (7, 2, 2), (2, 2, 16)])
+def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, stride):  # noqa: ANN001
+    """Every ray on its own plane: no cell is uniform, so every pixel is cast, whatever the
+    image size and stride (odd sizes, cells cut short at the last row and column), and the
+    result is the exact test's own on every pixel."""
+    n = h * w
+    dirs32 = np.random.default_rng(0).normal(size=(n, 3)).astype(np.float32)
+    truth = np.random.default_rng(1).random((2, n)) < 0.5
+    origins = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+
+    def exact(t, pix, origin_rows):  # noqa: ANN001, ANN202
+        return truth[origin_rows[:, 0].astype(int), pix]
+
+    caster = _FakeCaster(dirs32, lambda pix: pix)
+    unseen, cast = visibility._adaptive_unseen(caster, np.arange(n), origins, dirs32, h, w, stride,  # noqa: SLF001
+                                               exact, None)
+    assert cast.all() and caster.rays == 2 * n  # each pixel once
+    np.testing.assert_array_equal(unseen, truth)
+
+
+def test_adaptive_sampling_of_one_plane_casts_only_the_first_grid():
+    h, w, stride = 30, 20, 4
+    dirs32 = np.random.default_rng(0).normal(size=(h * w, 3)).astype(np.float32)
+    caster = _FakeCaster(dirs32, lambda pix: np.zeros(len(pix), np.int64))
+    for seen_state in (False, True):
+        unseen, cast = visibility._adaptive_unseen(  # noqa: SLF001
+            caster, np.zeros(1, np.int64), np.zeros((1, 3)), dirs32, h, w, stride,
+            lambda t, pix, o, s=seen_state: np.full(len(pix), s), None)
+        first, _ = visibility.adaptive_levels(h, w, stride)
+        assert cast.sum() == len(first) == 9 * 6  # rows 0, 4, ..., 28, 29; cols 0, ..., 16, 19
+        assert np.all(unseen == seen_state)
+
+
+def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
+    """(K, N) exact unseen masks of the valid candidates, from full-resolution casts."""
+    from datafactory.camera import Pose, pixel_rays
+    from datafactory.stages.candidates import plan_candidates
+
+    pose = Pose(pose)
+    _, valid, poses = plan_candidates(depth, intr, pose, man)
+    todo = np.flatnonzero(valid)
+    dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+    t = renderer.cast_t_shared(poses[todo, :3, 3], dirs)
+    tables = visibility._capture_tables(depth, intr)  # noqa: SLF001
+    aud = man.audit
+    exact = np.stack([visibility._unseen_at(t[j], None, poses[i, :3, 3], pose, intr, tables,  # noqa: SLF001
+                                            aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
+                      for j, i in enumerate(todo)])
+    return exact, poses[todo, :3, 3], dirs, tables, pose
+
+
+def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures):  # noqa: ANN001
+    renderer, intr, cap, man = procedural_captures
+    h, w = intr.shape
+    aud = man.audit
+    cast_frac, agree = [], []
+    for i in range(len(cap.pose)):
+        truth, origins, dirs, tables, pose = _exact_masks(renderer, intr, cap.depth_m[i], cap.pose[i], man)
+        if not len(origins):
+            continue
+
+        def exact(t, pix, o):  # noqa: ANN001, ANN202
+            return visibility._unseen_at(t, pix, o, pose, intr, tables,  # noqa: SLF001, B023
+                                         aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
+
+        unseen, cast = visibility._adaptive_unseen(  # noqa: SLF001
+            renderer.caster(), renderer.face_planes(), origins, dirs.astype(np.float32), h, w, 4, exact, None)
+        np.testing.assert_array_equal(unseen[cast], truth[cast])  # a cast pixel is the exact test
+        cast_frac.append(cast.mean())
+        agree.append((unseen == truth).mean())
+    assert np.median(cast_frac) < 0.5  # most pixels were filled, not cast
+    assert min(agree) > 0.995, agree
+
+
+def test_adaptive_labels_are_within_the_documented_tolerance(procedural_captures):  # noqa: ANN001
+    """BENCHMARKS.md's tolerance at stride 4: Goto and Lookat within 1% of the image
+    diagonal, unseen counts within 3% plus 0.1% of the image's pixels."""
+    renderer, intr, cap, man = procedural_captures
+    diag = np.hypot(*intr.shape)
+    for i in range(len(cap.pose)):
+        ref = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], man)
+        st: dict = {}
+        ada = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, 4), st)
+        if ref.candidate_valid.any():
+            assert st["rays"] < 0.6 * st["pixels"]
+        np.testing.assert_array_equal(ada.candidate_valid, ref.candidate_valid)
+        bound = 0.03 * ref.unseen_count + 0.001 * intr.width * intr.height
+        assert np.all(np.abs(ada.unseen_count - ref.unseen_count.astype(float)) <= bound)
+        assert np.hypot(*(ada.goto - ref.goto)) <= 0.01 * diag
+        assert np.hypot(*(ada.lookat - ref.lookat)) <= 0.01 * diag
+
+
+def test_adaptive_labels_are_nearly_exact_in_the_box_room(tiny_intr: Intrinsics):
+    """Big planes only: adaptive sampling differs from the exact test by at most a pixel
+    or two per candidate (on the exact mask's own jagged occlusion boundary)."""
+    r, cap, depth = _setup(tiny_intr)
+    man = _manifest("geometric")
+    exact = label_sample_geometric(r, tiny_intr, depth, cap, _with_stride(man, 1))
+    assert exact.unseen_count.sum() > 500
+    for stride in (2, 4, 8):
+        st: dict = {}
+        ada = label_sample_geometric(r, tiny_intr, depth, cap, _with_stride(man, stride), st)
+        assert np.abs(ada.unseen_count - exact.unseen_count).max() <= 2
+        assert np.hypot(*(ada.goto - exact.goto)) < 0.1 and np.hypot(*(ada.lookat - exact.lookat)) < 0.1
+        assert st["rays"] < 0.7 * st["pixels"]
+
+
+def test_geometric_stride_must_be_a_power_of_two():
+    from datafactory.errors import ManifestError
+
+    with pytest.raises(ManifestError, match="geometric_stride"):
+        parse_manifest({"labels": {"geometric_stride": 3}})
