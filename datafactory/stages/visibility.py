@@ -220,7 +220,7 @@ def _unseen_at(t: F32, pix: np.ndarray | None, cand_t: F64, pose: Pose, intr: In
                tables: tuple[F64, Bool, F64], tol_m: float, tol_rel: float) -> Bool:
     """(M,) bool ``geometric_unseen`` of the candidate pixels ``pix`` (flat indices; None =
     all N), from their float32 ray distances ``t`` (inf = miss), for a candidate at
-    ``cand_t`` (3,), or one per pixel (M, 3), with the capture's orientation.
+    ``cand_t`` (3,), or one per pixel (3, M), with the capture's orientation.
 
     Every value that decides a pixel is :func:`reproject`'s own expression on the same
     float64 inputs, evaluated on (3, M) coordinate rows and, after the frame test, only on
@@ -234,7 +234,7 @@ def _unseen_at(t: F32, pix: np.ndarray | None, cand_t: F64, pose: Pose, intr: In
     rays = _camera_rays_t(intr) if pix is None else _camera_rays_t(intr)[:, pix]
     p = rays * depth.astype(np.float64)  # backproject_depth, camera frame
     p = pose.R @ p  # world: p_cam @ R.T + t
-    p += cand_t[:, None] if cand_t.ndim == 1 else cand_t.T  # (3,) or per pixel (M, 3)
+    p += cand_t[:, None] if cand_t.ndim == 1 else cand_t  # (3,) or one per pixel (3, M)
     p -= pose.t[:, None]  # into the capture camera: (points - t_cap) @ R_cap
     p = pose.R.T @ p
     x, y, z = p[0], p[1], p[2]
@@ -406,7 +406,7 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
     """(G, N) bool unseen masks of the candidates at ``origins`` by adaptive sampling, and
     (G, N) bool: the pixels that were ray cast.
 
-    ``exact_unseen(t, pix, origin_rows)`` is the exact test of pixels ``pix`` from their
+    ``exact_unseen(t, pix, origins)`` ((3, M) origins) is the exact test of pixels ``pix`` from their
     ray distances. Every ``stride``-th pixel is cast first; then, level by level, a cell
     whose four corners share seen state and plane (a miss is plane -1) takes their state
     for all its pixels, and any other cell has the next finer grid's points in it cast
@@ -424,6 +424,9 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
     plane = np.full(g * n, -1, np.int64)
     rays_cast = 0
 
+    planes_or_miss = np.append(planes, -1)  # prim -1 (a miss) reads the last entry: plane -1
+    o64t = np.ascontiguousarray(o64.T)
+
     def cast(cand: np.ndarray, pix: np.ndarray) -> None:  # ``cand`` ascending
         nonlocal rays_cast
         per = np.bincount(cand, minlength=g)
@@ -432,9 +435,9 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
         rays[:, 3:] = dirs32[pix]
         t, prim = caster.cast(rays)
         flat = cand * n + pix
-        state[flat] = exact_unseen(t, pix, np.repeat(o64, per, axis=0))
+        state[flat] = exact_unseen(t, pix, np.repeat(o64t, per, axis=1))
         exact[flat] = True
-        plane[flat] = np.where(prim >= 0, planes[np.maximum(prim, 0)], -1)
+        plane[flat] = planes_or_miss[prim]
         rays_cast += len(pix)
 
     first, levels = adaptive_levels(h, w, stride)
@@ -442,7 +445,7 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
     filled = np.full((g, n), -1, np.int8)  # the state of the uniform cell a pixel is in
     n_cells = levels[0].corners.shape[1]
     active = np.arange(g * n_cells)  # candidate * cells + cell
-    mark = np.zeros(g * n, bool)
+    slot = np.zeros(g * n, np.int32)  # scratch for dropping repeated pixels
     for li, lev in enumerate(levels):
         cand, cell = np.divmod(active, n_cells)
         base = cand * n
@@ -459,11 +462,11 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
         if not bad.size:
             break
         which, pix = lev.new.expand(cell[bad])
-        mark[base[bad][which] + pix] = True
-        mark &= ~exact
-        todo_c, todo_p = np.nonzero(mark.reshape(g, n))
-        mark[:] = False
-        cast(todo_c, todo_p)
+        flat = base[bad][which] + pix  # candidate-major: bad cells are, and expand keeps order
+        flat = flat[~exact[flat]]
+        slot[flat] = np.arange(len(flat), dtype=np.int32)  # the last copy of a pixel wins
+        flat = flat[slot[flat] == np.arange(len(flat), dtype=np.int32)]
+        cast(*np.divmod(flat, n))
         if li + 1 < len(levels):
             which, child = lev.children.expand(cell[bad])
             n_cells = levels[li + 1].corners.shape[1]

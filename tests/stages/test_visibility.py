@@ -199,7 +199,7 @@ def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, str
     origins = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 
     def exact(t, pix, origin_rows):  # noqa: ANN001, ANN202
-        return truth[origin_rows[:, 0].astype(int), pix]
+        return truth[origin_rows[0].astype(int), pix]  # origin x = candidate
 
     caster = _FakeCaster(dirs32, lambda pix: pix)
     unseen, cast = visibility._adaptive_unseen(caster, np.arange(n), origins, dirs32, h, w, stride,  # noqa: SLF001
