@@ -220,11 +220,13 @@ def bench(
     json_path: Annotated[Path, typer.Option("--json", help="Where to write the figures.")] = Path("out/bench/bench.json"),
     repeats: Annotated[int, typer.Option(min=1, help="Repeats; every figure is their median.")] = 3,
     stage_samples: Annotated[int, typer.Option(min=1, help="Captures the per-stage costs are timed on.")] = 8,
+    adaptive_samples: Annotated[int, typer.Option(
+        min=1, help="Captures (spread over the shards' scenes) the adaptive geometric labels are checked on.")] = 32,
 ) -> None:
     """Benchmark: 64 samples, K=9, 224x224; cost per stage, samples/s with 1 and 2 workers, memory."""
     from datafactory.benchmarks.bench import main as bench_main
 
-    bench_main(manifest, json_path, repeats, stage_samples)
+    bench_main(manifest, json_path, repeats, stage_samples, adaptive_samples)
 
 
 from datafactory import cli_stages  # noqa: E402, F401 - registers the per-stage commands

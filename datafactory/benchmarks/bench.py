@@ -159,9 +159,10 @@ def _with_stride(man: Manifest, stride: int) -> Manifest:
 
 
 def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
-    """How far the adaptive geometric labeller's labels are from the exact ones, on the
-    stage-cost captures (not timed): rays cast per pixel, and the Goto / Lookat distance
-    (pixels) and unseen-count error per candidate, median and max."""
+    """How far the adaptive geometric labeller's labels are from the exact ones (not
+    timed), on ``n_samples`` captures spread over the run's shards (so over its scenes):
+    rays cast per pixel, and the Goto / Lookat distance (pixels) and unseen-count error
+    per candidate, median and max."""
     from datafactory.pipeline import renderer_for
     from datafactory.seeding import Stage, rng_for
     from datafactory.stages.capture import capture
@@ -171,16 +172,23 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     plan1 = replace(plan, render_threads=1)
     man, intr = plan1.manifest, plan1.intrinsics
     stride = man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
-    r = renderer_for(plan1, plan1.scene_for_shard(0))
-    draws = sample_poses(r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0))
-    cap = capture(r, intr, draws.poses)
+    shards = max(1, min(man.run.shards, n_samples))
+    per = [n_samples // shards + (s < n_samples % shards) for s in range(shards)]
+    caps = []
+    for shard, k in enumerate(per):
+        r = renderer_for(plan1, plan1.scene_for_shard(shard))
+        draws = sample_poses(r, r.scene.bounds, man.poses, k, rng_for(man.run.seed, Stage.POSES, shard))
+        c = capture(r, intr, draws.poses)
+        caps += [(r, c.depth_m[i], c.pose[i]) for i in range(k)]
     st: dict = {}
     goto, lookat, abs_err, rel_err = [], [], [], []
-    for i in range(len(cap.pose)):
-        ex = label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, 1))
-        ad = label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, stride), st)
+    flips = 0
+    for r, depth, pose in caps:
+        ex = label_sample_geometric(r, intr, depth, pose, _with_stride(man, 1))
+        ad = label_sample_geometric(r, intr, depth, pose, _with_stride(man, stride), st)
         goto.append(float(np.hypot(*(ad.goto - ex.goto))))
         lookat.append(float(np.hypot(*(ad.lookat - ex.lookat))))
+        flips += int(ad.non_exposing != ex.non_exposing)
         v = ex.candidate_valid
         d = np.abs(ad.unseen_count[v].astype(np.int64) - ex.unseen_count[v])
         abs_err += d.tolist()
@@ -189,9 +197,10 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     def mm(x: list) -> dict:
         return {"median": float(np.median(x)), "max": float(np.max(x))} if x else {"median": None, "max": None}
 
-    return {"stride": stride, "samples": len(cap.pose),
+    return {"stride": stride, "samples": len(caps),
             "rays_per_pixel": st["rays"] / st["pixels"] if st.get("pixels") else None,
-            "goto_px": mm(goto), "lookat_px": mm(lookat), "count_abs": mm(abs_err), "count_rel": mm(rel_err)}
+            "goto_px": mm(goto), "lookat_px": mm(lookat), "count_abs": mm(abs_err), "count_rel": mm(rel_err),
+            "non_exposing_flips": flips}
 
 
 def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
@@ -204,6 +213,12 @@ def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | No
     out["label_paint_fast_k81"] = sum(
         _timed(lambda: label_sample_fast(r, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], dense))[0]  # noqa: B023
         for i in range(n)) / n
+    from datafactory.stages.visibility import label_sample_geometric
+
+    for key, s in (("label_geometric_exact_k81", 1), ("label_geometric_k81", man.labels.geometric_stride)):
+        m = _with_stride(dense, s)
+        out[key] = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+                       for i in range(n)) / n
     try:
         from datafactory.camera import Pose
         from datafactory.stages.audit import density_sample
@@ -287,7 +302,7 @@ def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
 
 
 def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: Path | None = None,
-              log: Callable[[str], None] = lambda s: None) -> dict:
+              log: Callable[[str], None] = lambda s: None, adaptive_samples: int = 32) -> dict:
     """Every figure of the benchmark (medians over ``repeats``), as a JSON-ready dict."""
     from datafactory.pipeline import prepare_scenes
     from datafactory.run import plan_run
@@ -307,7 +322,7 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
         med = {k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
                for k in stages[0]}
         log("adaptive geometric labeller against the exact one")
-        adaptive = adaptive_error(plan_run(man, root / "stages"), stage_samples)
+        adaptive = adaptive_error(plan_run(man, root / "stages"), adaptive_samples)
         tp = {}
         for w in (1, 2):
             log(f"throughput, {w} worker(s)")
@@ -354,6 +369,8 @@ STAGE_ROWS = [
     ("label_geometric_exact", "labels, geometric labeller, exact (stride 1)"),
     ("label_geometric", "labels, geometric labeller, adaptive (default stride)"),
     ("label_paint_fast_k81", "labels, K = 81, fast paint labeller"),
+    ("label_geometric_exact_k81", "labels, K = 81, geometric labeller, exact"),
+    ("label_geometric_k81", "labels, K = 81, geometric labeller, adaptive"),
     ("audit_density_sample", "dense audit sample (K = 9 + 81, audit.density_sample)"),
     ("write", "writing (zarr shard)"),
 ]
@@ -388,6 +405,8 @@ def print_table(res: dict) -> None:
         for key, name in (("goto_px", "Goto"), ("lookat_px", "Lookat")):
             t.add_row(f"adaptive vs exact: {name} distance, px, median / max",
                       f"{a[key]['median']:.3f} / {a[key]['max']:.3f}")
+        t.add_row("adaptive vs exact: samples compared / non-exposing flag flips",
+                  f"{a['samples']} / {a['non_exposing_flips']}")
         t.add_row("adaptive vs exact: unseen count error per candidate, median / max",
                   f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
                   f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)")
@@ -401,14 +420,14 @@ def print_table(res: dict) -> None:
 
 
 def main(manifest: Path | None = None, json_path: Path = Path("out/bench/bench.json"), repeats: int = 3,
-         stage_samples: int = 8) -> dict:
+         stage_samples: int = 8, adaptive_samples: int = 32) -> dict:
     from datafactory.manifest import load_manifest
 
     man = bench_manifest(load_manifest(manifest) if manifest else None)
     from rich.console import Console
 
     console = Console(stderr=True)
-    res = run_bench(man, repeats=repeats, stage_samples=stage_samples,
+    res = run_bench(man, repeats=repeats, stage_samples=stage_samples, adaptive_samples=adaptive_samples,
                     log=lambda s: console.log(s))
     json_path = Path(json_path)
     json_path.parent.mkdir(parents=True, exist_ok=True)

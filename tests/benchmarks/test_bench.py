@@ -16,7 +16,7 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
             update={"rooms_x": 1, "rooms_y": 2})}),
     })
     assert man.labels.grid == (3, 3) and man.audit.density_samples == 0
-    res = run_bench(man, repeats=1, stage_samples=1, workdir=tmp_path)
+    res = run_bench(man, repeats=1, stage_samples=1, workdir=tmp_path, adaptive_samples=3)
     per = res["seconds_per_sample"]
     for key in ("capture", "backproject", "paint", "label_reference", "label_paint_fast", "label_geometric",
                 "label_geometric_exact", "write"):
@@ -27,6 +27,6 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
     assert res["bytes_per_sample"] > 48 * 48 * 3
     assert all(v > 0 for v in res["peak_rss_mib_per_worker"].values())
     ada = res["geometric_adaptive"]
-    assert ada["stride"] == 4 and ada["samples"] == 1
+    assert ada["stride"] == 4 and ada["samples"] == 3  # over both shards
     if ada["rays_per_pixel"] is not None:  # None when no candidate was valid
         assert 0 < ada["rays_per_pixel"] <= 1 and ada["goto_px"]["max"] >= 0
