@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import sys
 from pathlib import Path
@@ -169,22 +170,61 @@ audit_app = typer.Typer(no_args_is_help=True, help="Audits of a finished run (wr
 app.add_typer(audit_app, name="audit")
 
 
+AuditWorkers = Annotated[int | None, typer.Option(
+    help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
+    show_default=False)]
+AuditScheduler = Annotated[str | None, typer.Option(envvar="DASK_SCHEDULER_ADDRESS",
+                                                    help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.")]
+
+
+@contextlib.contextmanager
+def _audit_session(run_dir: Path, what: str, workers: int | None, scheduler: str | None):  # noqa: ANN202
+    """(progress, mapper) for an audit command: a bar on stderr, and the cluster's mapper
+    (None in-process)."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from datafactory.stages.audit import AUDIT_CHUNK, AuditContext
+
+    ctx = AuditContext(run_dir)
+    n = len(ctx.samples(ctx.man.audit.density_samples))
+    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                   console=Console(stderr=True))
+    with bar:
+        task = bar.add_task(f"audit {what}", total=n)
+
+        def progress(k: int) -> None:
+            bar.advance(task, k)
+
+        if (workers == 0 and scheduler is None) or n == 0:
+            yield progress, None
+            return
+        from datafactory.executor import client_mapper, cluster_client
+
+        with cluster_client(workers, scheduler, n_tasks=-(-n // AUDIT_CHUNK)) as client:
+            yield progress, client_mapper(client)
+
+
 @audit_app.command("density")
 @domain_errors
-def audit_density_cmd(run_dir: DirArg) -> None:
+def audit_density_cmd(run_dir: DirArg, workers: AuditWorkers = None, scheduler: AuditScheduler = None) -> None:
     """Dense (k=9, argmax) versus sparse (k=3, weighted) labels, beside the paper's table."""
     from datafactory.stages.audit import audit_density, density_table
 
-    typer.echo(density_table(audit_density(run_dir)))
+    with _audit_session(run_dir, "density", workers, scheduler) as (progress, mapper):
+        summary = audit_density(run_dir, progress, mapper)
+    typer.echo(density_table(summary))
 
 
 @audit_app.command("visibility")
 @domain_errors
-def audit_visibility_cmd(run_dir: DirArg) -> None:
+def audit_visibility_cmd(run_dir: DirArg, workers: AuditWorkers = None, scheduler: AuditScheduler = None) -> None:
     """Paint-based unseen masks versus exact visibility: IoU, label error, disagreements."""
     from datafactory.stages.audit import audit_visibility, visibility_table
 
-    typer.echo(visibility_table(audit_visibility(run_dir)))
+    with _audit_session(run_dir, "visibility", workers, scheduler) as (progress, mapper):
+        summary = audit_visibility(run_dir, progress=progress, mapper=mapper)
+    typer.echo(visibility_table(summary))
 
 
 @app.command()

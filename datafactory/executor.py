@@ -146,20 +146,78 @@ def run_distributed(plan: RunPlan, shard_ids: Sequence[int], workers: int | None
     """
     if not shard_ids:
         return []
-    distributed = _import_distributed()
+    _import_distributed()  # a clear error before anything else
     # Workers elsewhere resolve a relative OUT against their own cwd.
     plan = replace(plan, out=str(Path(plan.out).resolve()))
     if client is not None:
         return _map_shards(client, plan, shard_ids, progress, on_done, retries)
+    with cluster_client(workers, scheduler, dashboard, n_tasks=len(shard_ids)) as c:
+        return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+
+
+@contextlib.contextmanager
+def cluster_client(workers: int | None = None, scheduler: str | None = None, dashboard: bool = False,
+                   n_tasks: int | None = None) -> Iterator:
+    """A ``distributed.Client`` of the run's cluster, closed (and a local cluster stopped) on exit.
+
+    ``scheduler``: connect to that existing cluster (``workers`` is ignored). Otherwise a
+    LocalCluster of ``workers`` single-threaded processes (None = one per core), no more
+    than ``n_tasks`` when given.
+    """
+    distributed = _import_distributed()
     if scheduler:
         with _connect(distributed, scheduler) as c:
             _warn_malloc_trim(c)
-            return _map_shards(c, plan, shard_ids, progress, on_done, retries)
-    n = min(workers or default_workers(), len(shard_ids))
+            yield c
+        return
+    n = workers or default_workers()
+    if n_tasks is not None:
+        n = max(1, min(n, n_tasks))
     with local_cluster(n, dashboard) as cluster, distributed.Client(cluster, set_as_default=False) as c:
         if dashboard:
             log.warning("dask dashboard: %s", c.dashboard_link)
-        return _map_shards(c, plan, shard_ids, progress, on_done, retries)
+        yield c
+
+
+def map_ordered(client, fn: Callable, args: Sequence[tuple], name: str, progress: Progress | None = None,  # noqa: ANN001
+                weights: Sequence[int] | None = None, retries: int = SHARD_RETRIES) -> list:
+    """``[fn(*a) for a in args]`` as one Dask task each, results in the order of ``args``.
+
+    ``progress(weights[i])`` is called in this thread as task ``i`` finishes. A task that
+    fails (after ``retries`` on lost workers) fails the call once every other task has
+    finished, naming each failed task and its cause (:class:`ShardError`). ``name``
+    prefixes the task keys; make it unique per dataset and job.
+    """
+    from distributed import as_completed
+
+    futures = {client.submit(fn, *a, key=f"{name}-{i}", pure=False, retries=retries): i
+               for i, a in enumerate(args)}
+    results: list = [None] * len(args)
+    failures: list[tuple[int, str]] = []
+    for fut in as_completed(list(futures), loop=client.loop):
+        i = futures[fut]
+        if fut.status == "error":
+            failures.append((i, _cause(fut.exception())))
+            log.error("%s task %d failed: %s", name, i, failures[-1][1])
+        elif fut.status != "finished":
+            failures.append((i, f"task {fut.status} on the Dask cluster"))
+        else:
+            results[i] = fut.result()
+            fut.release()
+            if progress:
+                progress(weights[i] if weights is not None else 1)
+    if failures:
+        raise ShardError("; ".join(f"{name} task {i}: {c}" for i, c in sorted(failures)))
+    return results
+
+
+def client_mapper(client):  # noqa: ANN001, ANN201 - stages.audit.Mapper
+    """A mapper (``stages.audit.Mapper``) that runs each call's tasks on ``client``."""
+    def mapper(fn: Callable, args: Sequence[tuple], weights: Sequence[int], progress: Progress | None,
+               name: str) -> list:
+        return map_ordered(client, fn, args, f"{name}-{uuid.uuid4().hex[:8]}", progress, weights)
+
+    return mapper
 
 
 @contextlib.contextmanager

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 from collections.abc import Callable
 from dataclasses import replace
@@ -90,23 +91,40 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
             skipped = man.run.shards - len(todo)
             prog.start_shards(total_samples=man.run.samples,
                               already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo))
-            if workers == 0 and scheduler is None:
-                from datafactory.executor import run_in_process
+            audits = man.labels.enabled and man.audit.density_samples > 0
+            n_audit = min(man.audit.density_samples, man.run.samples) if audits else 0
+            in_process = workers == 0 and scheduler is None
+            with contextlib.ExitStack() as stack:
+                client = None
+                if not in_process and (todo or n_audit):
+                    from datafactory.executor import cluster_client
+                    from datafactory.stages.audit import AUDIT_CHUNK
 
-                run_in_process(plan, todo, progress=prog.samples_done)
-            else:
-                from datafactory.executor import run_distributed
+                    # one cluster for the shards and then the audits
+                    client = stack.enter_context(cluster_client(
+                        workers, scheduler, n_tasks=max(len(todo), -(-n_audit // AUDIT_CHUNK))))
+                if in_process:
+                    from datafactory.executor import run_in_process
 
-                run_distributed(replace(plan, render_threads=1), todo, workers=workers,
-                                scheduler=scheduler, progress=prog.samples_done)
-            records = finished_records(plan)
-            index = write_dataset_index(plan, records)
-            report = None
-            if man.labels.enabled and man.audit.density_samples > 0:
-                from datafactory.stages.audit import run_audits
+                    run_in_process(plan, todo, progress=prog.samples_done)
+                elif todo:
+                    from datafactory.executor import run_distributed
 
-                prog.start_audits(total=2 * min(man.audit.density_samples, man.run.samples))
-                run_audits(out, progress=prog.audit_done)
+                    run_distributed(replace(plan, render_threads=1), todo, progress=prog.samples_done,
+                                    client=client)
+                records = finished_records(plan)
+                index = write_dataset_index(plan, records)
+                report = None
+                if audits:
+                    from datafactory.stages.audit import run_audits
+
+                    mapper = None
+                    if client is not None:
+                        from datafactory.executor import client_mapper
+
+                        mapper = client_mapper(client)
+                    prog.start_audits(total=2 * n_audit)
+                    run_audits(out, progress=prog.audit_done, mapper=mapper)
             if man.labels.enabled:
                 from datafactory.report import write_report
 

@@ -23,6 +23,11 @@ visibility
     and Lookat error in pixels between the two labellings, and where they disagree.
 
 Both write ``DIR/audit/NAME.npz`` (per-sample arrays) and ``DIR/audit/NAME.json``.
+
+Samples are independent: given a ``mapper`` (the executor's, over a Dask cluster) each
+audit sends chunks of :data:`AUDIT_CHUNK` samples to :func:`audit_rows` as separate
+tasks; without one it loops in this process. Either way the rows come back in sample
+order and the files are the same.
 """
 
 from __future__ import annotations
@@ -59,20 +64,26 @@ DISCONTINUITY_M, DISCONTINUITY_REL = 0.05, 0.05
 CATEGORIES = ("culled_edge", "depth_edge", "frame_border", "grazing", "other")
 
 Progress = Callable[[int], None]
+Mapper = Callable[..., list]
+"""``mapper(fn, args, weights, progress, name)``: ``[fn(*a) for a in args]`` in order,
+calling ``progress(weights[i])`` as each finishes (``executor.map_ordered`` on a client)."""
+AUDIT_CHUNK = 2
+"""Samples per audit task: one density sample is ~1.5 s of one core."""
 
 
 # -- reading a run ---------------------------------------------------------------------
 class AuditContext:
     """A finished run opened for auditing: dataset, manifest, camera, renderers."""
 
-    def __init__(self, root: Path | str) -> None:
+    def __init__(self, root: Path | str, render_threads: int = 0) -> None:
         from datafactory.pipeline import make_plan
 
         self.root = Path(root)
         self.ds: Dataset = open_dataset(self.root)
         self.man: Manifest = parse_manifest(self.ds.manifest, f"{self.root / 'dataset.json'} [manifest]")
         scenes = self.ds.index["scenes"]
-        self.plan = make_plan(self.man, self.root, tuple(scenes[k] for k in sorted(scenes, key=int)))
+        self.plan = make_plan(self.man, self.root, tuple(scenes[k] for k in sorted(scenes, key=int)),
+                              render_threads)
         self.intr: Intrinsics = self.plan.intrinsics
 
     def renderer(self, scene_id: int) -> Renderer:
@@ -87,6 +98,51 @@ class AuditContext:
     def capture(self, i: int) -> tuple[int, F32, Pose]:
         s = self.ds[i]
         return int(s["scene_id"]), np.asarray(s["depth"], np.float32), Pose(np.asarray(s["pose"]))
+
+
+_CONTEXTS: dict[tuple[str, int, int], AuditContext] = {}
+
+
+def _worker_context(root: str, render_threads: int) -> AuditContext:
+    """The run opened once per process (keyed by its index file's mtime, so a run made
+    again under the same path is opened again)."""
+    key = (root, (Path(root) / "dataset.json").stat().st_mtime_ns, render_threads)
+    ctx = _CONTEXTS.get(key)
+    if ctx is None:
+        _CONTEXTS.clear()
+        ctx = _CONTEXTS[key] = AuditContext(root, render_threads)
+    return ctx
+
+
+def _rows_of(ctx: AuditContext, kind: str, idx) -> list[dict]:  # noqa: ANN001
+    fn = {"density": density_sample, "visibility": visibility_sample}[kind]
+    rows = []
+    for i in idx:
+        scene_id, depth, pose = ctx.capture(int(i))
+        rows.append(fn(ctx.renderer(scene_id), ctx.intr, depth, pose, ctx.man))
+    return rows
+
+
+def audit_rows(root: str, kind: str, idx: tuple[int, ...], render_threads: int = 1) -> list[dict]:
+    """One audit task: the ``kind`` ("density" or "visibility") rows of samples ``idx``."""
+    return _rows_of(_worker_context(root, render_threads), kind, idx)
+
+
+def sample_rows(ctx: AuditContext, kind: str, idx: list[int], progress: Progress | None = None,
+                mapper: Mapper | None = None) -> list[dict]:
+    """Every sample's row, in the order of ``idx``: in this process, or by ``mapper``."""
+    if mapper is None:
+        rows = []
+        for i in idx:
+            rows += _rows_of(ctx, kind, [i])
+            if progress:
+                progress(1)
+        return rows
+    chunks = [tuple(idx[j:j + AUDIT_CHUNK]) for j in range(0, len(idx), AUDIT_CHUNK)]
+    root = str(ctx.root.resolve())  # workers elsewhere resolve a relative path on their own
+    parts = mapper(audit_rows, [(root, kind, c, 1) for c in chunks], [len(c) for c in chunks],
+                   progress, f"audit-{kind}")
+    return [r for part in parts for r in part]
 
 
 def audit_dir(root: Path) -> Path:
@@ -169,16 +225,11 @@ def density_summary(arrays: dict[str, np.ndarray], intr: Intrinsics) -> dict:
     return out
 
 
-def audit_density(root: Path | str, progress: Progress | None = None) -> dict:
+def audit_density(root: Path | str, progress: Progress | None = None, mapper: Mapper | None = None) -> dict:
     """Run the density audit on a finished run; writes ``audit/density.{npz,json}``."""
     ctx = AuditContext(root)
     idx = ctx.samples(ctx.man.audit.density_samples)
-    rows = []
-    for i in idx:
-        scene_id, depth, pose = ctx.capture(i)
-        rows.append(density_sample(ctx.renderer(scene_id), ctx.intr, depth, pose, ctx.man))
-        if progress:
-            progress(1)
+    rows = sample_rows(ctx, "density", idx, progress, mapper)
     k = ctx.man.audit.dense_k
     keys = ("sparse_goto", "sparse_lookat", "sparse_non_exposing", "dense_goto", "dense_lookat",
             "dense_non_exposing", "dense_count")
@@ -333,16 +384,12 @@ def _ratio(a: float, b: float) -> float:
     return float(a / b) if b > 0 else 1.0
 
 
-def audit_visibility(root: Path | str, n_samples: int | None = None, progress: Progress | None = None) -> dict:
+def audit_visibility(root: Path | str, n_samples: int | None = None, progress: Progress | None = None,
+                     mapper: Mapper | None = None) -> dict:
     """Run the visibility audit; writes ``audit/visibility.{npz,json}``."""
     ctx = AuditContext(root)
     idx = ctx.samples(ctx.man.audit.density_samples if n_samples is None else n_samples)
-    per = []
-    for i in idx:
-        scene_id, depth, pose = ctx.capture(i)
-        per.append(visibility_sample(ctx.renderer(scene_id), ctx.intr, depth, pose, ctx.man))
-        if progress:
-            progress(1)
+    per = sample_rows(ctx, "visibility", idx, progress, mapper)
     P = np.array([s["paint"] for s in per], np.int64).reshape(len(per), -1)
     G = np.array([s["geometric"] for s in per], np.int64).reshape(len(per), -1)
     B = np.array([s["both"] for s in per], np.int64).reshape(len(per), -1)
@@ -416,7 +463,7 @@ def visibility_table(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def run_audits(root: Path | str, progress: Progress | None = None) -> dict:
+def run_audits(root: Path | str, progress: Progress | None = None, mapper: Mapper | None = None) -> dict:
     """Both audits of a finished run (what `run` calls at its end). Returns both summaries."""
     root = Path(root)
     if not (root / "dataset.json").is_file():
@@ -424,4 +471,5 @@ def run_audits(root: Path | str, progress: Progress | None = None) -> dict:
     ctx_man = json.loads((root / "dataset.json").read_text())["manifest"]
     if not ctx_man.get("labels", {}).get("enabled", True):
         return {}
-    return {"density": audit_density(root, progress), "visibility": audit_visibility(root, progress=progress)}
+    return {"density": audit_density(root, progress, mapper),
+            "visibility": audit_visibility(root, progress=progress, mapper=mapper)}

@@ -96,3 +96,56 @@ def test_paint_and_geometry_agree_in_a_simple_room(tiny_intr: Intrinsics):
     gp, lp, _ = s["labels"]["paint"]
     gg, lg, _ = s["labels"]["geometric"]
     assert np.hypot(*(gp - gg)) < 3.0
+
+
+def test_audits_on_a_cluster_equal_the_in_process_audits(made: Path):
+    """Both audits as chunked Dask tasks (2 workers, one ray-cast thread each) write the
+    same arrays and summaries as the in-process loop, rows in sample order; progress
+    counts every sample once."""
+    from datafactory.executor import client_mapper, cluster_client
+    from datafactory.stages.audit import run_audits
+
+    local = run_audits(made)
+    want = {k: dict(np.load(made / "audit" / f"{k}.npz")) for k in ("density", "visibility")}
+    done: list[int] = []
+    with cluster_client(workers=2) as client:
+        remote = run_audits(made, progress=done.append, mapper=client_mapper(client))
+    assert sum(done) == 2 * 3 and max(done) <= 2  # chunks of AUDIT_CHUNK samples
+    assert remote == local
+    for k, arrays in want.items():
+        got = np.load(made / "audit" / f"{k}.npz")
+        assert set(got.files) == set(arrays)
+        for name, a in arrays.items():
+            np.testing.assert_array_equal(got[name], a, err_msg=f"{k}.{name}")
+
+
+def test_a_failing_audit_task_names_itself(made: Path, monkeypatch):
+    from datafactory.errors import ShardError
+    from datafactory.executor import client_mapper, cluster_client
+
+    with cluster_client(workers=1) as client:
+        mapper = client_mapper(client)
+        with pytest.raises(ShardError, match=r"audit-density-\w+ task 1: .*no sample 99"):
+            mapper(_fails_on_99, [(0,), (99,)], [1, 1], None, "audit-density")
+
+
+def _fails_on_99(i: int) -> int:
+    if i == 99:
+        raise IndexError("no sample 99")
+    return i
+
+
+def test_audit_commands_print_their_tables(made: Path):
+    from typer.testing import CliRunner
+
+    from datafactory.cli import app
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["audit", "density", str(made), "--workers", "0"])
+    assert res.exit_code == 0, res.output
+    assert f"{PAPER_DENSITY['goto'][0]} ± {PAPER_DENSITY['goto'][1]}" in res.output
+    res = runner.invoke(app, ["audit", "visibility", str(made), "--workers", "1"])
+    assert res.exit_code == 0, res.output
+    assert "median IoU" in res.output and "3 samples" in res.output
+    res = runner.invoke(app, ["audit", "density", str(made / "nope"), "--workers", "0"])
+    assert res.exit_code == 2 and "nope" in res.output
