@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from datafactory.manifest import parse_manifest
 from datafactory.progress import QuietProgress
 from datafactory.run import run_dataset
@@ -14,11 +16,13 @@ def _checksums(out):
             for p in sorted((out / "shards").glob("*.manifest.json"))}
 
 
-def test_labelled_shards_identical_in_process_and_on_two_workers(tmp_path):
+@pytest.mark.parametrize("method", ["paint", "geometric"])  # geometric: adaptive, stride 4
+def test_labelled_shards_identical_in_process_and_on_two_workers(tmp_path, method):
     man = parse_manifest({
         "run": {"name": "det", "seed": 5, "shards": 3, "samples_per_shard": 2},
         "scenes": {"count": 2, "procedural": {"rooms_x": 2, "rooms_y": 1}},
         "camera": {"width": 96, "height": 72},
+        "labels": {"method": method},
         "audit": {"density_samples": 0},
     })
     sums = {}
