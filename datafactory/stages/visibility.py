@@ -421,10 +421,10 @@ def _adaptive_unseen(caster, planes: np.ndarray, origins: F64, dirs32: F32, h: i
     o64 = np.asarray(origins, np.float64)
     state = np.zeros(g * n, bool)
     exact = np.zeros(g * n, bool)
-    plane = np.full(g * n, -1, np.int64)
+    plane = np.full(g * n, -1, np.int32)
     rays_cast = 0
 
-    planes_or_miss = np.append(planes, -1)  # prim -1 (a miss) reads the last entry: plane -1
+    planes_or_miss = np.append(planes, -1).astype(np.int32)  # prim -1 (a miss) reads the last: -1
     o64t = np.ascontiguousarray(o64.T)
 
     def cast(cand: np.ndarray, pix: np.ndarray) -> None:  # ``cand`` ascending
