@@ -62,16 +62,18 @@ def test_a_good_run_verifies(made: Path):
 
 
 def test_flipped_byte_in_a_chunk(run_copy: Path):
-    chunk = run_copy / "shards" / "shard-00000.zarr" / "rgb" / "c" / "1" / "0" / "0" / "0"
+    # rgb is sharded: one file holds every sample's chunk and, at its end, their index
+    chunk = run_copy / "shards" / "shard-00000.zarr" / "rgb" / "c" / "0" / "0" / "0" / "0"
     data = bytearray(chunk.read_bytes())
-    data[len(data) // 2] ^= 0xFF
+    data[len(data) // 3] ^= 0xFF  # inside a sample's zstd frame
     chunk.write_bytes(bytes(data))
     got = _problems(run_copy)
     assert got["shard-00001.zarr"] == []
-    # the codec's own message: this chunk's zstd frame no longer decodes
-    complaint = ("array 'rgb': a chunk cannot be read "
-                 "(RuntimeError: Zstd decompression error: b'Data corruption detected')")
-    assert got["shard-00000.zarr"] == [complaint]
+    # either the chunk's zstd frame no longer decodes, or it decodes to other bytes
+    # (zstd frames carry no checksum) and the array's sha256 no longer matches
+    [complaint] = got["shard-00000.zarr"]
+    assert complaint.startswith("array 'rgb': ")
+    assert ("a chunk cannot be read" in complaint) or ("checksum mismatch" in complaint), complaint
     res = _verify_cli(run_copy)
     assert res.returncode == 1
     assert res.stdout.splitlines()[:2] == ["shard-00000.zarr: BAD", f"  {complaint}"]

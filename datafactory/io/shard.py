@@ -12,7 +12,9 @@ import zarr
 from datafactory.errors import ShardError
 from datafactory.io.atomic import replace_dir, tmp_name, write_json
 
-SHARD_FORMAT = 1
+SHARD_FORMAT = 2
+"""2: per-sample arrays are Zarr v3 *sharded* (one file per array per shard); 1 had a
+file per sample and array. Both read the same through zarr."""
 SHARD_LEVEL_ARRAYS = frozenset({"intrinsics", "candidate_pixels"})
 """Arrays stored once per shard; every other array has the sample as its first axis."""
 
@@ -43,6 +45,19 @@ def _chunks(arr: np.ndarray) -> tuple[int, ...]:
     return arr.shape if arr.size else (1,) * max(arr.ndim, 1)
 
 
+def _sharding(arr: np.ndarray, chunks: tuple[int, ...]) -> tuple[int, ...] | None:
+    """Zarr v3 sharding of a per-sample array: all its one-sample chunks in one file.
+
+    A file per sample and array made ~4 files a sample (200k for the paper's 48,400
+    samples), which shared filesystems handle badly; one file per array per shard keeps
+    a reader's one-sample read (the shard's index says where the chunk lies) and writes
+    faster (2.0 against 3.1-4.0 ms per sample for rgb + depth in a probe of 100 samples).
+    """
+    if arr.size and arr.ndim >= 3 and arr.shape[0] > 1 and chunks[0] == 1:
+        return arr.shape
+    return None
+
+
 def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], meta: dict) -> dict:
     """Write a shard atomically and return its manifest.
 
@@ -57,7 +72,8 @@ def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], 
     entries = {}
     for name in sorted(arrays):
         arr = np.asarray(arrays[name])
-        group.create_array(name, data=arr, chunks=_chunks(arr))
+        chunks = _chunks(arr)
+        group.create_array(name, data=arr, chunks=chunks, shards=_sharding(arr, chunks))
         entries[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str, "checksum": array_checksum(arr)}
     replace_dir(tmp, final)
     record = {"format": SHARD_FORMAT, "shard_id": shard_id, "path": final.name, "arrays": entries, **meta}

@@ -55,3 +55,18 @@ def test_rewrite_replaces_the_old_shard(tmp_path, rng):
     zpath, _ = shard_paths(tmp_path, 0)
     assert checksum_problems(zpath, rec) == []
     assert np.array_equal(zarr.open_group(str(zpath), mode="r")["rgb"][...], new["rgb"])
+
+
+def test_per_sample_arrays_are_one_file_each_and_read_one_sample(tmp_path, rng):
+    """Zarr sharding: every per-sample array's chunks live in one file (one per array),
+    and a reader still gets one sample's chunk, equal to what was written."""
+    arrays = _arrays(rng)
+    write_shard(tmp_path, 0, arrays, {"samples": 3})
+    zpath, _ = shard_paths(tmp_path, 0)
+    for name in ("rgb", "depth", "pose"):  # pose is (3, 4, 4): per sample too
+        chunk_files = [p for p in (zpath / name).rglob("*") if p.is_file() and p.name != "zarr.json"]
+        assert len(chunk_files) == 1, (name, chunk_files)
+    g = zarr.open_group(str(zpath), mode="r")
+    assert g["rgb"].chunks == (1, 8, 6, 3) and g["rgb"].shards == (3, 8, 6, 3)
+    np.testing.assert_array_equal(g["rgb"][1], arrays["rgb"][1])
+    np.testing.assert_array_equal(g["depth"][...], arrays["depth"])
