@@ -366,8 +366,9 @@ def _rect_csr(pix: np.ndarray, w: int, rows: np.ndarray, cols: np.ndarray) -> _C
     nc = len(cols) - 1
     keys = np.concatenate([a * nc + b for a, b in ((ra, ca), (ra, cb), (rb, ca), (rb, cb))])
     items = np.tile(pix, 4)
-    keys, first = np.unique(keys * (w * 1 << 20) + items, return_index=True)  # drop repeats
-    return _CSR.build(keys // (w * 1 << 20), items[first], (len(rows) - 1) * nc)
+    span = np.int64(pix.max()) + 1 if pix.size else np.int64(1)
+    pairs, first = np.unique(keys * span + items, return_index=True)  # (cell, pixel) once each
+    return _CSR.build(pairs // span, items[first], (len(rows) - 1) * nc)
 
 
 @lru_cache(maxsize=8)
