@@ -94,16 +94,36 @@ def reachable_faces(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Po
     outside = np.full(len(f), True)
     bits = np.empty(len(pc), np.uint8)
     f0, f1, f2 = (np.ascontiguousarray(f[:, i]) for i in range(3))
-    for ox, oy, oz in off:
-        x, y, z = x0 - ox, y0 - oy, z0 - oz
-        # one bit per pyramid face a vertex is outside of
-        np.less_equal(z, -ABS_MARGIN_M, out=bits.view(bool))
-        bits |= (x < lx0 * z - ABS_MARGIN_M).view(np.uint8) << 1
-        bits |= (x > lx1 * z + ABS_MARGIN_M).view(np.uint8) << 2
-        bits |= (y < ly0 * z - ABS_MARGIN_M).view(np.uint8) << 3
-        bits |= (y > ly1 * z + ABS_MARGIN_M).view(np.uint8) << 4
-        outside &= (bits[f0] & bits[f1] & bits[f2]) != 0
+    # Each candidate's 5 bits go into one uint64 per vertex, 12 candidates a word, so the
+    # three per-face gathers (the cost) happen once per 12 candidates, not per candidate.
+    for g0 in range(0, len(off), 12):
+        group = off[g0:g0 + 12]
+        word = np.zeros(len(pc), np.uint64)
+        for j, (ox, oy, oz) in enumerate(group):
+            x, y, z = x0 - ox, y0 - oy, z0 - oz
+            # one bit per pyramid face a vertex is outside of
+            np.less_equal(z, -ABS_MARGIN_M, out=bits.view(bool))
+            bits |= (x < lx0 * z - ABS_MARGIN_M).view(np.uint8) << 1
+            bits |= (x > lx1 * z + ABS_MARGIN_M).view(np.uint8) << 2
+            bits |= (y < ly0 * z - ABS_MARGIN_M).view(np.uint8) << 3
+            bits |= (y > ly1 * z + ABS_MARGIN_M).view(np.uint8) << 4
+            word |= bits.astype(np.uint64) << np.uint64(5 * j)
+        both = word[f0] & word[f1] & word[f2]  # a face bit: all three vertices outside it
+        anyface = both.copy()
+        for k in range(1, 5):  # bit 5j: candidate j has some face all three are outside of
+            anyface |= both >> np.uint64(k)
+        every = np.uint64(sum(1 << (5 * j) for j in range(len(group))))
+        outside &= (anyface & every) == every
     return ~outside
+
+
+def _reachable_faces_per_candidate(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Pose,
+                                   origins: F64, margin_px: float = 1.0) -> Bool:
+    """:func:`reachable_faces` one candidate at a time (the tests' reference for it)."""
+    out = np.zeros(len(faces), bool)
+    for o in np.asarray(origins, np.float64).reshape(-1, 3):
+        out |= reachable_faces(vertices, faces, intr, pose, o[None], margin_px)
+    return out
 
 
 def _fast_path_supported(renderer: Renderer, man: Manifest) -> bool:
