@@ -144,7 +144,7 @@ def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # 
         from datafactory.stages.visibility import label_sample_geometric
     except ImportError:
         return {"label_geometric": None, "label_geometric_exact": None}
-    stride = man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
+    stride = _adaptive_stride(man)
     out = {}
     for key, s in (("label_geometric_exact", 1), ("label_geometric", stride)):
         m = _with_stride(man, s)
@@ -152,6 +152,11 @@ def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # 
         out[key] = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
                        for i in range(n)) / n
     return out
+
+
+def _adaptive_stride(man: Manifest) -> int:
+    """The stride the adaptive rows use: the manifest's, or 4 if it asks for exact (1)."""
+    return man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
 
 
 def _with_stride(man: Manifest, stride: int) -> Manifest:
@@ -171,7 +176,7 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
 
     plan1 = replace(plan, render_threads=1)
     man, intr = plan1.manifest, plan1.intrinsics
-    stride = man.labels.geometric_stride if man.labels.geometric_stride > 1 else 4
+    stride = _adaptive_stride(man)
     shards = max(1, min(man.run.shards, n_samples))
     per = [n_samples // shards + (s < n_samples % shards) for s in range(shards)]
     caps = []

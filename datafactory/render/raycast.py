@@ -67,12 +67,19 @@ class RayCaster:
                  threads: int) -> None:
         self._bvh, self._index, self._threads = bvh, face_index, threads
 
+    def _cast(self, rays: F32) -> dict:
+        return self._bvh.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
+                                   nthreads=self._threads)
+
+    def cast_t(self, rays: F32) -> F32:
+        """(M,) float32 distance, inf = miss."""
+        return self._cast(rays)["t_hit"].numpy() if len(rays) else np.zeros(0, np.float32)
+
     def cast(self, rays: F32) -> tuple[F32, np.ndarray]:
         """(M,) float32 distance (inf = miss) and (M,) int64 scene triangle (-1 = miss)."""
         if len(rays) == 0:
             return np.zeros(0, np.float32), np.zeros(0, np.int64)
-        out = self._bvh.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
-                                  nthreads=self._threads)
+        out = self._cast(rays)
         t = out["t_hit"].numpy()
         prim = out["primitive_ids"].numpy().astype(np.int64)
         hit = np.isfinite(t)
@@ -176,9 +183,7 @@ class RaycastRenderer:
         rays = np.empty((g, n, 6), np.float32)
         rays[..., :3] = np.asarray(origins, np.float32)[:, None, :]
         rays[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
-        bvh = self._bvh if faces is None else _bvh(self.scene.vertices, self.scene.faces[faces])
-        out = bvh.cast_rays(o3d.core.Tensor.from_numpy(rays.reshape(-1, 6)), nthreads=self.threads)
-        return out["t_hit"].numpy().reshape(g, n)
+        return self.caster(faces).cast_t(rays.reshape(-1, 6)).reshape(g, n)
 
     def render(self, intr: Intrinsics, pose: Pose, overlay: RaycastOverlay | None = None) -> Frame:
         dirs = (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)

@@ -117,15 +117,6 @@ def reachable_faces(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Po
     return ~outside
 
 
-def _reachable_faces_per_candidate(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Pose,
-                                   origins: F64, margin_px: float = 1.0) -> Bool:
-    """:func:`reachable_faces` one candidate at a time (the tests' reference for it)."""
-    out = np.zeros(len(faces), bool)
-    for o in np.asarray(origins, np.float64).reshape(-1, 3):
-        out |= reachable_faces(vertices, faces, intr, pose, o[None], margin_px)
-    return out
-
-
 def _fast_path_supported(renderer: Renderer, man: Manifest) -> bool:
     # The paint test needs the backend's compositing tolerances; anything else renders.
     return (man.labels.method == "paint" and not man.labels.store_candidate_rgb

@@ -377,7 +377,7 @@ def adaptive_levels(h: int, w: int, stride: int) -> tuple[np.ndarray, tuple[_Lev
     of two) down to 1, for an (h, w) image with h, w >= 2."""
     levels = []
     s = stride
-    all_pix = np.arange(h * w)
+    pr_all, pc_all = np.divmod(np.arange(h * w), w)
     while s > 1:
         rows, cols = _grid_lines(h, s), _grid_lines(w, s)
         frows, fcols = _grid_lines(h, s // 2), _grid_lines(w, s // 2)
@@ -394,8 +394,7 @@ def adaptive_levels(h: int, w: int, stride: int) -> tuple[np.ndarray, tuple[_Lev
         pr, pc = _cells_of(fr, rows)[0], _cells_of(fc, cols)[0]
         parent = (pr[:, None] * nc + pc[None, :]).ravel()
         children = _CSR.build(parent, np.arange(parent.size), nr * nc)
-        r, c = np.divmod(all_pix, w)
-        cell = _cells_of(r, rows)[0] * nc + _cells_of(c, cols)[0]
+        cell = _cells_of(pr_all, rows)[0] * nc + _cells_of(pc_all, cols)[0]
         levels.append(_Level(corners, cell, new, children))
         s //= 2
     first = (_grid_lines(h, stride)[:, None] * w + _grid_lines(w, stride)[None, :]).ravel()

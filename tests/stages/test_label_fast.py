@@ -145,7 +145,7 @@ def test_reachable_faces_of_many_candidates_is_the_union_of_each(procedural_capt
     """Candidates are packed 12 to a word: 30 candidates (three words, one partial) give
     the union of one-candidate calls, and no triangle a candidate ray hits is dropped."""
     from datafactory.camera import Pose, pixel_rays
-    from datafactory.stages.label_fast import _reachable_faces_per_candidate, reachable_faces
+    from datafactory.stages.label_fast import reachable_faces
 
     renderer, intr, cap, _ = procedural_captures
     scene = renderer.scene
@@ -153,8 +153,10 @@ def test_reachable_faces_of_many_candidates_is_the_union_of_each(procedural_capt
     rng = np.random.default_rng(3)
     origins = pose.t + rng.normal(scale=0.5, size=(30, 3))
     got = reachable_faces(scene.vertices, scene.faces, intr, pose, origins)
-    np.testing.assert_array_equal(got, _reachable_faces_per_candidate(scene.vertices, scene.faces, intr,
-                                                                      pose, origins))
+    union = np.zeros(len(scene.faces), bool)
+    for o in origins:  # one candidate per call: one word, one group bit
+        union |= reachable_faces(scene.vertices, scene.faces, intr, pose, o[None])
+    np.testing.assert_array_equal(got, union)
     assert 0 < got.sum() < len(got)
     dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
     for o in origins[::7]:
