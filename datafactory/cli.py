@@ -67,8 +67,10 @@ def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
 
     man = _load(manifest)
     from datafactory.io.lock import RunLock
+    from datafactory.io.outdir import check_out
 
     o = _out(man, out)
+    check_out(o)
     with RunLock(o), RunProgress(man) as prog:
         plan = plan_run(man, o, scene_progress=prog.scene_done)
     typer.echo(f"{len(plan.scene_files)} scenes in {o / 'scenes'}")

@@ -21,3 +21,7 @@ class ShardError(DatafactoryError):
 
 class RunLockedError(DatafactoryError):
     """Another run holds the lock on this output directory."""
+
+
+class OutDirError(DatafactoryError):
+    """An output directory datafactory must not write into (or delete from)."""

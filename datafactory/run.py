@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import shutil
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -11,6 +10,7 @@ from pathlib import Path
 from datafactory.errors import ManifestError
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.lock import RunLock
+from datafactory.io.outdir import RUN_STATE, check_out, wipe
 from datafactory.io.shard import read_manifest, shard_paths
 from datafactory.manifest import Manifest
 from datafactory.pipeline import (
@@ -20,8 +20,6 @@ from datafactory.pipeline import (
     shard_is_complete,
     write_dataset_index,
 )
-
-RUN_STATE = "run.json"
 
 
 def check_out_dir(man: Manifest, out: Path, force: bool) -> None:
@@ -38,23 +36,25 @@ def check_out_dir(man: Manifest, out: Path, force: bool) -> None:
             )
 
 
-def wipe(out: Path) -> None:
-    for sub in ("shards", "scenes", "report", "audit"):
-        shutil.rmtree(out / sub, ignore_errors=True)
-    for f in ("dataset.json", RUN_STATE):
-        (out / f).unlink(missing_ok=True)
+def write_run_state(man: Manifest, out: Path) -> None:
+    """``OUT/run.json``: what marks OUT as datafactory's, and which manifest it is for."""
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / RUN_STATE, {"manifest_hash": man.hash(), "manifest": man.resolved()})
 
 
 def plan_run(man: Manifest, out: Path, force: bool = False, render_threads: int = 0,
              scene_progress: Callable[[int], None] | None = None) -> RunPlan:
-    """Prepare OUT (scenes, run state) and return the plan. Caller holds the lock."""
+    """Prepare OUT (scenes, run state) and return the plan. Caller holds the lock
+    and has called :func:`check_out` before taking it."""
     check_out_dir(man, out, force)
-    if force:
+    if force and (out / RUN_STATE).is_file():
         wipe(out)
     out.mkdir(parents=True, exist_ok=True)
+    # The run state first: from here on OUT is recognised as datafactory's, so a run
+    # killed while it builds the scenes resumes instead of being refused.
+    write_run_state(man, out)
     scene_files = prepare_scenes(man, out, scene_progress)
     plan = make_plan(man, out, scene_files, render_threads)
-    write_json(out / RUN_STATE, {"manifest_hash": plan.manifest_hash, "manifest": man.resolved()})
     (out / "shards").mkdir(exist_ok=True)
     remove_stale_tmp(out / "shards")
     return plan
@@ -82,6 +82,7 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
     from datafactory.progress import RunProgress
 
     out = Path(out)
+    check_out(out, force)  # before the lock, which would create OUT
     with RunLock(out):
         check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)

@@ -237,10 +237,11 @@ def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | No
 
 
 def _fresh_plan(man: Manifest, root: Path, name: str, scenes: Path):  # noqa: ANN202
-    from datafactory.run import plan_run
+    from datafactory.run import plan_run, write_run_state
 
     out = root / name
     shutil.rmtree(out, ignore_errors=True)
+    write_run_state(man, out)  # OUT is datafactory's: it may hold the copied scenes
     shutil.copytree(scenes, out / "scenes")
     return plan_run(man, out)
 
@@ -293,12 +294,13 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
 def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> float:
     """Median samples/s of ``run_dataset(workers=N)``, the cluster start inside the clock."""
     from datafactory.progress import QuietProgress
-    from datafactory.run import run_dataset
+    from datafactory.run import run_dataset, write_run_state
 
     sps = []
     for rep in range(repeats):
         out = root / f"e2e-r{rep}"
         shutil.rmtree(out, ignore_errors=True)
+        write_run_state(man, out)  # OUT is datafactory's: it may hold the copied scenes
         shutil.copytree(scenes, out / "scenes")
         dt, res = _timed(lambda: run_dataset(man, out, workers=workers, progress_factory=QuietProgress))  # noqa: B023
         sps.append(res["samples"] / dt)
