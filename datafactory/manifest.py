@@ -113,11 +113,12 @@ class LabelsSection(_Strict):
     mode: Literal["3d", "2d"] = "3d"
     """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
     method: Literal["paint", "geometric"] = "paint"
+    """A key of :data:`datafactory.labels.LABELLERS` (a test keeps the two the same)."""
     geometric_stride: Literal[1, 2, 4, 8, 16] = 4
     """``method = "geometric"`` only. 1: every candidate pixel is ray cast (exact). s > 1:
     adaptive sampling: every s-th pixel is cast; a cell between four cast pixels takes
     their state when all four hit the same plane with the same seen state, and is split
-    in four otherwise, down to single pixels (``stages/visibility.py``; BENCHMARKS.md
+    in four otherwise, down to single pixels (``labels/adaptive.py``; BENCHMARKS.md
     gives the measured error against s = 1 and the speed)."""
     kx: PosInt = 3
     ky: PosInt = 3
@@ -149,8 +150,16 @@ class AuditSection(_Strict):
 
 
 class RenderSection(_Strict):
+    backend: Literal["raycast"] = "raycast"
+    """A key of :data:`datafactory.render.BACKENDS`: ``raycast`` (open3d / Embree)."""
     threads: NonNegInt = 0
     """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
+
+
+HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("render", "backend"): "raycast"}
+"""Settings added after the first release that make the same data at their default: they
+enter the manifest hash only when set to something else, so an OUT made by an earlier
+version from the same manifest keeps its hash and resumes."""
 
 
 class Manifest(_Strict):
@@ -166,8 +175,13 @@ class Manifest(_Strict):
         return self.model_dump(mode="json")
 
     def hash(self) -> str:
-        """sha256 of the canonical JSON of the resolved manifest (file paths as written)."""
-        blob = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":")).encode()
+        """sha256 of the canonical JSON of the resolved manifest (file paths as written),
+        without the :data:`HASH_OMITTED_AT_DEFAULT` settings that are at their default."""
+        data = self.resolved()
+        for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
+            if data[section].get(key) == default:
+                del data[section][key]
+        blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 
 

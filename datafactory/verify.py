@@ -130,7 +130,7 @@ def check_ranges(a: dict[str, np.ndarray], h: int, w: int) -> list[str]:
 
 def check_consistency(a: dict[str, np.ndarray], h: int, w: int, non_exposing_fraction: float) -> list[str]:
     """The stored goto and lookat equal goto_lookat() of the stored counts and centroids."""
-    from datafactory.stages.label import goto_lookat
+    from datafactory.labels.weighting import goto_lookat
 
     need = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_pixels", "depth")
     if any(k not in a for k in need):

@@ -1,5 +1,33 @@
-"""Renderers behind a small protocol, so stages never import open3d or pybullet."""
+"""Render backends behind one contract (:mod:`datafactory.render.base`), so stages never
+import open3d or pybullet, and a registry keyed by ``[render] backend``.
+
+A new backend is one module implementing :class:`~datafactory.render.base.Renderer`
+plus one line in :data:`BACKENDS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
 
 from datafactory.render.base import Frame, Hits, PaintOverlay, Renderer
 
-__all__ = ["Frame", "Hits", "PaintOverlay", "Renderer"]
+if TYPE_CHECKING:
+    from datafactory.scenes.mesh import SceneMesh
+
+BACKENDS: dict[str, str] = {
+    "raycast": "datafactory.render.raycast:RaycastRenderer",  # open3d / Embree, the exact reference
+}
+"""``[render] backend`` -> ``module:class`` (imported when first used: open3d is heavy)."""
+
+
+def make_renderer(backend: str, scene: SceneMesh, threads: int = 0, paint_tol_m: float = 0.02,
+                  paint_tol_rel: float = 0.01) -> Renderer:
+    """A renderer of ``scene`` from the backend named ``backend`` (a key of :data:`BACKENDS`)."""
+    module, name = BACKENDS[backend].split(":")
+    cls = getattr(importlib.import_module(module), name)
+    renderer: Renderer = cls(scene, threads=threads, paint_tol_m=paint_tol_m, paint_tol_rel=paint_tol_rel)
+    return renderer
+
+
+__all__ = ["BACKENDS", "Frame", "Hits", "PaintOverlay", "Renderer", "make_renderer"]

@@ -1,12 +1,23 @@
-"""The renderer protocol and the plain data it returns."""
+"""The renderer contract: the plain data a backend returns, the one paint-compositing rule,
+and the protocols that list every method a stage, labeller or audit calls on a backend.
+
+A backend implements :class:`Renderer` in full (mypy checks it); callers never probe a
+backend with ``hasattr``/``getattr``. :func:`unpainted_hits_reference` is the plain
+definition of the one batched query, beside which a backend keeps its fast version.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
 from datafactory.types import F32, F64, I64, U8, Bool
+
+if TYPE_CHECKING:
+    from datafactory.scenes.mesh import SceneMesh
 
 PAINT_RGB = (255, 0, 0)
 """The paint colour: pure red, drawn unlit and flat."""
@@ -40,23 +51,109 @@ class Frame:
     painted: Bool | None = None
 
 
+def paint_wins(t_m: F32, t_paint_m: F32, tol_m: float, tol_rel: float) -> Bool:
+    """Where a view shows paint: the painted hit is no farther than the scene hit plus
+    ``tol_m + tol_rel * t`` (float32, as written), so paint never z-fights with the
+    surface it was lifted from; where the scene is missed any painted hit wins.
+
+    t_m, t_paint_m : (...) float32 closest scene and paint hit distances, inf = miss.
+    """
+    finite = np.isfinite(t_m)
+    limit = np.where(finite, t_m + tol_m + tol_rel * t_m, np.inf)
+    return np.isfinite(t_paint_m) & (t_paint_m <= limit)
+
+
 class PaintOverlay(Protocol):
     """Painted geometry, added to a scene and drawn flat in :data:`PAINT_RGB`."""
+
+    @property
+    def n_faces(self) -> int: ...
 
     def cast_t(self, origins: F64, dirs: F64) -> F32:
         """(N,) float32 distance to the nearest painted triangle, inf on a miss."""
         ...
 
 
-class Renderer(Protocol):
-    """What stages need from a backend."""
+class RayCaster(Protocol):
+    """Closest hits of (M, 6) float32 rays (origin, direction) in one prebuilt BVH."""
 
-    def cast(self, origins: F64, dirs: F64) -> Hits: ...
+    def cast_t(self, rays: F32) -> F32:
+        """(M,) float32 distance, inf = miss."""
+        ...
+
+    def cast(self, rays: F32) -> tuple[F32, I64]:
+        """(M,) float32 distance (inf = miss) and (M,) int64 scene triangle (-1 = miss)."""
+        ...
+
+
+class Renderer(Protocol):
+    """Everything the stages, labellers and audits call on a backend.
+
+    ``paint_tol_m``, ``paint_tol_rel``: the compositing tolerances of :func:`paint_wins`.
+    """
+
+    @property
+    def scene(self) -> SceneMesh: ...
+
+    @property
+    def paint_tol_m(self) -> float: ...
+
+    @property
+    def paint_tol_rel(self) -> float: ...
+
+    def cast(self, origins: F64, dirs: F64) -> Hits:
+        """Closest hits of rays ``origins`` (broadcast) x ``dirs`` (..., 3), flattened."""
+        ...
 
     def distance(self, points: F64) -> F64:
         """(N,) float64 unsigned distance to the nearest scene surface, metres."""
         ...
 
-    def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame: ...
+    def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
+        """A shaded view, paint composited by :func:`paint_wins` when ``overlay`` is given."""
+        ...
 
-    def make_overlay(self, vertices: F64, faces: F64) -> PaintOverlay: ...
+    def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
+        """(H, W) float32 metres along the pixel ray, 0 = no hit: :meth:`render`'s depth."""
+        ...
+
+    def shade(self, points: F64, hits: Hits) -> F32:
+        """(N, 3) float32 sRGB in [0, 1] of hit points, as :meth:`render` shades them."""
+        ...
+
+    def make_overlay(self, vertices: F64, faces: np.ndarray) -> PaintOverlay: ...
+
+    def unpainted_hits(self, overlay: PaintOverlay, origins: F64, dirs: F64) -> tuple[I64, Hits]:
+        """The rays of (G, 3) origins x (N, 3) shared dirs that hit the scene (t > 0) where
+        paint does not win, exactly as :meth:`render` composites them: (M,) int64 flat
+        ray index ``g * N + j`` (ascending) and their hits. Reference:
+        :func:`unpainted_hits_reference`."""
+        ...
+
+    def face_planes(self) -> I64:
+        """(F,) int64 plane label of every triangle: equal for coplanar triangles."""
+        ...
+
+    def caster(self, faces: Bool | None = None) -> RayCaster:
+        """Closest-hit casts against every triangle, or those where ``faces`` is true."""
+        ...
+
+    def cast_t_shared(self, origins: F64, dirs: F64, faces: Bool | None = None) -> F32:
+        """(G, N) float32 closest-hit distance (inf = miss) of (G, 3) origins x (N, 3)
+        shared directions: the same float32 rays, so the same t, as
+        :meth:`render_depth` of each origin."""
+        ...
+
+
+def unpainted_hits_reference(renderer: Renderer, overlay: PaintOverlay, origins: F64,
+                             dirs: F64) -> tuple[I64, Hits]:
+    """:meth:`Renderer.unpainted_hits` by definition: cast every ray at the scene and at the
+    paint, composite with :func:`paint_wins`, keep the scene hits paint does not win."""
+    g, n = len(origins), len(dirs)
+    d = np.broadcast_to(dirs, (g, n, 3))
+    o = np.asarray(origins)[:, None, :]
+    hits = renderer.cast(o, d)
+    t = hits.t_m
+    painted = paint_wins(t, overlay.cast_t(o, d), renderer.paint_tol_m, renderer.paint_tol_rel)
+    idx = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
+    return idx, Hits(t[idx], hits.prim[idx], hits.normal[idx])

@@ -10,6 +10,25 @@ Painted geometry lives in a *second* BVH. A pixel shows paint when the painted
 hit is no farther than the scene hit plus a tolerance, so paint never z-fights
 with the surface it was lifted from (the tolerance is the design; it is a
 manifest setting and it is tested).
+
+:meth:`RaycastRenderer.unpainted_hits`, the labellers' batched paint query, finds the
+rays that show the scene, not paint, with less work than compositing every ray:
+
+1. one paint cast for every ray (``tp``);
+2. where paint is hit, paint wins unless the scene is hit before
+   ``L = (tp - tol_m) / (1 + tol_rel)``. An occlusion query (any hit, cheaper than
+   the closest hit) over ``[0, L (1 + 1e-4) + 1e-5]`` -- the direction scaled so the
+   segment is ``t in [0, 1]`` -- finds no scene at all in front of the paint for most
+   rays: those are painted for certain (the margin is orders of magnitude above
+   float32 rounding);
+3. every other ray (paint missed, the scene is in front of the paint, or paint
+   closer than ``tol_m``) gets the scene closest-hit cast on the *same* float32 ray
+   as :meth:`~RaycastRenderer.render`, and :func:`~datafactory.render.base.paint_wins`.
+
+The result equals :func:`~datafactory.render.base.unpainted_hits_reference` except for a
+ray that grazes a triangle's edge so exactly that the scaled (occlusion) and unscaled
+(closest-hit) ray disagree on whether it touches that triangle; none occurred in the
+equality tests.
 """
 
 from __future__ import annotations
@@ -18,13 +37,19 @@ import numpy as np
 import open3d as o3d
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
-from datafactory.render.base import PAINT_RGB, Frame, Hits
+from datafactory.render.base import PAINT_RGB, Frame, Hits, PaintOverlay, paint_wins
 from datafactory.scenes.materials import albedo
 from datafactory.scenes.mesh import SceneMesh
-from datafactory.types import F32, F64
+from datafactory.types import F32, F64, I64, Bool
 
 LIGHT_DIR = np.array([0.35, 0.45, 0.82]) / np.linalg.norm([0.35, 0.45, 0.82])
 AMBIENT = 0.35
+
+REL_MARGIN = 1e-4
+ABS_MARGIN_M = 1e-5
+MIN_PAINT_GAP_M = 1e-3
+"""Below this ``L``, :meth:`RaycastRenderer.unpainted_hits` takes the exact path (paint
+within ``tol_m`` of the camera)."""
 
 
 def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
@@ -33,7 +58,11 @@ def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
     return o3d.core.Tensor(np.ascontiguousarray(r))
 
 
-def _bvh(vertices: F64, faces) -> o3d.t.geometry.RaycastingScene:
+def _tensor(a: np.ndarray) -> o3d.core.Tensor:
+    return o3d.core.Tensor.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
+
+
+def _bvh(vertices: F64, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
         o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
@@ -45,7 +74,7 @@ def _bvh(vertices: F64, faces) -> o3d.t.geometry.RaycastingScene:
 class RaycastOverlay:
     """Painted triangles in their own BVH."""
 
-    def __init__(self, vertices: F64, faces, threads: int = 0) -> None:
+    def __init__(self, vertices: F64, faces: np.ndarray, threads: int = 0) -> None:
         self.n_faces = int(len(faces))
         self._threads = threads
         self._scene = _bvh(vertices, faces) if self.n_faces else None
@@ -75,7 +104,7 @@ class RayCaster:
         """(M,) float32 distance, inf = miss."""
         return self._cast(rays)["t_hit"].numpy() if len(rays) else np.zeros(0, np.float32)
 
-    def cast(self, rays: F32) -> tuple[F32, np.ndarray]:
+    def cast(self, rays: F32) -> tuple[F32, I64]:
         """(M,) float32 distance (inf = miss) and (M,) int64 scene triangle (-1 = miss)."""
         if len(rays) == 0:
             return np.zeros(0, np.float32), np.zeros(0, np.int64)
@@ -112,7 +141,7 @@ class RaycastRenderer:
         self._face_normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
 
     # -- queries -----------------------------------------------------------------
-    def face_planes(self) -> np.ndarray:
+    def face_planes(self) -> I64:
         """(F,) int64 plane label of every triangle: equal for coplanar triangles (unit
         normal and offset rounded to 1e-4), computed once."""
         if self._planes is None:
@@ -124,7 +153,7 @@ class RaycastRenderer:
             self._planes = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
         return self._planes
 
-    def caster(self, faces: np.ndarray | None = None) -> RayCaster:
+    def caster(self, faces: Bool | None = None) -> RayCaster:
         """Closest-hit casts of arbitrary float32 rays against every triangle, or against
         the triangles where ``faces`` (bool per triangle) is true, in a BVH built once."""
         if faces is None:
@@ -146,15 +175,46 @@ class RaycastRenderer:
         q = o3d.core.Tensor(np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3)))
         return self._bvh.compute_distance(q, nthreads=self.threads).numpy().astype(np.float64)
 
-    def make_overlay(self, vertices: F64, faces) -> RaycastOverlay:
+    def make_overlay(self, vertices: F64, faces: np.ndarray) -> RaycastOverlay:
         return RaycastOverlay(vertices, faces, self.threads)
 
-    def unpainted_hits(self, overlay: RaycastOverlay, origins: F64, dirs: F64):  # noqa: ANN201
-        """Rays of (G, 3) origins x (N, 3) dirs that show the scene, not paint, as
-        :meth:`render` composites them: see :mod:`datafactory.render.raycast_batch`."""
-        from datafactory.render.raycast_batch import unpainted_hits
+    def unpainted_hits(self, overlay: PaintOverlay, origins: F64, dirs: F64) -> tuple[I64, Hits]:
+        """Rays of (G, 3) origins x (N, 3) dirs that hit the scene where paint does not win,
+        as :meth:`render` composites them (see the module doc for how).
 
-        return unpainted_hits(self, overlay, origins, dirs)
+        Returns
+        -------
+        index : (M,) int64 flat ray index ``g * N + j``, ascending; hits : their scene hits.
+        """
+        assert isinstance(overlay, RaycastOverlay), "an overlay of this backend"
+        g, n = len(origins), len(dirs)
+        rays = np.empty((g, n, 6), np.float32)
+        rays[..., :3] = np.asarray(origins, np.float32)[:, None, :]
+        rays[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
+        rays = rays.reshape(-1, 6)
+        th = self.threads
+        if overlay._scene is None:
+            tp = np.full(g * n, np.inf, np.float32)
+        else:
+            tp = overlay._scene.cast_rays(_tensor(rays), nthreads=th)["t_hit"].numpy()
+        tol_m, tol_rel = self.paint_tol_m, self.paint_tol_rel
+        gap = (tp.astype(np.float64) - tol_m) / (1.0 + tol_rel)
+        exact = np.ones(g * n, bool)
+        probe = np.flatnonzero(np.isfinite(gap) & (gap > MIN_PAINT_GAP_M))
+        if probe.size:
+            seg = gap[probe] * (1.0 + REL_MARGIN) + ABS_MARGIN_M
+            occ = np.empty((probe.size, 6), np.float32)
+            occ[:, :3] = rays[probe, :3]
+            occ[:, 3:] = np.asarray(dirs, np.float64)[probe % n] * seg[:, None]
+            blocked = self._bvh.test_occlusions(_tensor(occ), tnear=0.0, tfar=1.0, nthreads=th).numpy()
+            exact[probe[~blocked]] = False  # nothing in front of the paint: painted
+        idx = np.flatnonzero(exact)
+        out = self._bvh.cast_rays(_tensor(rays[idx]), nthreads=th)
+        t = out["t_hit"].numpy()
+        painted = paint_wins(t, tp[idx], tol_m, tol_rel)  # render's compositing, same float32 rays
+        keep = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
+        prim = out["primitive_ids"].numpy()[keep].astype(np.int64)
+        return idx[keep], Hits(t[keep], prim, self._face_normals[prim])
 
     # -- images ------------------------------------------------------------------
     def shade(self, points: F64, hits: Hits) -> F32:
@@ -174,7 +234,7 @@ class RaycastRenderer:
         t = self._bvh.cast_rays(_rays(pose.t, dirs), nthreads=self.threads)["t_hit"].numpy()
         return np.where(np.isfinite(t), t, 0.0).astype(np.float32).reshape(intr.shape)
 
-    def cast_t_shared(self, origins: F64, dirs: F64, faces: np.ndarray | None = None) -> F32:
+    def cast_t_shared(self, origins: F64, dirs: F64, faces: Bool | None = None) -> F32:
         """(G, N) float32 closest-hit distance (inf = miss) of every ray of (G, 3) origins
         x (N, 3) shared directions, in one cast: the same float32 rays, so the same t,
         as :meth:`render_depth` of each origin. ``faces`` (bool per triangle): cast
@@ -185,7 +245,7 @@ class RaycastRenderer:
         rays[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
         return self.caster(faces).cast_t(rays.reshape(-1, 6)).reshape(g, n)
 
-    def render(self, intr: Intrinsics, pose: Pose, overlay: RaycastOverlay | None = None) -> Frame:
+    def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
         dirs = (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)
         hits = self.cast(pose.t, dirs)
         t = hits.t_m
@@ -195,9 +255,7 @@ class RaycastRenderer:
         rgb = np.clip(np.rint(self.shade(points, hits) * 255.0), 0, 255).astype(np.uint8)
         painted = None
         if overlay is not None:
-            tp = overlay.cast_t(pose.t, dirs)
-            limit = np.where(finite, t + self.paint_tol_m + self.paint_tol_rel * t, np.inf)
-            painted = np.isfinite(tp) & (tp <= limit)
+            painted = paint_wins(t, overlay.cast_t(pose.t, dirs), self.paint_tol_m, self.paint_tol_rel)
             rgb[painted] = PAINT_RGB
             painted = painted.reshape(intr.shape)
         return Frame(rgb.reshape(intr.height, intr.width, 3), depth.reshape(intr.shape), painted)

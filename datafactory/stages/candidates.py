@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
-from datafactory.manifest import Manifest
+from datafactory.manifest import LabelsSection
 from datafactory.types import F32, F64, Bool
 
 
@@ -52,14 +52,14 @@ def candidate_valid(depth_m: F32, pixels: F32, step_m: float, clearance_m: float
     return (d <= 0) | (d >= step_m + clearance_m)
 
 
-def plan_candidates(depth_m: F32, intr: Intrinsics, pose: Pose, man: Manifest) -> tuple[F32, Bool, F64]:
-    """The K candidates of one capture as the manifest defines them (grid, step, clearance).
+def plan_candidates(depth_m: F32, intr: Intrinsics, pose: Pose, labels: LabelsSection,
+                    clearance_m: float) -> tuple[F32, Bool, F64]:
+    """The K candidates of one capture: ``[labels]`` grid and step, ``[poses] clearance_m``.
 
     Returns
     -------
     pixels : (K, 2) float32 (x, y); valid : (K,) bool; poses : (K, 4, 4) float64 T_world_cam.
     """
-    cfg = man.labels
-    pixels = candidate_pixels(intr, *cfg.grid)
-    valid = candidate_valid(depth_m, pixels, cfg.step_m, man.poses.clearance_m)
-    return pixels, valid, candidate_poses(pose, intr, pixels, cfg.step_m)
+    pixels = candidate_pixels(intr, *labels.grid)
+    valid = candidate_valid(depth_m, pixels, labels.step_m, clearance_m)
+    return pixels, valid, candidate_poses(pose, intr, pixels, labels.step_m)

@@ -18,13 +18,9 @@ from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.candidates import candidate_pixels, candidate_poses
 from datafactory.stages.capture import capture
 from datafactory.stages.count import count_unseen
-from datafactory.stages.label import (
-    deepest_pixel,
-    goto_lookat,
-    label_capture,
-    label_sample,
-    weights,
-)
+from datafactory.labels import LabelConfig, label_sample
+from datafactory.labels.weighting import deepest_pixel, goto_lookat, weights
+from datafactory.stages.label import label_capture
 
 
 def test_weights_are_squared_shares():
@@ -65,7 +61,7 @@ def test_facing_a_wall_is_non_exposing(tiny_intr: Intrinsics):
     r = RaycastRenderer(box_room((6.0, 4.0, 3.0)))
     pose = cam_pose([5.4, 2.0, 1.5])  # 0.6 m from the x = 6 wall, looking at it
     f = r.render(tiny_intr, pose)
-    s = label_sample(r, tiny_intr, f.rgb, f.depth_m, pose, Manifest())
+    s = label_sample(r, tiny_intr, f.depth_m, pose, LabelConfig.of(Manifest()), reference=True)
     assert not s.candidate_valid.any() and (s.unseen_count == 0).all() and np.isnan(s.unseen_centroid).all()
     assert s.non_exposing
     np.testing.assert_array_equal(s.goto, deepest_pixel(f.depth_m))
@@ -86,7 +82,7 @@ def test_moving_sideways_reveals_the_wall_behind_the_stub(paper_intr: Intrinsics
     r = RaycastRenderer(_stub_scene())
     intr, pose = paper_intr, cam_pose([1.0, 3.0, 1.5])
     f = r.render(intr, pose)
-    s = label_sample(r, intr, f.rgb, f.depth_m, pose, Manifest())
+    s = label_sample(r, intr, f.depth_m, pose, LabelConfig.of(Manifest()), reference=True)
     assert s.candidate_valid.all() and not s.non_exposing
     left, right = s.unseen_count[3], s.unseen_count[5]  # middle row
     assert right > 10 * left
@@ -118,7 +114,7 @@ def test_2d_mode_labels_lie_on_the_centre_row(tiny_intr: Intrinsics):
     r = RaycastRenderer(_stub_scene())
     pose = cam_pose([1.0, 3.0, 1.5])
     f = r.render(tiny_intr, pose)
-    s = label_sample(r, tiny_intr, f.rgb, f.depth_m, pose, Manifest(labels=LabelsSection(mode="2d", kx=3, ky=3)))
+    s = label_sample(r, tiny_intr, f.depth_m, pose, LabelConfig.of(Manifest(labels=LabelsSection(mode="2d", kx=3, ky=3))), reference=True)
     assert s.unseen_count.shape == (3,) and not s.non_exposing
     assert s.goto[1] == pytest.approx(tiny_intr.cy) and s.goto[0] > tiny_intr.cx
 
@@ -130,7 +126,7 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
     cap = capture(r, tiny_intr, poses)
     man = Manifest(labels=LabelsSection(store_candidate_rgb=True))
     calls = []
-    arrays, stats = label_capture(r, tiny_intr, cap, man, 0, progress=calls.append)
+    arrays, stats = label_capture(r, tiny_intr, cap, LabelConfig.of(man), progress=calls.append)
     assert calls == [1, 1, 1]
     shapes = {k: (v.shape, v.dtype.str) for k, v in arrays.items()}
     assert shapes == {
@@ -148,7 +144,7 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
         assert isinstance(stats[key], float)
     assert stats["goto_std_x_px"] == pytest.approx(float(arrays["goto"][:, 0].std()))
     # no candidate images unless asked for
-    assert "candidate_rgb" not in label_capture(r, tiny_intr, cap, Manifest(), 0)[0]
+    assert "candidate_rgb" not in label_capture(r, tiny_intr, cap, LabelConfig.of(Manifest()))[0]
 
 
 def _smoke(shards: int, samples: int, **labels):  # noqa: ANN003, ANN202

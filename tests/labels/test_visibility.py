@@ -11,16 +11,12 @@ from datafactory.camera import Intrinsics, backproject
 from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
-from datafactory.stages import visibility
+from datafactory.labels import LabelConfig, label_sample
+from datafactory.labels import adaptive, visibility
+from datafactory.labels.geometric import Geometric
+from datafactory.labels.visibility import geometric_unseen, reproject
 from datafactory.stages.capture import capture
-from datafactory.stages.label import label_sample
 from datafactory.stages.poses import sample_poses
-from datafactory.stages.visibility import (
-    geometric_unseen,
-    label_sample_geometric,
-    label_sample_geometric_reference,
-    reproject,
-)
 
 TOL_M, TOL_REL = 0.03, 0.01
 BOX_Y = (1.5, 2.5)  # room_with_box's box: x in [2.5, 3.5], y in [1.5, 2.5], z in [0, 2]
@@ -88,6 +84,13 @@ def test_mask_agrees_with_rays_cast_from_the_capture(tiny_intr: Intrinsics):
         assert agree > 0.98, (offset, agree)
 
 
+def label_sample_geometric(renderer, intr, depth, pose, man, stats=None):  # noqa: ANN001, ANN201
+    """The geometric labeller (exact or adaptive by the stride), counting rays in ``stats``."""
+    from datafactory.labels.base import label_sample as skeleton
+
+    return skeleton(Geometric(stats), renderer, intr, depth, pose, LabelConfig.of(man))
+
+
 def _manifest(method: str):  # noqa: ANN202
     return parse_manifest({"camera": {"width": 64, "height": 48},
                            "labels": {"method": method}, "poses": {"clearance_m": 0.2}})
@@ -101,17 +104,13 @@ def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
     assert not lab.non_exposing and lab.candidate_valid.any()
     assert np.all(lab.unseen_count[~lab.candidate_valid] == 0)
     assert np.all(np.isnan(lab.unseen_centroid[lab.unseen_count == 0]))
-    via = label_sample(r, tiny_intr, None, depth, cap.T_world_cam, man)
+    via = label_sample(r, tiny_intr, depth, cap.T_world_cam, LabelConfig.of(man))
     np.testing.assert_array_equal(via.unseen_count, lab.unseen_count)
     np.testing.assert_array_equal(via.goto, lab.goto)
     # paint and geometry see the same scene: similar counts, nearly the same labels
-    paint = label_sample(r, tiny_intr, None, depth, cap, _manifest("paint"))
+    paint = label_sample(r, tiny_intr, depth, cap, LabelConfig.of(_manifest("paint")))
     np.testing.assert_allclose(paint.unseen_count, lab.unseen_count, atol=0.2 * lab.unseen_count.max())
     assert np.hypot(*(paint.goto - lab.goto)) < 3.0
-
-
-FIELDS = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_valid",
-          "candidate_rgb", "kept_triangles", "culled_triangles", "splat_points")
 
 
 @pytest.fixture(scope="module")
@@ -123,46 +122,6 @@ def procedural_captures():  # noqa: ANN201
     man = parse_manifest({"labels": {"method": "geometric", "geometric_stride": 1}})
     draws = sample_poses(renderer, scene.bounds, man.poses, 8, rng)
     return renderer, intr, capture(renderer, intr, draws.poses), man
-
-
-def assert_same_labels(a, b) -> None:  # noqa: ANN001
-    for f in FIELDS:
-        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
-        assert x.dtype == y.dtype and x.shape == y.shape, f
-        np.testing.assert_array_equal(x, y, err_msg=f)  # exact; NaN centroids match NaN
-
-
-def test_fast_geometric_labels_equal_the_reference(procedural_captures):  # noqa: ANN001
-    renderer, intr, cap, man = procedural_captures
-    unseen = exposing = 0
-    for i in range(len(cap.pose)):
-        ref = label_sample_geometric_reference(renderer, intr, cap.depth_m[i], cap.pose[i], man)
-        fast = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], man)
-        assert_same_labels(ref, fast)
-        unseen += int(ref.unseen_count.sum())
-        exposing += int(not ref.non_exposing)
-    assert exposing >= 3 and unseen > 0  # the comparison covered real, weighted labels
-
-
-def test_fast_geometric_labels_in_chunks_at_k81_and_tight_tolerance(procedural_captures, monkeypatch):  # noqa: ANN001
-    renderer, intr, cap, man = procedural_captures
-    dense = man.model_copy(update={"labels": man.labels.model_copy(update={"kx": 9, "ky": 9}),
-                                   "audit": man.audit.model_copy(update={"visibility_tolerance_m": 1e-3,
-                                                                         "visibility_tolerance_rel": 0.0})})
-    monkeypatch.setattr(visibility, "MAX_RAYS_PER_CALL", 5 * intr.width * intr.height)  # 5 per call
-    for i in range(2):
-        ref = label_sample_geometric_reference(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
-        fast = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
-        assert_same_labels(ref, fast)
-        assert ref.unseen_count.sum() > 0
-
-
-def test_fast_geometric_falls_back_for_candidate_images(tiny_intr: Intrinsics):
-    r, cap, depth = _setup(tiny_intr)
-    man = Manifest().model_copy(update={"labels": _manifest("geometric").labels.model_copy(
-        update={"store_candidate_rgb": True})})
-    lab = label_sample_geometric(r, tiny_intr, depth, cap, man)
-    assert lab.candidate_rgb is not None and lab.candidate_rgb.shape[0] == 9
 
 
 # -- adaptive sampling (geometric_stride > 1) -----------------------------------------
@@ -202,7 +161,7 @@ def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, str
         return truth[origin_rows[0].astype(int), pix]  # origin x = candidate
 
     caster = _FakeCaster(dirs32, lambda pix: pix)
-    unseen, cast = visibility._adaptive_unseen(caster, np.arange(n), origins, dirs32, h, w, stride,  # noqa: SLF001
+    unseen, cast = adaptive.adaptive_unseen(caster, np.arange(n), origins, dirs32, h, w, stride,
                                                exact, None)
     assert cast.all() and caster.rays == 2 * n  # each pixel once
     np.testing.assert_array_equal(unseen, truth)
@@ -213,10 +172,10 @@ def test_adaptive_sampling_of_one_plane_casts_only_the_first_grid():
     dirs32 = np.random.default_rng(0).normal(size=(h * w, 3)).astype(np.float32)
     caster = _FakeCaster(dirs32, lambda pix: np.zeros(len(pix), np.int64))
     for seen_state in (False, True):
-        unseen, cast = visibility._adaptive_unseen(  # noqa: SLF001
+        unseen, cast = adaptive.adaptive_unseen(
             caster, np.zeros(1, np.int64), np.zeros((1, 3)), dirs32, h, w, stride,
             lambda t, pix, o, s=seen_state: np.full(len(pix), s), None)
-        first, _ = visibility.adaptive_levels(h, w, stride)
+        first, _ = adaptive.adaptive_levels(h, w, stride)
         assert cast.sum() == len(first) == 9 * 6  # rows 0, 4, ..., 28, 29; cols 0, ..., 16, 19
         assert np.all(unseen == seen_state)
 
@@ -227,13 +186,13 @@ def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
     from datafactory.stages.candidates import plan_candidates
 
     pose = Pose(pose)
-    _, valid, poses = plan_candidates(depth, intr, pose, man)
+    _, valid, poses = plan_candidates(depth, intr, pose, man.labels, man.poses.clearance_m)
     todo = np.flatnonzero(valid)
     dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
     t = renderer.cast_t_shared(poses[todo, :3, 3], dirs)
-    tables = visibility._capture_tables(depth, intr)  # noqa: SLF001
+    tables = visibility.capture_tables(depth, intr)
     aud = man.audit
-    exact = np.stack([visibility._unseen_at(t[j], None, poses[i, :3, 3], pose, intr, tables,  # noqa: SLF001
+    exact = np.stack([visibility.unseen_at(t[j], None, poses[i, :3, 3], pose, intr, tables,
                                             aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
                       for j, i in enumerate(todo)])
     return exact, poses[todo, :3, 3], dirs, tables, pose
@@ -250,10 +209,10 @@ def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures)
             continue
 
         def exact(t, pix, o):  # noqa: ANN001, ANN202
-            return visibility._unseen_at(t, pix, o, pose, intr, tables,  # noqa: SLF001, B023
+            return visibility.unseen_at(t, pix, o, pose, intr, tables,  # noqa: B023
                                          aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
 
-        unseen, cast = visibility._adaptive_unseen(  # noqa: SLF001
+        unseen, cast = adaptive.adaptive_unseen(
             renderer.caster(), renderer.face_planes(), origins, dirs.astype(np.float32), h, w, 4, exact, None)
         np.testing.assert_array_equal(unseen[cast], truth[cast])  # a cast pixel is the exact test
         cast_frac.append(cast.mean())

@@ -1,0 +1,52 @@
+"""Goto and Lookat labellers behind one protocol, and the registry keyed by ``[labels] method``.
+
+A new labeller is one module implementing :class:`~datafactory.labels.base.Labeller`
+plus one line in :data:`LABELLERS`: its fast implementation and the reference it is
+tested against (the same class when there is only one). The reference is used where
+the fast one cannot do what is asked (``store_candidate_rgb``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from datafactory.camera import Intrinsics, Pose
+from datafactory.labels.base import LabelConfig, Labeller, SampleLabels
+from datafactory.labels.base import label_sample as _label_sample
+from datafactory.labels.geometric import Geometric, GeometricReference
+from datafactory.labels.paint_fast import PaintFast
+from datafactory.labels.paint_reference import PaintReference
+from datafactory.render.base import Renderer
+from datafactory.types import F32, F64
+
+
+class Entry(NamedTuple):
+    fast: type
+    reference: type
+
+
+LABELLERS: dict[str, Entry] = {
+    "paint": Entry(PaintFast, PaintReference),  # the paper's: paint, render, ΔE > 65
+    "geometric": Entry(Geometric, GeometricReference),  # exact visibility, adaptive by default
+}
+"""``[labels] method`` -> (fast labeller, reference labeller)."""
+
+
+def labeller_for(cfg: LabelConfig, reference: bool = False) -> Labeller:
+    """The labeller ``cfg`` asks for: the fast one, unless ``reference`` or it cannot store
+    the candidate images ``[labels] store_candidate_rgb`` asks for."""
+    entry = LABELLERS[cfg.labels.method]
+    fast: Labeller = entry.fast()
+    if reference or (cfg.labels.store_candidate_rgb and not fast.stores_candidate_rgb):
+        ref: Labeller = entry.reference()
+        return ref
+    return fast
+
+
+def label_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose, cfg: LabelConfig,
+                 reference: bool = False) -> SampleLabels:
+    """Labels of one capture by the labeller ``cfg`` names (see :func:`labeller_for`)."""
+    return _label_sample(labeller_for(cfg, reference), renderer, intr, depth_m, pose, cfg)
+
+
+__all__ = ["LABELLERS", "LabelConfig", "Labeller", "SampleLabels", "label_sample", "labeller_for"]

@@ -1,0 +1,152 @@
+"""Every fast labeller gives its reference's labels exactly (the registry's pairs), and the
+backend's batched paint query equals its plain definition."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.labels import LABELLERS, LabelConfig, label_sample, labeller_for
+from datafactory.labels import geometric as geometric_mod
+from datafactory.labels import paint_fast as paint_fast_mod
+from datafactory.manifest import parse_manifest
+from datafactory.render.base import unpainted_hits_reference
+from datafactory.render.raycast import RaycastRenderer
+from datafactory.scenes.procedural import ProceduralConfig, generate_scene
+from datafactory.stages.capture import capture
+from datafactory.stages.label import label_capture
+from datafactory.stages.poses import sample_poses
+
+FIELDS = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_valid",
+          "candidate_rgb", "kept_triangles", "culled_triangles", "splat_points")
+METHODS = sorted(LABELLERS)
+CHUNK_MODULE = {"paint": paint_fast_mod, "geometric": geometric_mod}
+SEED = {"paint": 2024, "geometric": 2025}
+
+
+def _config(method: str, **labels: object) -> LabelConfig:
+    lab: dict = {"method": method, **labels}
+    if method == "geometric":
+        lab.setdefault("geometric_stride", 1)  # the exact test: equal bit for bit
+    return LabelConfig.of(parse_manifest({"labels": lab}))
+
+
+@pytest.fixture(scope="module", params=METHODS)
+def captures(request):  # noqa: ANN001, ANN201
+    method = request.param
+    rng = np.random.default_rng(np.random.SeedSequence(SEED[method]))
+    scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
+    renderer = RaycastRenderer(scene, threads=1)
+    intr = Intrinsics.from_fov(96, 72, 90.0)
+    cfg = _config(method)
+    draws = sample_poses(renderer, scene.bounds, parse_manifest({}).poses, 6 if method == "paint" else 8, rng)
+    return method, renderer, intr, capture(renderer, intr, draws.poses), cfg
+
+
+def assert_same_labels(a, b) -> None:  # noqa: ANN001
+    for f in FIELDS:
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        assert x.dtype == y.dtype and x.shape == y.shape, f
+        np.testing.assert_array_equal(x, y, err_msg=f)  # exact; NaN centroids match NaN
+
+
+def test_the_registry_is_what_the_manifest_accepts():
+    from typing import get_args
+
+    from datafactory.manifest import LabelsSection, RenderSection
+    from datafactory.render import BACKENDS
+
+    assert set(get_args(LabelsSection.model_fields["method"].annotation)) == set(LABELLERS)
+    assert set(get_args(RenderSection.model_fields["backend"].annotation)) == set(BACKENDS)
+
+
+def test_fast_labels_equal_the_reference(captures):  # noqa: ANN001
+    method, renderer, intr, cap, cfg = captures
+    exposing = unseen = 0
+    for i in range(len(cap.pose)):
+        ref = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], cfg, reference=True)
+        fast = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], cfg)
+        assert_same_labels(ref, fast)
+        exposing += int(not ref.non_exposing)
+        unseen += int(ref.unseen_count.sum())
+    assert exposing >= 3 and unseen > 0  # the comparison covered real, weighted labels
+    assert type(labeller_for(cfg)) is LABELLERS[method].fast
+    assert type(labeller_for(cfg, reference=True)) is LABELLERS[method].reference
+
+
+def test_fast_labels_equal_the_reference_in_chunks_at_k81(captures, monkeypatch):  # noqa: ANN001
+    method, renderer, intr, cap, _ = captures
+    extra = {"visibility_tolerance_m": 1e-3, "visibility_tolerance_rel": 0.0} if method == "geometric" else {}
+    dense = _config(method, kx=9, ky=9)
+    if extra:  # and a tight tolerance
+        from dataclasses import replace
+
+        dense = replace(dense, visibility_tol_m=1e-3, visibility_tol_rel=0.0)
+    monkeypatch.setattr(CHUNK_MODULE[method], "MAX_RAYS_PER_CALL", 5 * intr.width * intr.height)  # 5 a call
+    for i in range(2 if method == "geometric" else 1):
+        ref = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], dense, reference=True)
+        fast = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
+        assert_same_labels(ref, fast)
+        assert ref.unseen_count.sum() > 0
+
+
+def test_label_capture_uses_labels_equal_to_the_reference(captures):  # noqa: ANN001
+    _, renderer, intr, cap, cfg = captures
+    arrays, _ = label_capture(renderer, intr, cap, cfg)
+    for i in range(len(cap.pose)):
+        ref = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], cfg, reference=True)
+        np.testing.assert_array_equal(arrays["unseen_count"][i], ref.unseen_count)
+        np.testing.assert_array_equal(arrays["goto"][i], ref.goto)
+        np.testing.assert_array_equal(arrays["lookat"][i], ref.lookat)
+
+
+def test_stored_candidate_images_come_from_the_reference(captures):  # noqa: ANN001
+    method, renderer, intr, cap, _ = captures
+    store = _config(method, store_candidate_rgb=True)
+    assert type(labeller_for(store)) is LABELLERS[method].reference
+    lab = label_sample(renderer, intr, cap.depth_m[0], cap.pose[0], store)
+    assert lab.candidate_rgb is not None and lab.candidate_rgb.shape == (9, *intr.shape, 3)
+
+
+class _PlainQuery(RaycastRenderer):
+    """The ray caster with its batched paint query replaced by the plain definition."""
+
+    def unpainted_hits(self, overlay, origins, dirs):  # noqa: ANN001, ANN201
+        return unpainted_hits_reference(self, overlay, origins, dirs)
+
+
+def test_plain_paint_query_labels_equal_the_reference():
+    rng = np.random.default_rng(np.random.SeedSequence(SEED["paint"]))
+    scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
+    fast_r, plain_r = RaycastRenderer(scene, threads=1), _PlainQuery(scene, threads=1)
+    intr = Intrinsics.from_fov(96, 72, 90.0)
+    cfg = _config("paint")
+    cap = capture(fast_r, intr, sample_poses(fast_r, scene.bounds, parse_manifest({}).poses, 2, rng).poses)
+    for i in range(2):
+        ref = label_sample(fast_r, intr, cap.depth_m[i], cap.pose[i], cfg, reference=True)
+        assert_same_labels(ref, label_sample(plain_r, intr, cap.depth_m[i], cap.pose[i], cfg))
+
+
+def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN001
+    method, renderer, intr, cap, cfg = captures
+    if method != "paint":
+        pytest.skip("one backend query; the paint captures exercise it")
+    from datafactory.labels.frustum import reachable_faces
+    from datafactory.labels.base import plan
+    from datafactory.stages.paint import paint_reference
+
+    for i in range(3):
+        pose = Pose(cap.pose[i])
+        cands = plan(cap.depth_m[i], intr, pose, cfg)
+        origins = cands.poses[cands.todo, :3, 3]
+        pm = paint_reference(cap.depth_m[i], intr, pose, cfg.labels)
+        overlay = renderer.make_overlay(pm.vertices, pm.faces[reachable_faces(pm.vertices, pm.faces, intr,
+                                                                              pose, origins)])
+        dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+        idx, hits = renderer.unpainted_hits(overlay, origins, dirs)
+        ref_idx, ref_hits = unpainted_hits_reference(renderer, overlay, origins, dirs)
+        np.testing.assert_array_equal(idx, ref_idx)
+        for f in ("t_m", "prim", "normal"):
+            np.testing.assert_array_equal(getattr(hits, f), getattr(ref_hits, f))
+        assert 0 < idx.size < len(origins) * len(dirs)
