@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from datafactory.camera import Pose
+from datafactory.io.run import FinishedRun
 from datafactory.render.base import PAINT_RGB
 from datafactory.stages.candidates import candidate_poses
 from datafactory.stages.count import delta_e
@@ -201,7 +202,7 @@ def _audit_sections(root: Path) -> str:
     return "".join(parts) or "<p>No audits yet (<code>datafactory audit density|visibility DIR</code>).</p>"
 
 
-def _mosaics(ctx, arrays: dict, n: int) -> tuple[str, list[np.ndarray]]:  # noqa: ANN001
+def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarray]]:
     intr, man = ctx.intr, ctx.man
     rows, cand_frames = [], []
     pixels = arrays["candidate_pixels"]
@@ -235,10 +236,8 @@ def _mosaics(ctx, arrays: dict, n: int) -> tuple[str, list[np.ndarray]]:  # noqa
 
 def write_report(root: Path | str) -> Path:
     """Write ``DIR/report/index.html`` for a finished run; returns its path."""
-    from datafactory.stages.audit import AuditContext
-
     root = Path(root)
-    ctx = AuditContext(root)
+    ctx = FinishedRun(root)
     intr, man = ctx.intr, ctx.man
     names = set(ctx.ds.shards[0].array_keys())
     has_labels = "goto" in names

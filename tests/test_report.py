@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
+from datafactory.executor.local import LocalExecutor
 from datafactory.manifest import parse_manifest
 from datafactory.progress import QuietProgress
 from datafactory.report import write_report
-from datafactory.run import run_dataset
-from datafactory.stages.audit import run_audits
+from datafactory.run import run_audits, run_dataset
 
 CHROMIUM = shutil.which("chromium") or ("/usr/bin/chromium" if Path("/usr/bin/chromium").exists() else None)
 TINY = {
@@ -30,7 +30,7 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 def reported(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("report") / "run"
     run_dataset(parse_manifest(TINY), out, workers=0, progress_factory=QuietProgress)
-    run_audits(out)
+    run_audits(out, LocalExecutor(0))
     write_report(out)
     return out
 

@@ -8,6 +8,8 @@ import shutil
 import uuid
 from pathlib import Path
 
+import numpy as np
+
 
 def tmp_name(final: Path) -> Path:
     return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
@@ -19,6 +21,17 @@ def write_json(path: Path, obj: object) -> None:
     with open(tmp, "w") as fh:
         json.dump(obj, fh, indent=2, sort_keys=True)
         fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write an .npz atomically (temporary name, then rename)."""
+    path = Path(path)
+    tmp = tmp_name(path)
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)

@@ -9,20 +9,24 @@ import numpy as np
 import pytest
 from conftest import cam_pose, room_with_box
 
+from datafactory.audits import AuditConfig
+from datafactory.audits.density import PAPER_DENSITY, density_table
+from datafactory.audits.visibility import visibility_sample, visibility_table
 from datafactory.camera import Intrinsics
+from datafactory.executor.local import LocalExecutor
+from datafactory.labels.weighting import dense_label
 from datafactory.manifest import parse_manifest
 from datafactory.progress import QuietProgress
 from datafactory.render.raycast import RaycastRenderer
-from datafactory.run import run_dataset
-from datafactory.stages.audit import (
-    PAPER_DENSITY,
-    audit_density,
-    audit_visibility,
-    dense_label,
-    density_table,
-    visibility_sample,
-    visibility_table,
-)
+from datafactory.run import run_audit, run_audits, run_dataset
+
+
+def audit_density(root: Path) -> dict:
+    return run_audit(root, "density", LocalExecutor(0))
+
+
+def audit_visibility(root: Path) -> dict:
+    return run_audit(root, "visibility", LocalExecutor(0))
 
 TINY = {
     "run": {"name": "aud", "seed": 4, "shards": 2, "samples_per_shard": 2},
@@ -86,7 +90,7 @@ def test_paint_and_geometry_agree_in_a_simple_room(tiny_intr: Intrinsics):
     r = RaycastRenderer(room_with_box())
     pose = cam_pose([0.8, 2.0, 1.2])
     man = parse_manifest({"camera": {"width": 64, "height": 48}, "poses": {"clearance_m": 0.2}})
-    s = visibility_sample(r, tiny_intr, r.render_depth(tiny_intr, pose), pose, man)
+    s = visibility_sample(r, tiny_intr, r.render_depth(tiny_intr, pose), pose, AuditConfig.of(man))
     iou = s["both"].sum() / (s["paint"].sum() + s["geometric"].sum() - s["both"].sum())
     # 0.78 here: the paint misses seen surface where the capture culled slanted (not
     # discontinuous) pixels and only ray-facing splats remain; that is where they disagree
@@ -102,14 +106,12 @@ def test_audits_on_a_cluster_equal_the_in_process_audits(made: Path):
     """Both audits as chunked Dask tasks (2 workers, one ray-cast thread each) write the
     same arrays and summaries as the in-process loop, rows in sample order; progress
     counts every sample once."""
-    from datafactory.executor import client_mapper, cluster_client
-    from datafactory.stages.audit import run_audits
-
-    local = run_audits(made)
+    from datafactory.executor.dask import dask_executor
+    local = run_audits(made, LocalExecutor(0))
     want = {k: dict(np.load(made / "audit" / f"{k}.npz")) for k in ("density", "visibility")}
     done: list[int] = []
-    with cluster_client(workers=2) as client:
-        remote = run_audits(made, progress=done.append, mapper=client_mapper(client))
+    with dask_executor(workers=2) as executor:
+        remote = run_audits(made, executor, progress=done.append)
     assert sum(done) == 2 * 3 and max(done) <= 2  # chunks of AUDIT_CHUNK samples
     assert remote == local
     for k, arrays in want.items():
@@ -121,10 +123,10 @@ def test_audits_on_a_cluster_equal_the_in_process_audits(made: Path):
 
 def test_a_failing_audit_task_names_itself(made: Path, monkeypatch):
     from datafactory.errors import ShardError
-    from datafactory.executor import client_mapper, cluster_client
+    from datafactory.executor.dask import dask_executor
 
-    with cluster_client(workers=1) as client:
-        mapper = client_mapper(client)
+    with dask_executor(workers=1) as executor:
+        mapper = executor.map
         with pytest.raises(ShardError, match=r"audit-density-\w+ task 1: .*no sample 99"):
             mapper(_fails_on_99, [(0,), (99,)], [1, 1], None, "audit-density")
 
@@ -149,3 +151,17 @@ def test_audit_commands_print_their_tables(made: Path):
     assert "median IoU" in res.output and "3 samples" in res.output
     res = runner.invoke(app, ["audit", "density", str(made / "nope"), "--workers", "0"])
     assert res.exit_code == 2 and "nope" in res.output
+
+
+def test_the_density_audit_labels_with_the_manifests_method(tmp_path: Path):
+    """With ``method = "geometric"`` the audit's sparse label is the stored geometric label
+    (not a paint one), and the summary says which method it used."""
+    tiny = {**TINY, "labels": {"method": "geometric"}, "audit": {"density_samples": 2}}
+    out = tmp_path / "geo"
+    run_dataset(parse_manifest(tiny), out, workers=0, progress_factory=QuietProgress)
+    s = json.loads((out / "audit" / "density.json").read_text())
+    assert s["method"] == "geometric"
+    from datafactory import open_dataset
+
+    arr = np.load(out / "audit" / "density.npz")
+    np.testing.assert_array_equal(arr["sparse_goto"], open_dataset(out).array("goto")[:2])
