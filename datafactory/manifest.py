@@ -52,8 +52,10 @@ class RunSection(_Strict):
         return self.total_samples if self.total_samples is not None else self.shards * self.samples_per_shard
 
 
-class ProceduralSection(_Strict):
-    """Mirrors :class:`datafactory.scenes.procedural.ProceduralConfig`."""
+class ProceduralConfig(_Strict):
+    """``[scenes.procedural]``: floor plan parameters of the procedural scenes
+    (:func:`datafactory.scenes.procedural.generate_scene`); lengths in metres, ranges as
+    (min, max)."""
 
     rooms_x: PosInt = 3
     rooms_y: PosInt = 2
@@ -68,11 +70,19 @@ class ProceduralSection(_Strict):
     clutter_per_room: tuple[NonNegInt, NonNegInt] = (2, 6)
 
     @model_validator(mode="after")
-    def _ordered(self) -> ProceduralSection:
+    def _consistent(self) -> ProceduralConfig:
         for key in ("room_size_m", "height_m", "furniture_per_room", "clutter_per_room"):
             lo, hi = getattr(self, key)
             if lo > hi:
                 raise ValueError(f"{key} = [{lo}, {hi}]: the minimum must not exceed the maximum")
+        need = self.door_width_m + 2 * self.wall_thickness_m + 0.6
+        if self.room_size_m[0] < need:
+            raise ValueError(f"room_size_m minimum {self.room_size_m[0]} is too small for door_width_m = "
+                             f"{self.door_width_m} and wall_thickness_m = {self.wall_thickness_m}: "
+                             f"need at least {need:g}")
+        if self.corridor_width_m <= self.wall_thickness_m:
+            raise ValueError(f"corridor_width_m = {self.corridor_width_m} must exceed wall_thickness_m = "
+                             f"{self.wall_thickness_m}")
         return self
 
 
@@ -83,7 +93,7 @@ class ScenesSection(_Strict):
     """Mesh files (OBJ, GLB, PLY, STL, ...) relative to the manifest."""
     up_axis: Literal["z", "y"] = "z"
     scale: PosFloat = 1.0
-    procedural: ProceduralSection = Field(default_factory=ProceduralSection)
+    procedural: ProceduralConfig = Field(default_factory=ProceduralConfig)
 
 
 class CameraSection(_Strict):
@@ -200,7 +210,7 @@ def _allowed_keys(loc: tuple) -> list[str]:
     model: type[BaseModel] = Manifest
     for part in loc:
         field = model.model_fields.get(str(part))
-        ann = getattr(field, "annotation", None)
+        ann = field.annotation if field is not None else None
         if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
             break
         model = ann

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +19,12 @@ from datafactory.camera import Intrinsics
 from datafactory.errors import SceneError
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
+from datafactory.labels import LabelConfig
 from datafactory.manifest import Manifest
+from datafactory.render import Renderer, make_renderer
 from datafactory.scenes.mesh import SceneMesh
-from datafactory.seeding import Stage, rng_for
+from datafactory.seeding import Stage, rng_for, seed_tuple
+from datafactory.stages.label import label_capture
 from datafactory.version import code_version
 
 Progress = Callable[[int], None]
@@ -38,7 +41,6 @@ class RunPlan:
     manifest_hash: str
     code_version: str
     render_threads: int = 0
-    extra: dict = field(default_factory=dict)
 
     @property
     def out_dir(self) -> Path:
@@ -66,11 +68,10 @@ def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
 
         return load_mesh_file(sc.files[scene_id], sc.up_axis, sc.scale, red_threshold=thr,
                               name=f"scene-{scene_id:05d}")
-    from datafactory.scenes.procedural import ProceduralConfig, generate_scene
+    from datafactory.scenes.procedural import generate_scene
 
-    cfg = ProceduralConfig(**sc.procedural.model_dump())
     rng = rng_for(man.run.seed, Stage.SCENE, scene_id)
-    return generate_scene(cfg, rng, name=f"scene-{scene_id:05d}", red_threshold=thr)
+    return generate_scene(sc.procedural, rng, name=f"scene-{scene_id:05d}", red_threshold=thr)
 
 
 def scene_path(out: Path, scene_id: int) -> Path:
@@ -97,28 +98,26 @@ def make_plan(man: Manifest, out: Path, scene_files: tuple[str, ...], render_thr
     return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
 
 
-_SCENE_CACHE: OrderedDict[tuple, object] = OrderedDict()
+_SCENE_CACHE: OrderedDict[tuple, Renderer] = OrderedDict()
 SCENE_CACHE_SIZE = 4
 """Renderers kept per process: Dask does not pin a worker to one scene, and a
 procedural scene's BVH is a few MB, so a small LRU avoids rebuilds on switches."""
 
 
-def renderer_for(plan: RunPlan, scene_id: int):  # noqa: ANN201
-    """A renderer per (run, scene, threads, tolerances), cached per process (LRU)."""
+def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
+    """A renderer per (run, scene, backend, threads, tolerances), cached per process (LRU)."""
     lab = plan.manifest.labels
     path = plan.out_dir / plan.scene_files[scene_id]
     if not path.is_file():
         raise SceneError(f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes")
     st = path.stat()  # a regenerated (--force) scene file must not hit a stale entry
-    key = (str(path), st.st_mtime_ns, st.st_size, plan.render_threads, lab.paint_tolerance_m,
+    backend = plan.manifest.render.backend
+    key = (str(path), st.st_mtime_ns, st.st_size, backend, plan.render_threads, lab.paint_tolerance_m,
            lab.paint_tolerance_rel)
     r = _SCENE_CACHE.get(key)
     if r is None:
-        from datafactory.render.raycast import RaycastRenderer
-
-        scene = SceneMesh.load(path)
-        r = RaycastRenderer(scene, threads=plan.render_threads, paint_tol_m=lab.paint_tolerance_m,
-                            paint_tol_rel=lab.paint_tolerance_rel)
+        r = make_renderer(backend, SceneMesh.load(path), threads=plan.render_threads,
+                          paint_tol_m=lab.paint_tolerance_m, paint_tol_rel=lab.paint_tolerance_rel)
         _SCENE_CACHE[key] = r
         while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
             _SCENE_CACHE.popitem(last=False)
@@ -134,6 +133,15 @@ def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
     if rec is None or rec.get("manifest_hash") != plan.manifest_hash:
         return False
     return not check or not checksum_problems(zpath, rec)
+
+
+def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[int]]:
+    """The ``SeedSequence(run_seed, spawn_key=...)`` keys of every generator a shard's data
+    came from: its poses, and its procedural scene (imported scenes draw nothing)."""
+    keys = {"poses": list(seed_tuple(man.run.seed, Stage.POSES, shard_id, 0)[1:])}
+    if not man.scenes.files:
+        keys["scene"] = list(seed_tuple(man.run.seed, Stage.SCENE, scene_id, 0)[1:])
+    return keys
 
 
 def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> tuple[dict, dict]:
@@ -169,10 +177,8 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     }
     stats: dict = {"poses_rejected": draws.rejected}
     if man.labels.enabled:
-        from datafactory.stages.label import label_capture
-
         t0 = time.perf_counter()
-        lab_arrays, lab_stats = label_capture(renderer, intr, cap, man, shard_id, progress=progress)
+        lab_arrays, lab_stats = label_capture(renderer, intr, cap, LabelConfig.of(man), progress=progress)
         timings["label_s"] = time.perf_counter() - t0
         arrays.update(lab_arrays)
         stats.update(lab_stats)
@@ -181,7 +187,7 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     meta = {
         "manifest_hash": plan.manifest_hash,
         "code_version": plan.code_version,
-        "seed": {"run_seed": man.run.seed, "spawn_key": ["stage", shard_id, "sample"],
+        "seed": {"run_seed": man.run.seed, "spawn_keys": spawn_keys(man, shard_id, scene_id),
                  "stages": {s.name.lower(): int(s) for s in Stage}},
         "scene_id": scene_id,
         "scene_file": plan.scene_files[scene_id],
@@ -217,6 +223,29 @@ def make_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -
     record = write_shard(plan.shards_dir, shard_id, arrays, meta)
     record["timings"]["write_s"] = time.perf_counter() - t1
     return record
+
+
+def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> dict:
+    """(Re)compute the labels of one complete shard from its stored captures and rewrite
+    it (``datafactory label``); returns its manifest record.
+
+    The captures are the shard's own, so the labels equal those of a run that labelled
+    it from the start; the record keeps the shard's metadata, adding the label counts.
+    """
+    from datafactory.io.shard import open_shard
+    from datafactory.stages.capture import Capture
+
+    group = open_shard(plan.shards_dir, shard_id)
+    arrays = {k: np.asarray(group[k][...]) for k in group.array_keys()}
+    cap = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
+    renderer = renderer_for(plan, int(arrays["scene_id"][0]))
+    lab, stats = label_capture(renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress)
+    arrays.update(lab)
+    rec = read_manifest(shard_paths(plan.shards_dir, shard_id)[1]) or {}
+    meta = {k: v for k, v in rec.items() if k not in ("format", "shard_id", "path", "arrays")}
+    meta["counts"] = {**meta.get("counts", {}), **stats}
+    meta["stages"] = sorted({*meta.get("stages", ["capture"]), "label"})
+    return write_shard(plan.shards_dir, shard_id, arrays, meta)
 
 
 def write_dataset_index(plan: RunPlan, records: list[dict]) -> Path:

@@ -74,15 +74,9 @@ def test_hash_changes_with_any_setting():
     assert Manifest().hash() == Manifest.model_validate({}).hash()
 
 
-def test_procedural_section_mirrors_the_generator_config():
-    import dataclasses
+def test_the_procedural_config_is_declared_once():
+    from datafactory.manifest import ProceduralConfig, ScenesSection
+    from datafactory.scenes import procedural
 
-    from datafactory.manifest import ProceduralSection
-    from datafactory.scenes.procedural import ProceduralConfig
-
-    cfg = ProceduralConfig()
-    fields = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(ProceduralConfig)}
-    section = ProceduralSection().model_dump()
-    assert set(section) == set(fields)
-    assert {k: tuple(v) if isinstance(v, list | tuple) else v for k, v in section.items()} == {
-        k: tuple(v) if isinstance(v, list | tuple) else v for k, v in fields.items()}
+    assert procedural.ProceduralConfig is ProceduralConfig
+    assert ScenesSection.model_fields["procedural"].annotation is ProceduralConfig

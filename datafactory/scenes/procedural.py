@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from datafactory.errors import SceneError
+from datafactory.manifest import ProceduralConfig
 from datafactory.scenes.materials import random_material
 from datafactory.scenes.mesh import Materials, SceneMesh
 
@@ -23,48 +24,6 @@ SLAB_M = 0.05  # floor / ceiling board thickness
 DOOR_CLEAR_M = 1.0  # furniture-free depth in front of a doorway
 CENTRE_CLEAR_M = 0.5  # furniture-free half-size square at each room centre (a free camera spot)
 GAP_M = 0.05  # minimum gap between furniture and anything else
-
-
-@dataclass(frozen=True)
-class ProceduralConfig:
-    """Floor plan parameters; lengths in metres, ranges as (min, max)."""
-
-    rooms_x: int = 3
-    rooms_y: int = 2
-    room_size_m: tuple[float, float] = (3.5, 6.0)
-    corridor_width_m: float = 1.6
-    corridor_probability: float = 0.5
-    height_m: tuple[float, float] = (2.6, 3.4)
-    wall_thickness_m: float = 0.12
-    door_width_m: float = 1.0
-    door_height_m: float = 2.1
-    furniture_per_room: tuple[int, int] = (3, 7)
-    clutter_per_room: tuple[int, int] = (2, 6)
-
-    def validate(self) -> None:
-        if self.rooms_x < 1 or self.rooms_y < 1:
-            raise SceneError(
-                f"rooms_x={self.rooms_x}, rooms_y={self.rooms_y}: need at least 1 each"
-            )
-        lo, hi = self.room_size_m
-        if not 0 < lo <= hi:
-            raise SceneError(f"room_size_m={self.room_size_m}: need 0 < min <= max")
-        if lo < self.door_width_m + 2 * self.wall_thickness_m + 0.6:
-            raise SceneError(
-                f"room_size_m min {lo} is too small for door_width_m={self.door_width_m}"
-            )
-        if not 0 <= self.corridor_probability <= 1:
-            raise SceneError(f"corridor_probability={self.corridor_probability}: need 0..1")
-        if self.corridor_width_m <= self.wall_thickness_m:
-            raise SceneError(
-                f"corridor_width_m={self.corridor_width_m} must exceed wall_thickness_m"
-            )
-        if not 0 < self.height_m[0] <= self.height_m[1]:
-            raise SceneError(f"height_m={self.height_m}: need 0 < min <= max")
-        for key in ("furniture_per_room", "clutter_per_room"):
-            a, b = getattr(self, key)
-            if not 0 <= a <= b:
-                raise SceneError(f"{key}={(a, b)}: need 0 <= min <= max")
 
 
 @dataclass(frozen=True)
@@ -143,7 +102,6 @@ def _intervals(
 
 def generate_layout(cfg: ProceduralConfig, rng: np.random.Generator) -> Layout:
     """Draw a floor plan: room sizes, corridors, a spanning tree of doors plus extras."""
-    cfg.validate()
     nx, ny = cfg.rooms_x, cfg.rooms_y
     col_w = [float(w) for w in rng.uniform(*cfg.room_size_m, size=nx)]
     row_d = [float(d) for d in rng.uniform(*cfg.room_size_m, size=ny)]

@@ -8,7 +8,6 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from datafactory.errors import SceneError
 from datafactory.scenes.materials import min_delta_e_to_red
 from datafactory.scenes.procedural import (
     CENTRE_CLEAR_M,
@@ -200,8 +199,13 @@ def test_furniture_keeps_room_centre_and_doorways_clear(scenes):
             assert (hit["t_hit"] > 0.9).all()
 
 
-def test_bad_config_is_a_scene_error():
-    with pytest.raises(SceneError, match="rooms_x"):
-        generate_scene(ProceduralConfig(rooms_x=0), np.random.default_rng(0))
-    with pytest.raises(SceneError, match="room_size_m"):
-        generate_scene(ProceduralConfig(room_size_m=(1.0, 2.0)), np.random.default_rng(0))
+def test_a_bad_config_is_refused_by_validate():
+    from datafactory.errors import ManifestError
+    from datafactory.manifest import parse_manifest
+
+    with pytest.raises(ManifestError, match=r"\[scenes\]\.procedural\.rooms_x = 0"):
+        parse_manifest({"scenes": {"procedural": {"rooms_x": 0}}})
+    with pytest.raises(ManifestError, match="room_size_m minimum 1.0 is too small for door_width_m"):
+        parse_manifest({"scenes": {"procedural": {"room_size_m": [1.0, 2.0]}}})
+    with pytest.raises(ManifestError, match="corridor_width_m"):
+        parse_manifest({"scenes": {"procedural": {"corridor_width_m": 0.1}}})

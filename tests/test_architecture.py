@@ -1,0 +1,133 @@
+"""The tree shows the architecture: no import cycles, pure layers that open no files,
+backends reached through their declared contract (never probed)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PKG = Path(__file__).resolve().parents[1] / "datafactory"
+
+
+def _module(path: Path) -> str:
+    rel = path.relative_to(PKG.parent).with_suffix("")
+    parts = list(rel.parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path) -> set[str]:
+    """Every datafactory module ``path`` imports, at module level or inside a function,
+    except under ``if TYPE_CHECKING:`` (never executed)."""
+    tree = ast.parse(path.read_text())
+    here = _module(path)
+    pkg = here if path.name == "__init__.py" else here.rpartition(".")[0]
+    out: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                for sub in child.orelse:
+                    visit(sub)
+                continue
+            if isinstance(child, ast.Import):
+                out.update(a.name for a in child.names)
+            elif isinstance(child, ast.ImportFrom):
+                base = child.module or ""
+                if child.level:
+                    base = ".".join(pkg.split(".")[: len(pkg.split(".")) - child.level + 1] + ([base] if base else []))
+                for a in child.names:  # ``from pkg import module`` imports the module
+                    out.add(f"{base}.{a.name}" if _exists(f"{base}.{a.name}") else base)
+            visit(child)
+
+    visit(tree)
+    return {m for m in out if m.split(".")[0] == "datafactory" and m != here}
+
+
+def _exists(mod: str) -> bool:
+    p = PKG.parent.joinpath(*mod.split("."))
+    return p.with_suffix(".py").is_file() or (p / "__init__.py").is_file()
+
+
+def _graph() -> dict[str, set[str]]:
+    files = sorted(PKG.rglob("*.py"))
+    mods = {_module(f): f for f in files}
+    return {m: {i for i in _imports(f) if i in mods} for m, f in mods.items()}
+
+
+def test_no_import_cycles_anywhere_in_the_package():
+    graph = _graph()
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    cycles: list[list[str]] = []
+
+    def strong(v: str) -> None:  # Tarjan's strongly connected components
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in graph[v]:
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            strong(v)
+    assert not cycles, cycles
+    assert len(graph) > 40 and "datafactory.labels" in graph["datafactory.pipeline"]  # the walk saw the package
+
+
+@pytest.mark.parametrize("layer", ["labels", "audits"])
+def test_pure_layers_import_neither_zarr_nor_io(layer):
+    for f in sorted((PKG / layer).rglob("*.py")):
+        tree = ast.parse(f.read_text())
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+        bad = [n for n in names if n.split(".")[0] in ("zarr", "dask", "distributed")
+               or n.startswith("datafactory.io") or n.startswith("datafactory.executor")]
+        assert not bad, (f.name, bad)
+        assert "open(" not in f.read_text().replace("make_overlay(", ""), f.name
+
+
+def test_no_backend_is_probed():
+    """Callers use the declared Renderer contract: no hasattr anywhere; getattr only reads
+    a class off the module the backend registry names, and the manifest's own fields."""
+    allowed = {("render/__init__.py", "getattr(importlib.import_module(module), name)"),
+               ("manifest.py", "getattr(self, key)")}
+    found = set()
+    for f in sorted(PKG.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("hasattr", "getattr"):
+                found.add((str(f.relative_to(PKG)), ast.unparse(node)))
+    assert found <= allowed, found - allowed
+
+
+def test_the_recorded_spawn_keys_regenerate_the_shards_generators():
+    import numpy as np
+
+    from datafactory.manifest import parse_manifest
+    from datafactory.pipeline import spawn_keys
+    from datafactory.seeding import Stage, rng_for
+
+    man = parse_manifest({"run": {"seed": 11}})
+    keys = spawn_keys(man, shard_id=5, scene_id=1)
+    for name, stage, unit in (("poses", Stage.POSES, 5), ("scene", Stage.SCENE, 1)):
+        a = np.random.default_rng(np.random.SeedSequence(11, spawn_key=tuple(keys[name]))).random(4)
+        np.testing.assert_array_equal(a, rng_for(11, stage, unit).random(4))
+    imported = parse_manifest({"scenes": {"files": ["a.ply"]}})
+    assert set(spawn_keys(imported, 0, 0)) == {"poses"}
