@@ -232,11 +232,11 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     The captures are the shard's own, so the labels equal those of a run that labelled
     it from the start; the record keeps the shard's metadata, adding the label counts.
     """
-    from datafactory.io.shard import open_shard
+    from datafactory.io.shard import open_shard, read_array
     from datafactory.stages.capture import Capture
 
     group = open_shard(plan.shards_dir, shard_id)
-    arrays = {k: np.asarray(group[k][...]) for k in group.array_keys()}
+    arrays = {k: read_array(group, k) for k in group.array_keys()}
     cap = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
     renderer = renderer_for(plan, int(arrays["scene_id"][0]))
     lab, stats = label_capture(renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress)

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from rich.console import Console
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
     Progress,
+    TaskID,
     TextColumn,
     TimeElapsedColumn,
     TimeRemainingColumn,
@@ -26,13 +29,13 @@ class RunProgress:
                            transient=False)
         n_scenes = len(man.scenes.files) or man.scenes.count
         self._scenes = self._p.add_task("scenes", total=n_scenes)
-        self._samples = None
+        self._samples: TaskID | None = None
 
     def __enter__(self) -> RunProgress:
         self._p.__enter__()
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, *exc: Any) -> None:
         self._p.__exit__(*exc)
 
     def scene_done(self, n: int) -> None:

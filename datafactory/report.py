@@ -248,7 +248,7 @@ def write_report(root: Path | str) -> Path:
             f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>"]
     if has_labels:
         arrays = {k: ctx.ds.array(k) for k in ("goto", "lookat", "unseen_count", "candidate_valid", "non_exposing")}
-        arrays["candidate_pixels"] = np.asarray(ctx.ds.shards[0]["candidate_pixels"][...])
+        arrays["candidate_pixels"] = ctx.ds.shard_array("candidate_pixels")
         mosaics, frames = _mosaics(ctx, arrays, MOSAIC_SAMPLES)
         body += ["<h2>Samples</h2>", mosaics]
         ne_rate = float(arrays["non_exposing"].mean())

@@ -15,7 +15,7 @@ import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
-from datafactory.io.shard import checksum_problems, read_manifest
+from datafactory.io.shard import checksum_problems, read_array, read_manifest
 
 GOTO_TOL_PX = 1e-4
 ROTATION_TOL = 1e-6
@@ -178,7 +178,7 @@ def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
     arrays: dict[str, np.ndarray] = {}
     for k in group.array_keys():
         try:
-            arrays[k] = np.asarray(group[k][...])
+            arrays[k] = read_array(group, k)
         except Exception:  # noqa: BLE001 - a corrupt chunk: reported by checksum_problems
             continue
     for k in sorted(set(arrays) - set(rec.get("arrays", {}))):
@@ -189,11 +189,11 @@ def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
         h, w = arrays["depth"].shape[1:]
     labels_on = bool((man or {}).get("labels", {}).get("enabled", "goto" in arrays))
     n = int(rec.get("samples", len(arrays.get("pose", []))))
-    k = int(arrays["candidate_pixels"].shape[0]) if "candidate_pixels" in arrays else -1
-    stored = {key: group[key] for key in group.array_keys()}  # metadata, even where data is corrupt
-    if k < 0 and "candidate_pixels" in stored:
-        k = int(stored["candidate_pixels"].shape[0])
-    schema = check_schema(stored, {"N": n, "H": h, "W": w, "K": k}, labels_on)
+    n_cand = int(arrays["candidate_pixels"].shape[0]) if "candidate_pixels" in arrays else -1
+    stored = dict(group.arrays())  # metadata, even where data is corrupt
+    if n_cand < 0 and "candidate_pixels" in stored:
+        n_cand = int(stored["candidate_pixels"].shape[0])
+    schema = check_schema(stored, {"N": n, "H": h, "W": w, "K": n_cand}, labels_on)
     problems += [p for p in schema if p not in problems]
     problems += check_ranges(arrays, h, w)
     fraction = float((man or {}).get("labels", {}).get("non_exposing_fraction", 0.015))

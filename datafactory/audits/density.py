@@ -39,7 +39,7 @@ def with_grid(cfg: LabelConfig, k: int) -> LabelConfig:
 
 
 def density_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-                   cfg: AuditConfig) -> dict[str, np.ndarray]:
+                   cfg: AuditConfig) -> dict[str, np.ndarray | np.bool_]:
     """Sparse (3x3, weighted) and dense (``dense_k`` squared, argmax N) labels of one capture,
     both with the manifest's labelling method."""
     sparse = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, 3))

@@ -31,7 +31,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
     path = Path(path)
     tmp = tmp_name(path)
     with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
+        np.savez(fh, **arrays)  # type: ignore[arg-type]  # numpy stubs type **kwds as allow_pickle
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)

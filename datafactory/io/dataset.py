@@ -10,7 +10,7 @@ import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
-from datafactory.io.shard import SHARD_LEVEL_ARRAYS
+from datafactory.io.shard import SHARD_LEVEL_ARRAYS, read_array
 
 
 class Dataset:
@@ -48,11 +48,11 @@ class Dataset:
 
     @property
     def intrinsics(self) -> np.ndarray:
-        return np.asarray(self._groups[0]["intrinsics"][...])
+        return read_array(self._groups[0], "intrinsics")
 
     def shard_array(self, name: str, shard: int = 0) -> np.ndarray:
         """An array stored once per shard (``intrinsics``, ``candidate_pixels``)."""
-        return np.asarray(self._groups[shard][name][...])
+        return read_array(self._groups[shard], name)
 
     def scene_path(self, scene_id: int) -> Path:
         return self.root / self.index["scenes"][str(scene_id)]
@@ -68,7 +68,7 @@ class Dataset:
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         s, j = self._locate(i)
         g = self._groups[s]
-        return {k: np.asarray(g[k][j]) for k in self.arrays}
+        return {k: read_array(g, k, j) for k in self.arrays}
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
         for i in range(len(self)):
@@ -78,7 +78,7 @@ class Dataset:
         """One array over all shards, concatenated along the sample axis."""
         if name not in self._groups[0].array_keys():
             raise KeyError(f"no array {name!r}; have {self.arrays}")
-        return np.concatenate([np.asarray(g[name][...]) for g in self._groups])
+        return np.concatenate([read_array(g, name) for g in self._groups])
 
 
 def open_dataset(root: str | Path) -> Dataset:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import fcntl
 import os
 from pathlib import Path
+from typing import TextIO
 
 from datafactory.errors import RunLockedError
 
@@ -14,7 +15,7 @@ class RunLock:
 
     def __init__(self, out: Path) -> None:
         self.path = Path(out) / ".lock"
-        self._fh = None
+        self._fh: TextIO | None = None
 
     def __enter__(self) -> RunLock:
         self.path.parent.mkdir(parents=True, exist_ok=True)

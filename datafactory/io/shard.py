@@ -19,6 +19,14 @@ SHARD_LEVEL_ARRAYS = frozenset({"intrinsics", "candidate_pixels"})
 """Arrays stored once per shard; every other array has the sample as its first axis."""
 
 
+def read_array(group: zarr.Group, name: str, index: int | slice | tuple = ...) -> np.ndarray:  # type: ignore[assignment]
+    """``group[name][index]`` as a numpy array (the whole array by default)."""
+    arr = group[name]
+    if not isinstance(arr, zarr.Array):
+        raise ShardError(f"{name!r} in {group.store_path} is a group, not an array")
+    return np.asarray(arr[index])
+
+
 def shard_name(shard_id: int) -> str:
     return f"shard-{shard_id:05d}"
 
@@ -110,7 +118,7 @@ def checksum_problems(shard_path: Path, record: dict) -> list[str]:
             problems.append(f"array {name!r} is missing")
             continue
         try:
-            arr = group[name][...]
+            arr = read_array(group, name)
         except Exception as exc:  # noqa: BLE001 - a corrupt chunk fails to decode
             problems.append(f"array {name!r}: a chunk cannot be read ({type(exc).__name__}: {exc})")
             continue

@@ -57,7 +57,8 @@ def far_from_paint(rgb_u8: U8, paint_rgb: tuple[int, int, int], threshold: float
     with :func:`~datafactory.stages.count.delta_e` for the colours first met, so an
     entry is the reference's own answer for that colour.
     """
-    key = (tuple(int(c) for c in paint_rgb), float(threshold))
+    r, g, b = (int(c) for c in paint_rgb)
+    key = ((r, g, b), float(threshold))
     lut = _LUTS.get(key)
     if lut is None:
         lut = np.full(1 << 24, -1, np.int8)

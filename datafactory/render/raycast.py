@@ -52,10 +52,15 @@ MIN_PAINT_GAP_M = 1e-3
 within ``tol_m`` of the camera)."""
 
 
+def _copy(a: np.ndarray) -> o3d.core.Tensor:
+    """A tensor holding a copy of ``a`` (open3d's stubs omit the ndarray constructor)."""
+    return o3d.core.Tensor(np.ascontiguousarray(a))  # type: ignore[call-overload]
+
+
 def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
     origins = np.broadcast_to(np.asarray(origins, dtype=np.float32), np.shape(dirs))
     r = np.concatenate([origins, np.asarray(dirs, dtype=np.float32)], axis=-1).reshape(-1, 6)
-    return o3d.core.Tensor(np.ascontiguousarray(r))
+    return _copy(r)
 
 
 def _tensor(a: np.ndarray) -> o3d.core.Tensor:
@@ -65,8 +70,8 @@ def _tensor(a: np.ndarray) -> o3d.core.Tensor:
 def _bvh(vertices: F64, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(
-        o3d.core.Tensor(np.ascontiguousarray(vertices, dtype=np.float32)),
-        o3d.core.Tensor(np.ascontiguousarray(faces, dtype=np.uint32)),
+        _copy(np.asarray(vertices, dtype=np.float32)),
+        _copy(np.asarray(faces, dtype=np.uint32)),
     )
     return scene
 
@@ -172,7 +177,7 @@ class RaycastRenderer:
         return Hits(t, prim, normal)
 
     def distance(self, points: F64) -> F64:
-        q = o3d.core.Tensor(np.ascontiguousarray(np.asarray(points, dtype=np.float32).reshape(-1, 3)))
+        q = _copy(np.asarray(points, dtype=np.float32).reshape(-1, 3))
         return self._bvh.compute_distance(q, nthreads=self.threads).numpy().astype(np.float64)
 
     def make_overlay(self, vertices: F64, faces: np.ndarray) -> RaycastOverlay:
@@ -188,10 +193,10 @@ class RaycastRenderer:
         """
         assert isinstance(overlay, RaycastOverlay), "an overlay of this backend"
         g, n = len(origins), len(dirs)
-        rays = np.empty((g, n, 6), np.float32)
-        rays[..., :3] = np.asarray(origins, np.float32)[:, None, :]
-        rays[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
-        rays = rays.reshape(-1, 6)
+        grid = np.empty((g, n, 6), np.float32)
+        grid[..., :3] = np.asarray(origins, np.float32)[:, None, :]
+        grid[..., 3:] = np.asarray(dirs, np.float32)[None, :, :]
+        rays = grid.reshape(-1, 6)
         th = self.threads
         if overlay._scene is None:
             tp = np.full(g * n, np.inf, np.float32)

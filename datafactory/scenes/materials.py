@@ -8,6 +8,7 @@ mix of a material's two colours.
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Callable
 
 import numpy as np
 from skimage.color import rgb2lab
@@ -143,7 +144,7 @@ def _grain(u: F32, v: F32, s: np.ndarray) -> F32:
     return np.where(v - row < 0.03, np.float32(1.0), t).astype(np.float32)
 
 
-_PATTERNS = {
+_PATTERNS: dict[int, Callable[..., F32]] = {
     Pattern.FLAT_NOISE: _flat_noise,
     Pattern.CHECKER: _checker,
     Pattern.STRIPES: _stripes,

@@ -518,13 +518,13 @@ def build_scene(
     T = cfg.wall_thickness_m
     b.box(shell, (-T, -T, -3 * SLAB_M), (X + T, Y + T, -SLAB_M))  # base slab under every floor seam
     b.box(shell, (-T, -T, H + SLAB_M), (X + T, Y + T, H + 3 * SLAB_M))  # roof slab
-    for lo, hi in (
+    for corner_lo, corner_hi in (
         ((-T, -T, -SLAB_M), (0.0, Y + T, H + SLAB_M)),
         ((X, -T, -SLAB_M), (X + T, Y + T, H + SLAB_M)),
         ((0.0, -T, -SLAB_M), (X, 0.0, H + SLAB_M)),
         ((0.0, Y, -SLAB_M), (X, Y + T, H + SLAB_M)),
     ):
-        b.box(shell, lo, hi)
+        b.box(shell, corner_lo, corner_hi)
 
     for r in layout.rooms:
         wall, floor, ceil = b.material("wall"), b.material("floor"), b.material("ceiling")
@@ -543,7 +543,8 @@ def build_scene(
         if axis == 0:
             pieces = [c]
             spans, lines = rows, ((0, c.x0, +1), (0, c.x1, -1))
-            ends = ((1, 0.0, +1, c.x0, c.x1), (1, Y, -1, c.x0, c.x1))
+            ends: tuple[tuple[int, float, int, float, float], ...] = (
+                (1, 0.0, +1, c.x0, c.x1), (1, Y, -1, c.x0, c.x1))
         else:
             # floor pieces between vertical corridors (which own the crossing squares)
             xs = sorted([0.0, X] + [v for vc in vert for v in (vc.x0, vc.x1)])

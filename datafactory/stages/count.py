@@ -6,7 +6,7 @@ This is the REFERENCE counter (:func:`count_unseen`): a full sRGB -> CIELAB conv
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numpy as np
 from skimage.color import rgb2lab
@@ -14,7 +14,8 @@ from skimage.color import rgb2lab
 from datafactory.types import F32, F64, U8, Bool
 
 
-class UnseenPixels(NamedTuple):
+@dataclass(frozen=True)
+class UnseenPixels:
     """count : N, unseen pixels; centroid : (2,) float32 (x, y) of them in pixels, NaN when
     N = 0; mask : (H, W) bool, the unseen pixels."""
 
