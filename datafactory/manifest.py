@@ -167,6 +167,10 @@ class RenderSection(_Strict):
     """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
 
 
+HASH_EXCLUDED_SECTIONS: tuple[str, ...] = ()
+"""Sections that configure work done *with* a finished dataset (not the dataset itself):
+never part of the manifest hash, so changing them never invalidates shards."""
+
 HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("render", "backend"): "raycast"}
 """Settings added after the first release that make the same data at their default: they
 enter the manifest hash only when set to something else, so an OUT made by an earlier
@@ -189,6 +193,8 @@ class Manifest(_Strict):
         """sha256 of the canonical JSON of the resolved manifest (file paths as written),
         without the :data:`HASH_OMITTED_AT_DEFAULT` settings that are at their default."""
         data = self.resolved()
+        for section in HASH_EXCLUDED_SECTIONS:
+            data.pop(section, None)
         for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
             if data[section].get(key) == default:
                 del data[section][key]

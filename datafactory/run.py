@@ -2,20 +2,23 @@
 
 from __future__ import annotations
 
-import contextlib
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+from datafactory.audits import AUDITS, AuditConfig
 from datafactory.errors import ManifestError
+from datafactory.executor import Executor, Progress
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.lock import RunLock
 from datafactory.io.outdir import RUN_STATE, check_out, wipe
+from datafactory.io.run import FinishedRun, open_run_cached
 from datafactory.io.shard import read_manifest, shard_paths
 from datafactory.manifest import Manifest
 from datafactory.pipeline import (
     RunPlan,
     make_plan,
+    make_shard,
     prepare_scenes,
     shard_is_complete,
     write_dataset_index,
@@ -77,8 +80,11 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
                 scheduler: str | None = None, progress_factory=None) -> dict:  # noqa: ANN001
     """Make every missing shard of ``man`` into ``out`` and write ``dataset.json``.
 
-    Returns a summary dict: shards made, skipped, samples, the index path.
+    ``workers`` and ``scheduler`` choose the executor (:func:`executor.open_executor`):
+    one for the shards and then the audits. Returns a summary dict: shards made,
+    skipped, samples, the index path.
     """
+    from datafactory.executor import AUDIT_CHUNK, open_executor
     from datafactory.progress import RunProgress
 
     out = Path(out)
@@ -87,48 +93,66 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
         check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)
         with prog:
-            plan = plan_run(man, out, force, render_threads=0, scene_progress=prog.scene_done)
+            plan = plan_run(man, out, force, scene_progress=prog.scene_done)
             todo = pending_shards(plan)
             skipped = man.run.shards - len(todo)
             prog.start_shards(total_samples=man.run.samples,
                               already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo))
             audits = man.labels.enabled and man.audit.density_samples > 0
             n_audit = min(man.audit.density_samples, man.run.samples) if audits else 0
-            in_process = workers == 0 and scheduler is None
-            with contextlib.ExitStack() as stack:
-                client = None
-                if not in_process and (todo or n_audit):
-                    from datafactory.executor import cluster_client
-                    from datafactory.stages.audit import AUDIT_CHUNK
-
-                    # one cluster for the shards and then the audits
-                    client = stack.enter_context(cluster_client(
-                        workers, scheduler, n_tasks=max(len(todo), -(-n_audit // AUDIT_CHUNK))))
-                if in_process:
-                    from datafactory.executor import run_in_process
-
-                    run_in_process(plan, todo, progress=prog.samples_done)
-                elif todo:
-                    from datafactory.executor import run_distributed
-
-                    run_distributed(replace(plan, render_threads=1), todo, progress=prog.samples_done,
-                                    client=client)
+            n_tasks = max(len(todo), -(-n_audit // AUDIT_CHUNK))
+            with open_executor(workers, scheduler, n_tasks, man.render.threads) as executor:
+                plan = replace(plan, render_threads=executor.render_threads)
+                executor.map_shards(plan, todo, make_shard, progress=prog.samples_done)
                 records = finished_records(plan)
                 index = write_dataset_index(plan, records)
                 report = None
                 if audits:
-                    from datafactory.stages.audit import run_audits
-
-                    mapper = None
-                    if client is not None:
-                        from datafactory.executor import client_mapper
-
-                        mapper = client_mapper(client)
-                    prog.start_audits(total=2 * n_audit)
-                    run_audits(out, progress=prog.audit_done, mapper=mapper)
+                    prog.start_audits(total=len(AUDITS) * n_audit)
+                    run_audits(out, executor, progress=prog.audit_done)
             if man.labels.enabled:
                 from datafactory.report import write_report
 
                 report = write_report(out)
     return {"made": len(todo), "skipped": skipped, "samples": sum(r["samples"] for r in records),
             "index": str(index), "report": str(report) if report else None, "plan": plan}
+
+
+# -- audits: read the run, map its samples over the executor in chunks, write the result --
+
+
+def audit_task(root: str, name: str, idx: tuple[int, ...], render_threads: int) -> list[dict]:
+    """One audit task: the ``name`` audit's rows of samples ``idx`` (the run is opened once
+    per process)."""
+    run = open_run_cached(root, render_threads)
+    audit, cfg = AUDITS[name], AuditConfig.of(run.man)
+    rows = []
+    for i in idx:
+        scene_id, depth, pose = run.capture(int(i))
+        rows.append(audit.sample(run.renderer(scene_id), run.intr, depth, pose, cfg))
+    return rows
+
+
+def run_audit(root: Path | str, name: str, executor: Executor, progress: Progress | None = None) -> dict:
+    """The ``name`` audit (a key of :data:`datafactory.audits.AUDITS`) of a finished run over
+    its first ``[audit] density_samples`` samples; writes ``audit/NAME.{npz,json}`` and
+    returns the summary. The rows come back in sample order whatever the executor, so the
+    files are the same."""
+    run = FinishedRun(root, executor.render_threads)
+    idx = run.samples(run.man.audit.density_samples)
+    per = max(1, executor.chunk(len(idx)))
+    chunks = [tuple(idx[j:j + per]) for j in range(0, len(idx), per)]
+    where = str(run.root.resolve())  # workers elsewhere resolve a relative path on their own
+    parts = executor.map(audit_task, [(where, name, c, executor.render_threads) for c in chunks],
+                         [len(c) for c in chunks], progress, f"audit-{name}")
+    arrays, summary = AUDITS[name].summarise([r for part in parts for r in part], idx, run.intr,
+                                             AuditConfig.of(run.man))
+    run.write_audit(name, arrays, summary)
+    return summary
+
+
+def run_audits(root: Path | str, executor: Executor, progress: Progress | None = None) -> dict:
+    """Every audit of a finished run (what ``run`` does at its end); {} without labels."""
+    if not FinishedRun(root).man.labels.enabled:
+        return {}
+    return {name: run_audit(root, name, executor, progress) for name in AUDITS}

@@ -24,7 +24,7 @@ from tiny_runs import (
 )
 
 from datafactory.errors import DatafactoryError
-from datafactory.executor import DASK_YAML, _connect
+from datafactory.executor.dask import DASK_YAML, _connect
 from datafactory.manifest import load_manifest
 from datafactory.progress import QuietProgress
 from datafactory.run import run_dataset

@@ -1,9 +1,11 @@
-"""The Dask executor: determinism across executors and worker counts, a killed worker,
-a shard that fails deterministically, progress fed from the workers, MALLOC_TRIM."""
+"""The executors: determinism across executors and worker counts, a killed worker,
+a shard that fails deterministically, progress fed from the workers, MALLOC_TRIM, the
+same ordered ``map`` in-process and on Dask, ``datafactory label`` on Dask."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 from pathlib import Path
 
@@ -12,11 +14,20 @@ import numpy as np
 import pytest
 from distributed import Client
 from tiny_runs import checksums, write_manifest
+from typer.testing import CliRunner
 
+from datafactory.cli import app
 from datafactory.errors import ShardError
-from datafactory.executor import DASK_OVERRIDES, local_cluster, run_distributed, run_in_process
+from datafactory.executor import AUDIT_CHUNK, open_executor
+from datafactory.executor.dask import (
+    DASK_OVERRIDES,
+    DaskExecutor,
+    dask_render_threads,
+    local_cluster,
+)
+from datafactory.executor.local import LocalExecutor
 from datafactory.manifest import load_manifest
-from datafactory.pipeline import scene_path
+from datafactory.pipeline import make_shard, scene_path
 from datafactory.progress import QuietProgress
 from datafactory.run import pending_shards, plan_run, run_dataset
 
@@ -60,11 +71,11 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_identically(tmp_path)
     man = load_manifest(write_manifest(tmp_path, shards=8, samples=2))
     plan = plan_run(man, tmp_path / "out")
     ref_out = tmp_path / "ref"
-    run_in_process(plan_run(man, ref_out), range(man.run.shards))
+    LocalExecutor().map_shards(plan_run(man, ref_out), range(man.run.shards), make_shard)
     with local_cluster(2) as cluster, Client(cluster, set_as_default=False) as c:
         killed = []
 
-        def kill_a_busy_worker(rec: dict) -> None:
+        def kill_a_busy_worker(n: int) -> None:  # progress, called as the first shard finishes
             if killed:
                 return
             busy = [w for w, keys in c.processing().items() if keys] or list(c.processing())
@@ -72,7 +83,7 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_identically(tmp_path)
             os.kill(pid, signal.SIGKILL)
             killed.append(pid)
 
-        recs = run_distributed(plan, list(range(man.run.shards)), client=c, on_done=kill_a_busy_worker)
+        recs = DaskExecutor(c).map_shards(plan, list(range(man.run.shards)), make_shard, progress=kill_a_busy_worker)
         assert killed
     assert sorted(r["shard_id"] for r in recs) == list(range(man.run.shards))
     assert pending_shards(plan) == []
@@ -93,7 +104,7 @@ def test_a_failing_shard_fails_the_run_after_the_others_finish(client, tmp_path,
     plan = plan_run(man, tmp_path / "out")
     _break_scene(tmp_path / "out", 1, how)  # shards 1 and 3 use scene 1
     with pytest.raises(ShardError) as err:
-        run_distributed(plan, list(range(4)), client=client, retries=1)
+        DaskExecutor(client, retries=1).map_shards(plan, list(range(4)), make_shard)
     msg = str(err.value)
     assert msg.startswith("2 shard(s) failed")
     assert "shard 1: " in msg and "shard 3: " in msg and "shard 0" not in msg
@@ -106,7 +117,7 @@ def test_in_process_failures_name_the_shard_too(tmp_path):
     plan = plan_run(man, tmp_path / "out")
     _break_scene(tmp_path / "out", 1, "garbage")
     with pytest.raises(ShardError, match=r"1 shard\(s\) failed:\nshard 1: SceneError: cannot read scene"):
-        run_in_process(plan, [0, 1, 2])
+        LocalExecutor().map_shards(plan, [0, 1, 2], make_shard)
     assert pending_shards(plan) == [1]
 
 
@@ -127,3 +138,38 @@ def test_the_local_cluster_leaves_the_driver_environment_alone(tmp_path, monkeyp
         pass
     assert "OMP_NUM_THREADS" not in os.environ
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") != "65536"
+
+
+def test_map_gives_the_same_ordered_results_and_progress_in_process_and_on_dask(client):
+    args = [(7, 2), (9, 4), (1, 5), (8, 3)]
+    weights = [1, 2, 3, 4]
+    got = {}
+    for name, ex in (("local", LocalExecutor()), ("dask", DaskExecutor(client))):
+        done: list[int] = []
+        got[name] = (ex.map(divmod, args, weights, done.append, "divmod"), sum(done))
+    assert got["local"] == got["dask"] == ([divmod(*a) for a in args], sum(weights))
+
+
+def test_open_executor_policy():
+    with open_executor(0, None, n_tasks=4, render_threads=3) as ex:
+        assert isinstance(ex, LocalExecutor) and ex.render_threads == 3 and ex.chunk(10) == 1
+    with open_executor(2, None, n_tasks=0) as ex:  # nothing to map: no cluster
+        assert isinstance(ex, LocalExecutor) and ex.render_threads == 0
+    assert dask_render_threads(0) == 1 and dask_render_threads(2) == 2
+    assert DaskExecutor(None).chunk(10) == AUDIT_CHUNK
+
+
+def test_label_on_dask_gives_the_checksums_of_label_in_process(tmp_path):
+    man = load_manifest(write_manifest(tmp_path, shards=2, samples=1))
+    run_dataset(man, tmp_path / "cap", workers=0, progress_factory=QuietProgress)
+    captured = checksums(tmp_path / "cap")
+    got = {}
+    for workers in ("0", "2"):
+        out = tmp_path / f"w{workers}"
+        shutil.copytree(tmp_path / "cap", out)
+        res = CliRunner().invoke(app, ["label", str(out), "--workers", workers])
+        assert res.exit_code == 0, res.output
+        assert "labelled 2 samples in 2 shards" in res.output
+        got[workers] = checksums(out)
+    assert got["0"] == got["2"]
+    assert set(got["0"][0]) > set(captured[0]) and got["0"][0]["rgb"] == captured[0]["rgb"]

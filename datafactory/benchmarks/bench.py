@@ -10,7 +10,7 @@ every figure reported is the median over the repeats.
   paint labeller, the geometric labeller (exact, and adaptive at the manifest's
   ``geometric_stride``, with its label error against the exact one on the same
   captures) and the dense audit (K = 81).
-- Throughput: the 64 samples made by ``run_distributed`` on a LocalCluster of 1 and
+- Throughput: the 64 samples made by the Dask executor on a LocalCluster of 1 and
   of 2 single-threaded workers (cluster start and imports outside the clock, scenes
   built beforehand), the scaling efficiency sps(2) / (2 sps(1)), and a full
   ``run_dataset(workers=2)`` with the cluster start inside the clock.
@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from datafactory.labels import LabelConfig, label_sample
 from datafactory.manifest import Manifest
 
 SHARDS = 8
@@ -94,7 +95,6 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
     from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
     from datafactory.stages.capture import capture
     from datafactory.stages.count import count_unseen
-    from datafactory.stages.label_fast import label_sample_fast
     from datafactory.stages.paint import paint_reference
     from datafactory.stages.poses import sample_poses
 
@@ -102,6 +102,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
     man = plan1.manifest
     intr = plan1.intrinsics
     cfg = man.labels
+    paint_cfg = LabelConfig.of(man).with_labels(method="paint", store_candidate_rgb=False)
     r = renderer_for(plan1, plan1.scene_for_shard(0))
     draws = sample_poses(r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0))
     t = {}
@@ -127,7 +128,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
             renders += dt
             counting += _timed(lambda: count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB,  # noqa: B023
                                                     cfg.delta_e_threshold))[0]
-        fast += _timed(lambda: label_sample_fast(r, intr, cap.rgb[i], cap.depth_m[i], pose, man))[0]  # noqa: B023
+        fast += _timed(lambda: label_sample(r, intr, cap.depth_m[i], pose, paint_cfg))[0]  # noqa: B023
     n = float(n_samples)
     t = {"capture": t["capture"] / n, "backproject": bp / n, "paint": paint / n,
          "candidate_renders": renders / n, "cielab_counting": counting / n,
@@ -140,18 +141,23 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
 def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # noqa: ANN001
     """Seconds per sample of the geometric labeller, exact (stride 1) and adaptive (the
     manifest's ``geometric_stride``, 4 by default; 4 if the manifest says 1)."""
-    try:
-        from datafactory.stages.visibility import label_sample_geometric
-    except ImportError:
-        return {"label_geometric": None, "label_geometric_exact": None}
     stride = _adaptive_stride(man)
     out = {}
     for key, s in (("label_geometric_exact", 1), ("label_geometric", stride)):
         m = _with_stride(man, s)
         n = len(cap.pose)
-        out[key] = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+        out[key] = sum(_timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
                        for i in range(n)) / n
     return out
+
+
+def _geometric(r, intr, depth, pose, man: Manifest, stats: dict | None = None):  # noqa: ANN001, ANN202
+    """The geometric labeller's labels (exact or adaptive by the manifest's stride),
+    counting rays cast into ``stats``."""
+    from datafactory.labels.base import label_sample as skeleton
+    from datafactory.labels.geometric import Geometric
+
+    return skeleton(Geometric(stats), r, intr, depth, pose, LabelConfig.of(man))
 
 
 def _adaptive_stride(man: Manifest) -> int:
@@ -172,7 +178,6 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     from datafactory.seeding import Stage, rng_for
     from datafactory.stages.capture import capture
     from datafactory.stages.poses import sample_poses
-    from datafactory.stages.visibility import label_sample_geometric
 
     plan1 = replace(plan, render_threads=1)
     man, intr = plan1.manifest, plan1.intrinsics
@@ -189,8 +194,8 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     goto, lookat, abs_err, rel_err = [], [], [], []
     flips = 0
     for r, depth, pose in caps:
-        ex = label_sample_geometric(r, intr, depth, pose, _with_stride(man, 1))
-        ad = label_sample_geometric(r, intr, depth, pose, _with_stride(man, stride), st)
+        ex = _geometric(r, intr, depth, pose, _with_stride(man, 1))
+        ad = _geometric(r, intr, depth, pose, _with_stride(man, stride), st)
         goto.append(float(np.hypot(*(ad.goto - ex.goto))))
         lookat.append(float(np.hypot(*(ad.lookat - ex.lookat))))
         flips += int(ad.non_exposing != ex.non_exposing)
@@ -210,28 +215,25 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
 
 def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
     """K = 81: the default paint labeller at a 9x9 grid, and `audit density`'s own sample."""
-    from datafactory.stages.label_fast import label_sample_fast
+    from datafactory.audits import AuditConfig
+    from datafactory.audits.density import density_sample
+    from datafactory.camera import Pose
 
     dense = man.model_copy(update={"labels": man.labels.model_copy(update={"kx": 9, "ky": 9})})
+    paint81 = LabelConfig.of(dense).with_labels(method="paint", store_candidate_rgb=False)
     n = min(n, len(cap.pose))
     out: dict[str, float | None] = {}
     out["label_paint_fast_k81"] = sum(
-        _timed(lambda: label_sample_fast(r, intr, cap.rgb[i], cap.depth_m[i], cap.pose[i], dense))[0]  # noqa: B023
+        _timed(lambda: label_sample(r, intr, cap.depth_m[i], cap.pose[i], paint81))[0]  # noqa: B023
         for i in range(n)) / n
-    from datafactory.stages.visibility import label_sample_geometric
 
     for key, s in (("label_geometric_exact_k81", 1), ("label_geometric_k81", man.labels.geometric_stride)):
         m = _with_stride(dense, s)
-        out[key] = sum(_timed(lambda: label_sample_geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+        out[key] = sum(_timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
                        for i in range(n)) / n
-    try:
-        from datafactory.camera import Pose
-        from datafactory.stages.audit import density_sample
-    except ImportError:
-        out["audit_density_sample"] = None
-        return out
+    acfg = AuditConfig.of(man)
     out["audit_density_sample"] = sum(
-        _timed(lambda: density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), man))[0]  # noqa: B023
+        _timed(lambda: density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), acfg))[0]  # noqa: B023
         for i in range(n)) / n
     return out
 
@@ -255,25 +257,26 @@ def _warm_worker() -> int:
     import skimage.color  # noqa: F401
     import zarr  # noqa: F401
 
+    import datafactory.labels.paint_fast  # noqa: F401
     import datafactory.pipeline  # noqa: F401
-    import datafactory.stages.label_fast  # noqa: F401
 
     return 0
 
 
 def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> dict:
-    """samples/s of ``run_distributed`` on ``workers`` single-threaded workers, per repeat."""
-    import distributed
-
-    from datafactory.executor import local_cluster, run_distributed
+    """samples/s of the Dask executor's ``map_shards`` on ``workers`` single-threaded workers,
+    per repeat."""
+    from datafactory.executor.dask import dask_executor
+    from datafactory.pipeline import make_shard
 
     runs = []
-    with local_cluster(workers) as cluster, distributed.Client(cluster, set_as_default=False) as client:
-        client.run(_warm_worker)
+    with dask_executor(workers, n_tasks=man.run.shards, render_threads=man.render.threads) as executor:
+        executor.client.run(_warm_worker)
         for rep in range(repeats):
-            plan = _fresh_plan(man, root, f"w{workers}-r{rep}", scenes)
-            dt, recs = _timed(lambda: run_distributed(replace(plan, render_threads=1),  # noqa: B023
-                                                      list(range(man.run.shards)), client=client))
+            plan = replace(_fresh_plan(man, root, f"w{workers}-r{rep}", scenes),
+                           render_threads=executor.render_threads)
+            dt, recs = _timed(lambda: executor.map_shards(plan, list(range(man.run.shards)),  # noqa: B023
+                                                          make_shard))
             n = sum(r["samples"] for r in recs)
             per_worker: dict[int, list[float]] = {}
             for rec in sorted(recs, key=lambda r: r.get("worker", {}).get("finished", 0.0)):

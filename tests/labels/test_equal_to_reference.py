@@ -132,8 +132,8 @@ def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN00
     method, renderer, intr, cap, cfg = captures
     if method != "paint":
         pytest.skip("one backend query; the paint captures exercise it")
-    from datafactory.labels.frustum import reachable_faces
     from datafactory.labels.base import plan
+    from datafactory.labels.frustum import reachable_faces
     from datafactory.stages.paint import paint_reference
 
     for i in range(3):

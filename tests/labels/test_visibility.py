@@ -8,13 +8,12 @@ import pytest
 from conftest import cam_pose, room_with_box
 
 from datafactory.camera import Intrinsics, backproject
+from datafactory.labels import LabelConfig, adaptive, label_sample, visibility
+from datafactory.labels.geometric import Geometric
+from datafactory.labels.visibility import geometric_unseen, reproject
 from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
-from datafactory.labels import LabelConfig, label_sample
-from datafactory.labels import adaptive, visibility
-from datafactory.labels.geometric import Geometric
-from datafactory.labels.visibility import geometric_unseen, reproject
 from datafactory.stages.capture import capture
 from datafactory.stages.poses import sample_poses
 

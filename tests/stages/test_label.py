@@ -10,6 +10,8 @@ import trimesh
 from conftest import box_room, cam_pose, mesh_part, one_material, paint_overlay
 
 from datafactory.camera import Intrinsics, Pose
+from datafactory.labels import LabelConfig, label_sample
+from datafactory.labels.weighting import deepest_pixel, goto_lookat, weights
 from datafactory.manifest import LabelsSection, Manifest, load_manifest
 from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
@@ -18,8 +20,6 @@ from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.candidates import candidate_pixels, candidate_poses
 from datafactory.stages.capture import capture
 from datafactory.stages.count import count_unseen
-from datafactory.labels import LabelConfig, label_sample
-from datafactory.labels.weighting import deepest_pixel, goto_lookat, weights
 from datafactory.stages.label import label_capture
 
 
