@@ -1,0 +1,56 @@
+"""What every command module shares: domain errors as one line, loading a manifest, and
+the options and arguments that several commands take (declared once, here)."""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from datafactory.errors import DatafactoryError
+
+ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
+DirArg = Annotated[Path, typer.Argument(help="A finished run's output directory (has dataset.json).")]
+RunDirArg = Annotated[Path, typer.Argument(help="A run's output directory (has run.json).")]
+OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="Output directory (default: out/<run name>).")]
+WorkersOpt = Annotated[int | None, typer.Option(
+    "--workers", help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
+    show_default=False)]
+SchedulerOpt = Annotated[str | None, typer.Option(
+    "--scheduler", envvar="DASK_SCHEDULER_ADDRESS", help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.")]
+ForceOpt = Annotated[bool, typer.Option(
+    "--force/--no-force", help="Regenerate everything, even if OUT was made from another manifest.")]
+
+
+def _fail(msg: str, code: int = 2) -> None:
+    typer.echo(f"error: {msg}", err=True)
+    raise typer.Exit(code)
+
+
+def domain_errors(fn):  # noqa: ANN001, ANN201
+    """A command that turns a :class:`DatafactoryError` into one line and exit code 2."""
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):  # noqa: ANN202
+        try:
+            return fn(*args, **kwargs)
+        except DatafactoryError as exc:
+            _fail(str(exc))
+        except KeyboardInterrupt:
+            typer.echo("interrupted: finished shards are kept; run the same command again to resume",
+                       err=True)
+            raise typer.Exit(130) from None
+
+    return wrapper
+
+
+def load(manifest: Path):  # noqa: ANN201
+    from datafactory.manifest import load_manifest
+
+    return load_manifest(manifest)
+
+
+def out_dir(man, out: Path | None) -> Path:  # noqa: ANN001
+    """``--out``, or ``out/<run name>``."""
+    return out if out is not None else Path("out") / man.run.name
