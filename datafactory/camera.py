@@ -29,7 +29,9 @@ class Intrinsics:
     cy: float
 
     @classmethod
-    def from_fov(cls, width: int, height: int, fov_x_deg: float, fov_y_deg: float | None = None) -> Intrinsics:
+    def from_fov(
+        cls, width: int, height: int, fov_x_deg: float, fov_y_deg: float | None = None
+    ) -> Intrinsics:
         """Intrinsics whose image edges (pixel borders, not centres) span the FOV."""
         fov_y_deg = fov_x_deg if fov_y_deg is None else fov_y_deg
         fx = (width / 2.0) / math.tan(math.radians(fov_x_deg) / 2.0)
@@ -123,7 +125,9 @@ def rotation_from_ypr(yaw_rad: float, pitch_rad: float, roll_rad: float, up_axis
     cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
     Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])  # yaw about world up
-    Ry = np.array([[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]])  # pitch: nose up about body y(left)
+    Ry = np.array(
+        [[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]]
+    )  # pitch: nose up about body y(left)
     Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])  # roll about body x(forward)
     R = Rz @ Ry @ Rx @ base
     if up_axis == "y":

@@ -50,7 +50,11 @@ class RunSection(_Strict):
 
     @property
     def samples(self) -> int:
-        return self.total_samples if self.total_samples is not None else self.shards * self.samples_per_shard
+        return (
+            self.total_samples
+            if self.total_samples is not None
+            else self.shards * self.samples_per_shard
+        )
 
 
 class ProceduralConfig(_Strict):
@@ -78,12 +82,16 @@ class ProceduralConfig(_Strict):
                 raise ValueError(f"{key} = [{lo}, {hi}]: the minimum must not exceed the maximum")
         need = self.door_width_m + 2 * self.wall_thickness_m + 0.6
         if self.room_size_m[0] < need:
-            raise ValueError(f"room_size_m minimum {self.room_size_m[0]} is too small for door_width_m = "
-                             f"{self.door_width_m} and wall_thickness_m = {self.wall_thickness_m}: "
-                             f"need at least {need:g}")
+            raise ValueError(
+                f"room_size_m minimum {self.room_size_m[0]} is too small for door_width_m = "
+                f"{self.door_width_m} and wall_thickness_m = {self.wall_thickness_m}: "
+                f"need at least {need:g}"
+            )
         if self.corridor_width_m <= self.wall_thickness_m:
-            raise ValueError(f"corridor_width_m = {self.corridor_width_m} must exceed wall_thickness_m = "
-                             f"{self.wall_thickness_m}")
+            raise ValueError(
+                f"corridor_width_m = {self.corridor_width_m} must exceed wall_thickness_m = "
+                f"{self.wall_thickness_m}"
+            )
         return self
 
 
@@ -233,7 +241,9 @@ def _describe(err: ErrorDetails) -> str:
     if err["type"] == "value_error":
         return f"{loc}: {msg.removeprefix('Value error, ')}"
     val = err.get("input")
-    shown = json.dumps(val) if isinstance(val, str | int | float | bool | list | None) else repr(val)
+    shown = (
+        json.dumps(val) if isinstance(val, str | int | float | bool | list | None) else repr(val)
+    )
     if len(shown) > 60:
         shown = shown[:57] + "..."
     return f"{loc} = {shown}: {msg}"

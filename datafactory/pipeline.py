@@ -66,8 +66,13 @@ def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
     if sc.files:
         from datafactory.scenes.imported import load_mesh_file
 
-        return load_mesh_file(sc.files[scene_id], sc.up_axis, sc.scale, red_threshold=thr,
-                              name=f"scene-{scene_id:05d}")
+        return load_mesh_file(
+            sc.files[scene_id],
+            sc.up_axis,
+            sc.scale,
+            red_threshold=thr,
+            name=f"scene-{scene_id:05d}",
+        )
     from datafactory.scenes.procedural import generate_scene
 
     rng = rng_for(man.run.seed, Stage.SCENE, scene_id)
@@ -94,7 +99,9 @@ def prepare_scenes(man: Manifest, out: Path, progress: Progress | None = None) -
     return tuple(paths)
 
 
-def make_plan(man: Manifest, out: Path, scene_files: tuple[str, ...], render_threads: int = 0) -> RunPlan:
+def make_plan(
+    man: Manifest, out: Path, scene_files: tuple[str, ...], render_threads: int = 0
+) -> RunPlan:
     return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
 
 
@@ -109,15 +116,29 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
     lab = plan.manifest.labels
     path = plan.out_dir / plan.scene_files[scene_id]
     if not path.is_file():
-        raise SceneError(f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes")
+        raise SceneError(
+            f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes"
+        )
     st = path.stat()  # a regenerated (--force) scene file must not hit a stale entry
     backend = plan.manifest.render.backend
-    key = (str(path), st.st_mtime_ns, st.st_size, backend, plan.render_threads, lab.paint_tolerance_m,
-           lab.paint_tolerance_rel)
+    key = (
+        str(path),
+        st.st_mtime_ns,
+        st.st_size,
+        backend,
+        plan.render_threads,
+        lab.paint_tolerance_m,
+        lab.paint_tolerance_rel,
+    )
     r = _SCENE_CACHE.get(key)
     if r is None:
-        r = make_renderer(backend, SceneMesh.load(path), threads=plan.render_threads,
-                          paint_tol_m=lab.paint_tolerance_m, paint_tol_rel=lab.paint_tolerance_rel)
+        r = make_renderer(
+            backend,
+            SceneMesh.load(path),
+            threads=plan.render_threads,
+            paint_tol_m=lab.paint_tolerance_m,
+            paint_tol_rel=lab.paint_tolerance_rel,
+        )
         _SCENE_CACHE[key] = r
         while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
             _SCENE_CACHE.popitem(last=False)
@@ -144,7 +165,9 @@ def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[in
     return keys
 
 
-def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -> tuple[dict, dict]:
+def compute_shard(
+    plan: RunPlan, shard_id: int, progress: Progress | None = None
+) -> tuple[dict, dict]:
     """The arrays and metadata of one shard, in memory (no I/O but reading the scene)."""
     from datafactory.stages.capture import capture
     from datafactory.stages.poses import sample_poses
@@ -161,8 +184,9 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
         raise SceneError(f"shard {shard_id}: scene {scene_id} is empty")
 
     t0 = time.perf_counter()
-    draws = sample_poses(renderer, renderer.scene.bounds, man.poses, n,
-                         rng_for(man.run.seed, Stage.POSES, shard_id))
+    draws = sample_poses(
+        renderer, renderer.scene.bounds, man.poses, n, rng_for(man.run.seed, Stage.POSES, shard_id)
+    )
     timings["poses_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -178,7 +202,9 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     stats: dict = {"poses_rejected": draws.rejected}
     if man.labels.enabled:
         t0 = time.perf_counter()
-        lab_arrays, lab_stats = label_capture(renderer, intr, cap, LabelConfig.of(man), progress=progress)
+        lab_arrays, lab_stats = label_capture(
+            renderer, intr, cap, LabelConfig.of(man), progress=progress
+        )
         timings["label_s"] = time.perf_counter() - t0
         arrays.update(lab_arrays)
         stats.update(lab_stats)
@@ -187,8 +213,11 @@ def compute_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     meta = {
         "manifest_hash": plan.manifest_hash,
         "code_version": plan.code_version,
-        "seed": {"run_seed": man.run.seed, "spawn_keys": spawn_keys(man, shard_id, scene_id),
-                 "stages": {s.name.lower(): int(s) for s in Stage}},
+        "seed": {
+            "run_seed": man.run.seed,
+            "spawn_keys": spawn_keys(man, shard_id, scene_id),
+            "stages": {s.name.lower(): int(s) for s in Stage},
+        },
         "scene_id": scene_id,
         "scene_file": plan.scene_files[scene_id],
         "samples": n,
@@ -239,7 +268,9 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     arrays = {k: read_array(group, k) for k in group.array_keys()}
     cap = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
     renderer = renderer_for(plan, int(arrays["scene_id"][0]))
-    lab, stats = label_capture(renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress)
+    lab, stats = label_capture(
+        renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress
+    )
     arrays.update(lab)
     rec = read_manifest(shard_paths(plan.shards_dir, shard_id)[1]) or {}
     meta = {k: v for k, v in rec.items() if k not in ("format", "shard_id", "path", "arrays")}
@@ -258,8 +289,12 @@ def write_dataset_index(plan: RunPlan, records: list[dict]) -> Path:
         "code_version": plan.code_version,
         "scenes": {str(i): p for i, p in enumerate(plan.scene_files)},
         "shards": [
-            {"shard_id": r["shard_id"], "path": f"shards/{r['path']}",
-             "manifest": f"shards/{Path(r['path']).stem}.manifest.json", "samples": r["samples"]}
+            {
+                "shard_id": r["shard_id"],
+                "path": f"shards/{r['path']}",
+                "manifest": f"shards/{Path(r['path']).stem}.manifest.json",
+                "samples": r["samples"],
+            }
             for r in sorted(records, key=lambda r: r["shard_id"])
         ],
         "samples": int(sum(r["samples"] for r in records)),

@@ -24,9 +24,15 @@ class RunProgress:
     def __init__(self, man: Manifest) -> None:
         self.man = man
         self.console = Console(stderr=True)
-        self._p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                           TimeElapsedColumn(), TimeRemainingColumn(), console=self.console,
-                           transient=False)
+        self._p = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=self.console,
+            transient=False,
+        )
         n_scenes = len(man.scenes.files) or man.scenes.count
         self._scenes = self._p.add_task("scenes", total=n_scenes)
         self._samples: TaskID | None = None
@@ -42,8 +48,9 @@ class RunProgress:
         self._p.advance(self._scenes, n)
 
     def start_shards(self, total_samples: int, already: int) -> None:
-        self._samples = self._p.add_task(f"samples ({self.man.run.shards} shards)", total=total_samples,
-                                         completed=already)
+        self._samples = self._p.add_task(
+            f"samples ({self.man.run.shards} shards)", total=total_samples, completed=already
+        )
 
     def samples_done(self, n: int) -> None:
         if self._samples is not None:

@@ -78,7 +78,9 @@ def crosshairs(rgb: np.ndarray, goto: np.ndarray, lookat: np.ndarray) -> np.ndar
     return img
 
 
-def candidate_grid(rgb: np.ndarray, pixels: np.ndarray, counts: np.ndarray, valid: np.ndarray) -> np.ndarray:
+def candidate_grid(
+    rgb: np.ndarray, pixels: np.ndarray, counts: np.ndarray, valid: np.ndarray
+) -> np.ndarray:
     img = (_scale(np.ascontiguousarray(rgb[..., ::-1])).astype(np.float32) * 0.55).astype(np.uint8)
     s = img.shape[1] / rgb.shape[1]
     top = max(int(np.max(counts)), 1)
@@ -89,12 +91,16 @@ def candidate_grid(rgb: np.ndarray, pixels: np.ndarray, counts: np.ndarray, vali
             continue
         r = 3 + int(9 * np.sqrt(n / top))
         cv2.circle(img, c, r, (255, 255, 255), 2, cv2.LINE_AA)
-        cv2.putText(img, str(int(n)), (c[0] - 12, c[1] - r - 3), FONT, 0.42, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            img, str(int(n)), (c[0] - 12, c[1] - r - 3), FONT, 0.42, (255, 255, 255), 1, cv2.LINE_AA
+        )
     return img
 
 
 # -- charts --------------------------------------------------------------------------------
-def _axes(w: int, h: int, title: str, xlabel: str, ylabel: str) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+def _axes(
+    w: int, h: int, title: str, xlabel: str, ylabel: str
+) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     img = np.full((h, w, 3), 255, np.uint8)
     x0, y0, x1, y1 = 56, 28, w - 14, h - 44  # plot area
     cv2.putText(img, title, (x0, 18), FONT, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
@@ -104,7 +110,9 @@ def _axes(w: int, h: int, title: str, xlabel: str, ylabel: str) -> tuple[np.ndar
     cv2.putText(img, xlabel, ((x0 + x1 - tw) // 2, h - 8), FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA)
     yl = np.full((18, y1 - y0, 3), 255, np.uint8)
     (tw, _), _ = cv2.getTextSize(ylabel, FONT, 0.42, 1)
-    cv2.putText(yl, ylabel, (max(0, (y1 - y0 - tw) // 2), 13), FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA)
+    cv2.putText(
+        yl, ylabel, (max(0, (y1 - y0 - tw) // 2), 13), FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA
+    )
     img[y0:y1, 4:22] = cv2.rotate(yl, cv2.ROTATE_90_COUNTERCLOCKWISE)
     return img, (x0, y0, x1, y1)
 
@@ -113,8 +121,16 @@ def _tick(img: np.ndarray, text: str, org: tuple[int, int]) -> None:
     cv2.putText(img, text, org, FONT, 0.36, (70, 70, 70), 1, cv2.LINE_AA)
 
 
-def histogram(values: np.ndarray, bins: int, rng: tuple[float, float], title: str, xlabel: str,
-              vline: float | None = None, w: int = 420, h: int = 240) -> np.ndarray:
+def histogram(
+    values: np.ndarray,
+    bins: int,
+    rng: tuple[float, float],
+    title: str,
+    xlabel: str,
+    vline: float | None = None,
+    w: int = 420,
+    h: int = 240,
+) -> np.ndarray:
     """A bar chart of ``values`` (counts on y) with min/max ticks and an optional marker line."""
     v = np.asarray(values, np.float64)
     v = v[np.isfinite(v)]
@@ -125,7 +141,9 @@ def histogram(values: np.ndarray, bins: int, rng: tuple[float, float], title: st
     for i, c in enumerate(counts):
         if c:
             xa, xb = int(x0 + i * bw) + 1, int(x0 + (i + 1) * bw) - 1
-            cv2.rectangle(img, (xa, int(y1 - (y1 - y0) * c / top)), (max(xa, xb), y1 - 1), (180, 120, 40), -1)
+            cv2.rectangle(
+                img, (xa, int(y1 - (y1 - y0) * c / top)), (max(xa, xb), y1 - 1), (180, 120, 40), -1
+            )
     _tick(img, f"{edges[0]:.3g}", (x0 - 4, y1 + 14))
     s = f"{edges[-1]:.3g}"
     _tick(img, s, (x1 - 8 * len(s), y1 + 14))
@@ -143,7 +161,9 @@ def heatmap(points: np.ndarray, width: int, height: int, title: str, bins: int =
     p = np.asarray(points, np.float64).reshape(-1, 2)
     p = p[np.isfinite(p).all(1)]
     by = max(1, round(bins * height / width))
-    hist, _, _ = np.histogram2d(p[:, 1], p[:, 0], bins=(by, bins), range=((-0.5, height - 0.5), (-0.5, width - 0.5)))
+    hist, _, _ = np.histogram2d(
+        p[:, 1], p[:, 0], bins=(by, bins), range=((-0.5, height - 0.5), (-0.5, width - 0.5))
+    )
     ph = 200
     pw = int(ph * width / height)
     img, (x0, y0, x1, y1) = _axes(pw + 90, ph + 72, title, "x (px)", "y (px)")
@@ -162,7 +182,9 @@ def heatmap(points: np.ndarray, width: int, height: int, title: str, bins: int =
 # -- the page ---------------------------------------------------------------------------
 def _table(rows: list[list], head: list[str]) -> str:
     th = "".join(f"<th>{html.escape(str(h))}</th>" for h in head)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows)
+    body = "".join(
+        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
+    )
     return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
 
 
@@ -175,31 +197,58 @@ def _audit_sections(root: Path) -> str:
     dpath, vpath = root / "audit" / "density.json", root / "audit" / "visibility.json"
     if dpath.is_file():
         d = json.loads(dpath.read_text())
-        rows = [[name.capitalize() + " pixel", f"{_f(d.get(name, {}).get('mean'))} ± {_f(d.get(name, {}).get('std'))}",
-                 f"{d['paper'][name]['mean']} ± {d['paper'][name]['std']}"] for name in ("goto", "lookat")] \
-            if "paper" in d else []
+        rows = (
+            [
+                [
+                    name.capitalize() + " pixel",
+                    f"{_f(d.get(name, {}).get('mean'))} ± {_f(d.get(name, {}).get('std'))}",
+                    f"{d['paper'][name]['mean']} ± {d['paper'][name]['std']}",
+                ]
+                for name in ("goto", "lookat")
+            ]
+            if "paper" in d
+            else []
+        )
         ne = d.get("non_exposing", {})
-        parts.append(f"<h2>Density audit (dense k={d.get('dense_k')} vs sparse k=3)</h2>"
-                     + _table(rows, ["", "this run (screen diagonals)", "paper"])
-                     + f"<p>{d.get('samples_in_table', 0)} of {d.get('samples', 0)} samples in the table; "
-                     f"non-exposing: sparse {ne.get('sparse', 0)}, dense {ne.get('dense', 0)} (left out).</p>")
+        parts.append(
+            f"<h2>Density audit (dense k={d.get('dense_k')} vs sparse k=3)</h2>"
+            + _table(rows, ["", "this run (screen diagonals)", "paper"])
+            + f"<p>{d.get('samples_in_table', 0)} of {d.get('samples', 0)} samples in the table; "
+            f"non-exposing: sparse {ne.get('sparse', 0)}, dense {ne.get('dense', 0)} (left out).</p>"
+        )
     if vpath.is_file():
         v = json.loads(vpath.read_text())
-        rows = [[k, _f(v[k]["median"]), _f(v[k]["mean"]), _f(v[k]["max"])] for k in ("iou", "precision", "recall")]
-        rows += [[k, _f(v[k]["median"], ".2f"), _f(v[k]["mean"], ".2f"), _f(v[k]["max"], ".2f")]
-                 for k in ("goto_error_px", "lookat_error_px")]
-        dis = [[c, x["paint_only"], x["geometric_only"], f"{100 * x['share']:.1f}%"]
-               for c, x in v["disagreement"].items()]
+        rows = [
+            [k, _f(v[k]["median"]), _f(v[k]["mean"]), _f(v[k]["max"])]
+            for k in ("iou", "precision", "recall")
+        ]
+        rows += [
+            [k, _f(v[k]["median"], ".2f"), _f(v[k]["mean"], ".2f"), _f(v[k]["max"], ".2f")]
+            for k in ("goto_error_px", "lookat_error_px")
+        ]
+        dis = [
+            [c, x["paint_only"], x["geometric_only"], f"{100 * x['share']:.1f}%"]
+            for c, x in v["disagreement"].items()
+        ]
         verdict = "meets" if v.get("iou_median_ok") else "does not meet"
-        parts.append("<h2>Visibility audit (paint vs exact)</h2>"
-                     + _table(rows, ["per sample", "median", "mean", "max"])
-                     + f"<p>Median IoU {verdict} the required {v.get('iou_required_median')}; "
-                     f"{v['samples']} samples, {v['candidates']} candidates.</p>"
-                     + "<h3>Where they disagree</h3>"
-                     + _table(dis, ["category", "paint only", "geometric only", "share"])
-                     + "<p>" + "; ".join(f"<b>{html.escape(k)}</b>: {html.escape(t)}"
-                                         for k, t in v.get("categories", {}).items()) + "</p>")
-    return "".join(parts) or "<p>No audits yet (<code>datafactory audit density|visibility DIR</code>).</p>"
+        parts.append(
+            "<h2>Visibility audit (paint vs exact)</h2>"
+            + _table(rows, ["per sample", "median", "mean", "max"])
+            + f"<p>Median IoU {verdict} the required {v.get('iou_required_median')}; "
+            f"{v['samples']} samples, {v['candidates']} candidates.</p>"
+            + "<h3>Where they disagree</h3>"
+            + _table(dis, ["category", "paint only", "geometric only", "share"])
+            + "<p>"
+            + "; ".join(
+                f"<b>{html.escape(k)}</b>: {html.escape(t)}"
+                for k, t in v.get("categories", {}).items()
+            )
+            + "</p>"
+        )
+    return (
+        "".join(parts)
+        or "<p>No audits yet (<code>datafactory audit density|visibility DIR</code>).</p>"
+    )
 
 
 def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarray]]:
@@ -222,15 +271,22 @@ def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarr
                 f = painted if k == best else renderer.render(intr, Pose(poses[k]), overlay)
                 cand_frames.append(f.rgb[f.depth_m > 0])
         ne = " (non-exposing)" if bool(s["non_exposing"]) else ""
-        panels = [_label(crosshairs(rgb, s["goto"], s["lookat"]), f"#{i} RGB, Goto + Lookat{ne}"),
-                  _label(_scale(depth_bgr(depth)), f"depth, max {float(depth.max()):.2f} m"),
-                  _label(_scale(np.ascontiguousarray(painted.rgb[..., ::-1])), f"painted, from candidate {best}"),
-                  _label(candidate_grid(rgb, pixels, counts, valid), "candidates: unseen pixels")]
+        panels = [
+            _label(crosshairs(rgb, s["goto"], s["lookat"]), f"#{i} RGB, Goto + Lookat{ne}"),
+            _label(_scale(depth_bgr(depth)), f"depth, max {float(depth.max()):.2f} m"),
+            _label(
+                _scale(np.ascontiguousarray(painted.rgb[..., ::-1])),
+                f"painted, from candidate {best}",
+            ),
+            _label(candidate_grid(rgb, pixels, counts, valid), "candidates: unseen pixels"),
+        ]
         gap = np.full((panels[0].shape[0], 6, 3), 255, np.uint8)
         row = np.concatenate([x for p in panels for x in (p, gap)][:-1], axis=1)
         rows.append(_img(row, f"sample {i} mosaic"))
-    legend = ('<p class="legend"><span style="color:rgb(60,220,60)">&#10010; Goto</span> &nbsp; '
-              '<span style="color:rgb(0,170,255)">&#10010; Lookat</span> &nbsp; red = painted (seen from the capture)</p>')
+    legend = (
+        '<p class="legend"><span style="color:rgb(60,220,60)">&#10010; Goto</span> &nbsp; '
+        '<span style="color:rgb(0,170,255)">&#10010; Lookat</span> &nbsp; red = painted (seen from the capture)</p>'
+    )
     return legend + "".join(f"<div>{r}</div>" for r in rows), cand_frames
 
 
@@ -241,44 +297,88 @@ def write_report(root: Path | str) -> Path:
     intr, man = ctx.intr, ctx.man
     names = set(ctx.ds.shards[0].array_keys())
     has_labels = "goto" in names
-    body = [f"<h1>{html.escape(ctx.ds.index.get('name', root.name))}</h1>",
-            f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards, {intr.width}x{intr.height} px, "
-            f"labels: {html.escape(man.labels.method) if has_labels else 'none'}; manifest "
-            f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
-            f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>"]
+    body = [
+        f"<h1>{html.escape(ctx.ds.index.get('name', root.name))}</h1>",
+        f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards, {intr.width}x{intr.height} px, "
+        f"labels: {html.escape(man.labels.method) if has_labels else 'none'}; manifest "
+        f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
+        f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
+    ]
     if has_labels:
-        arrays = {k: ctx.ds.array(k) for k in ("goto", "lookat", "unseen_count", "candidate_valid", "non_exposing")}
+        arrays = {
+            k: ctx.ds.array(k)
+            for k in ("goto", "lookat", "unseen_count", "candidate_valid", "non_exposing")
+        }
         arrays["candidate_pixels"] = ctx.ds.shard_array("candidate_pixels")
         mosaics, frames = _mosaics(ctx, arrays, MOSAIC_SAMPLES)
         body += ["<h2>Samples</h2>", mosaics]
         ne_rate = float(arrays["non_exposing"].mean())
         frac = arrays["unseen_count"][arrays["candidate_valid"]] / float(intr.width * intr.height)
-        de = delta_e(np.concatenate(frames).reshape(-1, 1, 3), PAINT_RGB).ravel() if frames else np.zeros(0)
+        de = (
+            delta_e(np.concatenate(frames).reshape(-1, 1, 3), PAINT_RGB).ravel()
+            if frames
+            else np.zeros(0)
+        )
         charts = [
             heatmap(arrays["goto"], intr.width, intr.height, "Goto positions"),
             heatmap(arrays["lookat"], intr.width, intr.height, "Lookat positions"),
-            histogram(frac, 25, (0.0, max(0.05, float(frac.max()) if frac.size else 0.05)),
-                      "Unseen fraction per valid candidate", "unseen pixels / image pixels",
-                      vline=man.labels.non_exposing_fraction),
-            histogram(de, 30, (0.0, 150.0), f"dE76 from the paint colour ({DELTA_E_SAMPLES} samples' candidates)",
-                      "dE (CIE76)", vline=man.labels.delta_e_threshold),
+            histogram(
+                frac,
+                25,
+                (0.0, max(0.05, float(frac.max()) if frac.size else 0.05)),
+                "Unseen fraction per valid candidate",
+                "unseen pixels / image pixels",
+                vline=man.labels.non_exposing_fraction,
+            ),
+            histogram(
+                de,
+                30,
+                (0.0, 150.0),
+                f"dE76 from the paint colour ({DELTA_E_SAMPLES} samples' candidates)",
+                "dE (CIE76)",
+                vline=man.labels.delta_e_threshold,
+            ),
         ]
-        body += ["<h2>Labels</h2>",
-                 f"<p>Non-exposing rate: <b>{100 * ne_rate:.1f}%</b> "
-                 f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
-                 f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction median "
-                 f"{_f(float(np.median(frac)) if frac.size else None)}. The marker lines are the non-exposing "
-                 f"fraction and the ΔE threshold.</p>",
-                 '<div class="charts">' + "".join(_img(c, "chart") for c in charts) + "</div>"]
+        body += [
+            "<h2>Labels</h2>",
+            f"<p>Non-exposing rate: <b>{100 * ne_rate:.1f}%</b> "
+            f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
+            f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction median "
+            f"{_f(float(np.median(frac)) if frac.size else None)}. The marker lines are the non-exposing "
+            f"fraction and the ΔE threshold.</p>",
+            '<div class="charts">' + "".join(_img(c, "chart") for c in charts) + "</div>",
+        ]
     rows = []
     for s in ctx.ds.index["shards"]:
         rec = json.loads((root / s["manifest"]).read_text())
         t = rec.get("timings", {})
-        rows.append([s["shard_id"], rec.get("samples"), rec.get("scene_id"),
-                     *(f"{t[k]:.2f}" if k in t else "" for k in
-                       ("scene_load_s", "poses_s", "capture_s", "label_s", "compute_s"))])
-    body += ["<h2>Shards</h2>", _table(rows, ["shard", "samples", "scene", "scene load s", "poses s",
-                                             "capture s", "label s", "compute s"])]
+        rows.append(
+            [
+                s["shard_id"],
+                rec.get("samples"),
+                rec.get("scene_id"),
+                *(
+                    f"{t[k]:.2f}" if k in t else ""
+                    for k in ("scene_load_s", "poses_s", "capture_s", "label_s", "compute_s")
+                ),
+            ]
+        )
+    body += [
+        "<h2>Shards</h2>",
+        _table(
+            rows,
+            [
+                "shard",
+                "samples",
+                "scene",
+                "scene load s",
+                "poses s",
+                "capture s",
+                "label s",
+                "compute s",
+            ],
+        ),
+    ]
     body += [_audit_sections(root)]
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>loading</title>
@@ -292,7 +392,7 @@ th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
 .legend {{ font-weight: 600; }}
 </style></head>
 <body onload="document.title = String(Array.from(document.images).filter(i => i.naturalWidth > 0).length)">
-{''.join(body)}
+{"".join(body)}
 <p><small>datafactory report; images drawn with OpenCV, embedded as PNG.</small></p>
 </body></html>
 """

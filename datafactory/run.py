@@ -45,8 +45,13 @@ def write_run_state(man: Manifest, out: Path) -> None:
     write_json(out / RUN_STATE, {"manifest_hash": man.hash(), "manifest": man.resolved()})
 
 
-def plan_run(man: Manifest, out: Path, force: bool = False, render_threads: int = 0,
-             scene_progress: Callable[[int], None] | None = None) -> RunPlan:
+def plan_run(
+    man: Manifest,
+    out: Path,
+    force: bool = False,
+    render_threads: int = 0,
+    scene_progress: Callable[[int], None] | None = None,
+) -> RunPlan:
     """Prepare OUT (scenes, run state) and return the plan. Caller holds the lock
     and has called :func:`check_out` before taking it."""
     check_out_dir(man, out, force)
@@ -76,8 +81,14 @@ def finished_records(plan: RunPlan) -> list[dict]:
     return recs
 
 
-def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool = False,
-                scheduler: str | None = None, progress_factory=None) -> dict:  # noqa: ANN001
+def run_dataset(
+    man: Manifest,
+    out: Path,
+    workers: int | None = 0,
+    force: bool = False,
+    scheduler: str | None = None,
+    progress_factory=None,
+) -> dict:  # noqa: ANN001
     """Make every missing shard of ``man`` into ``out`` and write ``dataset.json``.
 
     ``workers`` and ``scheduler`` choose the executor (:func:`executor.open_executor`):
@@ -96,8 +107,10 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
             plan = plan_run(man, out, force, scene_progress=prog.scene_done)
             todo = pending_shards(plan)
             skipped = man.run.shards - len(todo)
-            prog.start_shards(total_samples=man.run.samples,
-                              already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo))
+            prog.start_shards(
+                total_samples=man.run.samples,
+                already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo),
+            )
             audits = man.labels.enabled and man.audit.density_samples > 0
             n_audit = min(man.audit.density_samples, man.run.samples) if audits else 0
             n_tasks = max(len(todo), -(-n_audit // AUDIT_CHUNK))
@@ -114,8 +127,14 @@ def run_dataset(man: Manifest, out: Path, workers: int | None = 0, force: bool =
                 from datafactory.report import write_report
 
                 report = write_report(out)
-    return {"made": len(todo), "skipped": skipped, "samples": sum(r["samples"] for r in records),
-            "index": str(index), "report": str(report) if report else None, "plan": plan}
+    return {
+        "made": len(todo),
+        "skipped": skipped,
+        "samples": sum(r["samples"] for r in records),
+        "index": str(index),
+        "report": str(report) if report else None,
+        "plan": plan,
+    }
 
 
 # -- audits: read the run, map its samples over the executor in chunks, write the result --
@@ -133,7 +152,9 @@ def audit_task(root: str, name: str, idx: tuple[int, ...], render_threads: int) 
     return rows
 
 
-def run_audit(root: Path | str, name: str, executor: Executor, progress: Progress | None = None) -> dict:
+def run_audit(
+    root: Path | str, name: str, executor: Executor, progress: Progress | None = None
+) -> dict:
     """The ``name`` audit (a key of :data:`datafactory.audits.AUDITS`) of a finished run over
     its first ``[audit] density_samples`` samples; writes ``audit/NAME.{npz,json}`` and
     returns the summary. The rows come back in sample order whatever the executor, so the
@@ -141,12 +162,18 @@ def run_audit(root: Path | str, name: str, executor: Executor, progress: Progres
     run = FinishedRun(root, executor.render_threads)
     idx = run.samples(run.man.audit.density_samples)
     per = max(1, executor.chunk(len(idx)))
-    chunks = [tuple(idx[j:j + per]) for j in range(0, len(idx), per)]
+    chunks = [tuple(idx[j : j + per]) for j in range(0, len(idx), per)]
     where = str(run.root.resolve())  # workers elsewhere resolve a relative path on their own
-    parts = executor.map(audit_task, [(where, name, c, executor.render_threads) for c in chunks],
-                         [len(c) for c in chunks], progress, f"audit-{name}")
-    arrays, summary = AUDITS[name].summarise([r for part in parts for r in part], idx, run.intr,
-                                             AuditConfig.of(run.man))
+    parts = executor.map(
+        audit_task,
+        [(where, name, c, executor.render_threads) for c in chunks],
+        [len(c) for c in chunks],
+        progress,
+        f"audit-{name}",
+    )
+    arrays, summary = AUDITS[name].summarise(
+        [r for part in parts for r in part], idx, run.intr, AuditConfig.of(run.man)
+    )
     run.write_audit(name, arrays, summary)
     return summary
 

@@ -17,7 +17,9 @@ class Stage(IntEnum):
     AUDIT = 5
 
 
-def seed_tuple(run_seed: int, stage: Stage, shard_id: int, sample_id: int) -> tuple[int, int, int, int]:
+def seed_tuple(
+    run_seed: int, stage: Stage, shard_id: int, sample_id: int
+) -> tuple[int, int, int, int]:
     return (int(run_seed), int(stage), int(shard_id), int(sample_id))
 
 
@@ -26,5 +28,7 @@ def rng_for(run_seed: int, stage: Stage, shard_id: int, sample_id: int = 0) -> n
 
     ``np.random.default_rng(SeedSequence(run_seed, spawn_key=(stage, shard, sample)))``
     """
-    ss = np.random.SeedSequence(int(run_seed), spawn_key=(int(stage), int(shard_id), int(sample_id)))
+    ss = np.random.SeedSequence(
+        int(run_seed), spawn_key=(int(stage), int(shard_id), int(sample_id))
+    )
     return np.random.default_rng(ss)

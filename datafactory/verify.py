@@ -66,8 +66,10 @@ def check_schema(arrays: dict, dims: dict[str, int], labels: bool) -> list[str]:
         a = arrays[name]
         want = tuple(dims.get(s, s) if isinstance(s, str) else s for s in shape)
         if tuple(a.shape) != want:
-            out.append(f"array {name!r}: shape {_fmt(tuple(a.shape))}, expected {_fmt(want)} "
-                       f"({', '.join(str(s) for s in shape)})")
+            out.append(
+                f"array {name!r}: shape {_fmt(tuple(a.shape))}, expected {_fmt(want)} "
+                f"({', '.join(str(s) for s in shape)})"
+            )
         if a.dtype != np.dtype(dtype):
             out.append(f"array {name!r}: dtype {a.dtype}, expected {dtype}")
     return out
@@ -94,18 +96,28 @@ def check_ranges(a: dict[str, np.ndarray], h: int, w: int) -> list[str]:
         bad = ~(err < ROTATION_TOL) | ~(np.abs(det - 1) < ROTATION_TOL)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
-            out.append(f"array 'pose': rotation not orthonormal in {int(bad.sum())} samples, first "
-                       f"sample {i} (|R R^T - I| = {err[i]:.2g}, det = {det[i]:.6f})")
+            out.append(
+                f"array 'pose': rotation not orthonormal in {int(bad.sum())} samples, first "
+                f"sample {i} (|R R^T - I| = {err[i]:.2g}, det = {det[i]:.6f})"
+            )
         if not np.allclose(T[:, 3], [0, 0, 0, 1]):
             out.append("array 'pose': bottom row is not (0, 0, 0, 1)")
     for name in ("goto", "lookat"):
         if name in a and a[name].ndim == 2 and a[name].shape[1] == 2:
             p = a[name].astype(np.float64)
-            bad = ~np.isfinite(p).all(1) | (p[:, 0] < 0) | (p[:, 0] > w - 1) | (p[:, 1] < 0) | (p[:, 1] > h - 1)
+            bad = (
+                ~np.isfinite(p).all(1)
+                | (p[:, 0] < 0)
+                | (p[:, 0] > w - 1)
+                | (p[:, 1] < 0)
+                | (p[:, 1] > h - 1)
+            )
             if bad.any():
                 i = int(np.flatnonzero(bad)[0])
-                out.append(f"array {name!r}: outside the {w}x{h} image in {int(bad.sum())} samples, "
-                           f"first sample {i} = ({p[i, 0]:.3f}, {p[i, 1]:.3f})")
+                out.append(
+                    f"array {name!r}: outside the {w}x{h} image in {int(bad.sum())} samples, "
+                    f"first sample {i} = ({p[i, 0]:.3f}, {p[i, 1]:.3f})"
+                )
     if "unseen_count" in a:
         c = a["unseen_count"]
         bad = (c < 0) | (c > h * w)
@@ -114,25 +126,45 @@ def check_ranges(a: dict[str, np.ndarray], h: int, w: int) -> list[str]:
         if "candidate_valid" in a and a["candidate_valid"].shape == c.shape:
             bad = ~a["candidate_valid"] & (c != 0)
             if bad.any():
-                out.append(f"array 'unseen_count': non-zero for an invalid candidate ({_first(bad)})")
+                out.append(
+                    f"array 'unseen_count': non-zero for an invalid candidate ({_first(bad)})"
+                )
         if "unseen_centroid" in a and a["unseen_centroid"].shape == (*c.shape, 2):
             m = a["unseen_centroid"].astype(np.float64)
             has = c > 0
-            inside = np.isfinite(m).all(-1) & (m[..., 0] >= 0) & (m[..., 0] <= w - 1) & (m[..., 1] >= 0) & (m[..., 1] <= h - 1)
+            inside = (
+                np.isfinite(m).all(-1)
+                & (m[..., 0] >= 0)
+                & (m[..., 0] <= w - 1)
+                & (m[..., 1] >= 0)
+                & (m[..., 1] <= h - 1)
+            )
             bad = has & ~inside
             if bad.any():
-                out.append(f"array 'unseen_centroid': not inside the image where the count is > 0 ({_first(bad)})")
+                out.append(
+                    f"array 'unseen_centroid': not inside the image where the count is > 0 ({_first(bad)})"
+                )
             bad = ~has & ~np.isnan(m).all(-1)
             if bad.any():
                 out.append(f"array 'unseen_centroid': not NaN where the count is 0 ({_first(bad)})")
     return out
 
 
-def check_consistency(a: dict[str, np.ndarray], h: int, w: int, non_exposing_fraction: float) -> list[str]:
+def check_consistency(
+    a: dict[str, np.ndarray], h: int, w: int, non_exposing_fraction: float
+) -> list[str]:
     """The stored goto and lookat equal goto_lookat() of the stored counts and centroids."""
     from datafactory.labels.weighting import goto_lookat
 
-    need = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_pixels", "depth")
+    need = (
+        "goto",
+        "lookat",
+        "non_exposing",
+        "unseen_count",
+        "unseen_centroid",
+        "candidate_pixels",
+        "depth",
+    )
     if any(k not in a for k in need):
         return []
     out = []
@@ -140,8 +172,14 @@ def check_consistency(a: dict[str, np.ndarray], h: int, w: int, non_exposing_fra
     n = len(a["goto"])
     try:
         for i in range(n):
-            g, m, ne = goto_lookat(a["unseen_count"][i], a["unseen_centroid"][i], a["candidate_pixels"],
-                                   a["depth"][i], (h, w), non_exposing_fraction)
+            g, m, ne = goto_lookat(
+                a["unseen_count"][i],
+                a["unseen_centroid"][i],
+                a["candidate_pixels"],
+                a["depth"][i],
+                (h, w),
+                non_exposing_fraction,
+            )
             dg = float(np.hypot(*(a["goto"][i].astype(np.float64) - g)))
             dm = float(np.hypot(*(a["lookat"][i].astype(np.float64) - m)))
             if not dg <= GOTO_TOL_PX:
@@ -155,12 +193,16 @@ def check_consistency(a: dict[str, np.ndarray], h: int, w: int, non_exposing_fra
     for name, bad in (("goto", bad_goto), ("lookat", bad_look)):
         if bad:
             i, got, want, d = bad[0]
-            out.append(f"array {name!r}: disagrees with the stored counts and centroids in {len(bad)} "
-                       f"samples, first sample {i}: stored ({got[0]:.3f}, {got[1]:.3f}), counts give "
-                       f"({want[0]:.3f}, {want[1]:.3f}), off by {d:.3g} px")
+            out.append(
+                f"array {name!r}: disagrees with the stored counts and centroids in {len(bad)} "
+                f"samples, first sample {i}: stored ({got[0]:.3f}, {got[1]:.3f}), counts give "
+                f"({want[0]:.3f}, {want[1]:.3f}), off by {d:.3g} px"
+            )
     if bad_ne:
-        out.append(f"array 'non_exposing': disagrees with the stored counts in {len(bad_ne)} samples, "
-                   f"first sample {bad_ne[0]}")
+        out.append(
+            f"array 'non_exposing': disagrees with the stored counts in {len(bad_ne)} samples, "
+            f"first sample {bad_ne[0]}"
+        )
     return out
 
 
@@ -206,12 +248,16 @@ def verify_dataset(root: Path | str) -> list[ShardReport]:
     root = Path(root)
     shards = root / "shards"
     if not shards.is_dir():
-        raise ShardError(f"{root}: no shards/ folder; verify a directory written by `datafactory run`")
+        raise ShardError(
+            f"{root}: no shards/ folder; verify a directory written by `datafactory run`"
+        )
     man = None
     for src in ("dataset.json", "run.json"):
         if (root / src).is_file():
             man = json.loads((root / src).read_text()).get("manifest")
             break
-    names = sorted({p.name.removesuffix(".zarr") for p in shards.glob("shard-*.zarr")}
-                   | {p.name.removesuffix(".manifest.json") for p in shards.glob("shard-*.manifest.json")})
+    names = sorted(
+        {p.name.removesuffix(".zarr") for p in shards.glob("shard-*.zarr")}
+        | {p.name.removesuffix(".manifest.json") for p in shards.glob("shard-*.manifest.json")}
+    )
     return [verify_shard(shards / f"{n}.zarr", shards / f"{n}.manifest.json", man) for n in names]

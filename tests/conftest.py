@@ -11,29 +11,46 @@ from datafactory.scenes.mesh import Materials, Pattern, SceneMesh
 
 
 def one_material(color_a=(90, 140, 200), color_b=(40, 90, 160), pattern=Pattern.NOISE) -> Materials:
-    return Materials(np.array([color_a], np.uint8), np.array([color_b], np.uint8),
-                     np.array([int(pattern)], np.int32), np.array([0.5], np.float32), np.array([3], np.int32))
+    return Materials(
+        np.array([color_a], np.uint8),
+        np.array([color_b], np.uint8),
+        np.array([int(pattern)], np.int32),
+        np.array([0.5], np.float32),
+        np.array([3], np.int32),
+    )
 
 
-def mesh_part(mesh: trimesh.Trimesh, invert: bool = False, material: Materials | None = None,
-              name: str = "part") -> SceneMesh:
+def mesh_part(
+    mesh: trimesh.Trimesh,
+    invert: bool = False,
+    material: Materials | None = None,
+    name: str = "part",
+) -> SceneMesh:
     faces = np.asarray(mesh.faces, np.int32)
     if invert:  # normals into the box: its inside is free space
         faces = faces[:, ::-1].copy()
     mat = material or one_material()
-    return SceneMesh(np.asarray(mesh.vertices, np.float64), faces, np.zeros(len(faces), np.int32), mat, name)
+    return SceneMesh(
+        np.asarray(mesh.vertices, np.float64), faces, np.zeros(len(faces), np.int32), mat, name
+    )
 
 
 def box_room(size=(6.0, 4.0, 3.0)) -> SceneMesh:
     """A closed room [0, sx] x [0, sy] x [0, sz], normals pointing inwards."""
     sx, sy, sz = size
-    room = trimesh.creation.box(extents=size, transform=trimesh.transformations.translation_matrix([sx / 2, sy / 2, sz / 2]))
+    room = trimesh.creation.box(
+        extents=size, transform=trimesh.transformations.translation_matrix([sx / 2, sy / 2, sz / 2])
+    )
     return mesh_part(room, invert=True, name="box-room")
 
 
-def room_with_box(room_size=(6.0, 4.0, 3.0), box_center=(3.0, 2.0, 1.0), box_size=(1.0, 1.0, 2.0)) -> SceneMesh:
+def room_with_box(
+    room_size=(6.0, 4.0, 3.0), box_center=(3.0, 2.0, 1.0), box_size=(1.0, 1.0, 2.0)
+) -> SceneMesh:
     room = box_room(room_size)
-    box = trimesh.creation.box(extents=box_size, transform=trimesh.transformations.translation_matrix(box_center))
+    box = trimesh.creation.box(
+        extents=box_size, transform=trimesh.transformations.translation_matrix(box_center)
+    )
     cube = mesh_part(box, material=one_material((200, 200, 90), (150, 150, 60), Pattern.CHECKER))
     return SceneMesh.merge([room, cube], "room-with-box", "procedural")
 

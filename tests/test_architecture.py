@@ -36,7 +36,10 @@ def _imports(path: Path) -> set[str]:
             elif isinstance(child, ast.ImportFrom):
                 base = child.module or ""
                 if child.level:
-                    base = ".".join(pkg.split(".")[: len(pkg.split(".")) - child.level + 1] + ([base] if base else []))
+                    base = ".".join(
+                        pkg.split(".")[: len(pkg.split(".")) - child.level + 1]
+                        + ([base] if base else [])
+                    )
                 for a in child.names:  # ``from pkg import module`` imports the module
                     out.add(f"{base}.{a.name}" if _exists(f"{base}.{a.name}") else base)
             visit(child)
@@ -89,7 +92,9 @@ def test_no_import_cycles_anywhere_in_the_package():
         if v not in index:
             strong(v)
     assert not cycles, cycles
-    assert len(graph) > 40 and "datafactory.labels" in graph["datafactory.pipeline"]  # the walk saw the package
+    assert (
+        len(graph) > 40 and "datafactory.labels" in graph["datafactory.pipeline"]
+    )  # the walk saw the package
 
 
 @pytest.mark.parametrize("layer", ["labels", "audits"])
@@ -98,8 +103,13 @@ def test_pure_layers_import_neither_zarr_nor_io(layer):
         tree = ast.parse(f.read_text())
         names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
         names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
-        bad = [n for n in names if n.split(".")[0] in ("zarr", "dask", "distributed")
-               or n.startswith("datafactory.io") or n.startswith("datafactory.executor")]
+        bad = [
+            n
+            for n in names
+            if n.split(".")[0] in ("zarr", "dask", "distributed")
+            or n.startswith("datafactory.io")
+            or n.startswith("datafactory.executor")
+        ]
         assert not bad, (f.name, bad)
         assert "open(" not in f.read_text().replace("make_overlay(", ""), f.name
 
@@ -107,12 +117,18 @@ def test_pure_layers_import_neither_zarr_nor_io(layer):
 def test_no_backend_is_probed():
     """Callers use the declared Renderer contract: no hasattr anywhere; getattr only reads
     a class off the module the backend registry names, and the manifest's own fields."""
-    allowed = {("render/__init__.py", "getattr(importlib.import_module(module), name)"),
-               ("manifest.py", "getattr(self, key)")}
+    allowed = {
+        ("render/__init__.py", "getattr(importlib.import_module(module), name)"),
+        ("manifest.py", "getattr(self, key)"),
+    }
     found = set()
     for f in sorted(PKG.rglob("*.py")):
         for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("hasattr", "getattr"):
+            if (
+                isinstance(node, ast.Call)
+                and isinstance(node.func, ast.Name)
+                and node.func.id in ("hasattr", "getattr")
+            ):
                 found.add((str(f.relative_to(PKG)), ast.unparse(node)))
     assert found <= allowed, found - allowed
 

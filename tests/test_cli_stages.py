@@ -57,12 +57,16 @@ def test_candidates_and_count_agree_with_the_stored_labels(run_dir, tmp_path):
 
 def test_sample_draws_the_same_poses_as_the_run(run_dir, tmp_path):
     man = tmp_path / "m.toml"
-    man.write_text('[run]\nname = "stages"\nseed = 2\nshards = 1\nsamples_per_shard = 2\n'
-                   '[scenes]\ncount = 1\n[scenes.procedural]\nrooms_x = 1\nrooms_y = 2\n'
-                   '[camera]\nwidth = 64\nheight = 48\n')
+    man.write_text(
+        '[run]\nname = "stages"\nseed = 2\nshards = 1\nsamples_per_shard = 2\n'
+        "[scenes]\ncount = 1\n[scenes.procedural]\nrooms_x = 1\nrooms_y = 2\n"
+        "[camera]\nwidth = 64\nheight = 48\n"
+    )
     _ok(["sample", man, "--shard", 0, "--out", tmp_path / "poses.json"])
     rec = json.loads((tmp_path / "poses.json").read_text())
-    np.testing.assert_array_equal(np.array(rec["T_world_cam"]), datafactory.open_dataset(run_dir).array("pose"))
+    np.testing.assert_array_equal(
+        np.array(rec["T_world_cam"]), datafactory.open_dataset(run_dir).array("pose")
+    )
     assert min(rec["clearance_m"]) >= 0.3
 
 

@@ -12,19 +12,23 @@ from datafactory.run import run_dataset
 
 
 def _checksums(out):
-    return {p.name: {k: v["checksum"] for k, v in json.loads(p.read_text())["arrays"].items()}
-            for p in sorted((out / "shards").glob("*.manifest.json"))}
+    return {
+        p.name: {k: v["checksum"] for k, v in json.loads(p.read_text())["arrays"].items()}
+        for p in sorted((out / "shards").glob("*.manifest.json"))
+    }
 
 
 @pytest.mark.parametrize("method", ["paint", "geometric"])  # geometric: adaptive, stride 4
 def test_labelled_shards_identical_in_process_and_on_two_workers(tmp_path, method):
-    man = parse_manifest({
-        "run": {"name": "det", "seed": 5, "shards": 3, "samples_per_shard": 2},
-        "scenes": {"count": 2, "procedural": {"rooms_x": 2, "rooms_y": 1}},
-        "camera": {"width": 96, "height": 72},
-        "labels": {"method": method},
-        "audit": {"density_samples": 0},
-    })
+    man = parse_manifest(
+        {
+            "run": {"name": "det", "seed": 5, "shards": 3, "samples_per_shard": 2},
+            "scenes": {"count": 2, "procedural": {"rooms_x": 2, "rooms_y": 1}},
+            "camera": {"width": 96, "height": 72},
+            "labels": {"method": method},
+            "audit": {"density_samples": 0},
+        }
+    )
     sums = {}
     for workers in (0, 2):
         out = tmp_path / f"w{workers}"

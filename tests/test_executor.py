@@ -83,7 +83,9 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_identically(tmp_path)
             os.kill(pid, signal.SIGKILL)
             killed.append(pid)
 
-        recs = DaskExecutor(c).map_shards(plan, list(range(man.run.shards)), make_shard, progress=kill_a_busy_worker)
+        recs = DaskExecutor(c).map_shards(
+            plan, list(range(man.run.shards)), make_shard, progress=kill_a_busy_worker
+        )
         assert killed
     assert sorted(r["shard_id"] for r in recs) == list(range(man.run.shards))
     assert pending_shards(plan) == []
@@ -116,7 +118,9 @@ def test_in_process_failures_name_the_shard_too(tmp_path):
     man = load_manifest(write_manifest(tmp_path, shards=3, samples=1))
     plan = plan_run(man, tmp_path / "out")
     _break_scene(tmp_path / "out", 1, "garbage")
-    with pytest.raises(ShardError, match=r"1 shard\(s\) failed:\nshard 1: SceneError: cannot read scene"):
+    with pytest.raises(
+        ShardError, match=r"1 shard\(s\) failed:\nshard 1: SceneError: cannot read scene"
+    ):
         LocalExecutor().map_shards(plan, [0, 1, 2], make_shard)
     assert pending_shards(plan) == [1]
 

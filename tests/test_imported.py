@@ -18,11 +18,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_imported_manifest_runs_and_poses_are_inside(tmp_path):
     man = load_manifest(ROOT / "manifests" / "imported.toml")
-    man = man.model_copy(update={
-        "run": man.run.model_copy(update={"shards": 1, "samples_per_shard": 3}),
-        "camera": man.camera.model_copy(update={"width": 64, "height": 48}),
-        "audit": man.audit.model_copy(update={"density_samples": 0}),
-    })
+    man = man.model_copy(
+        update={
+            "run": man.run.model_copy(update={"shards": 1, "samples_per_shard": 3}),
+            "camera": man.camera.model_copy(update={"width": 64, "height": 48}),
+            "audit": man.audit.model_copy(update={"density_samples": 0}),
+        }
+    )
     out = tmp_path / "imp"
     run_dataset(man, out, workers=0, progress_factory=QuietProgress)
     ds = datafactory.open_dataset(out)

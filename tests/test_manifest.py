@@ -24,8 +24,14 @@ def _write(tmp_path: Path, text: str) -> Path:
     [
         ("[run]\nshardz = 2\n", "[run].shardz: unknown key; accepted keys here:"),
         ("[camera]\nwidth = 'wide'\n", '[camera].width = "wide": Input should be a valid integer'),
-        ("[run]\nsamples_per_shard = -3\n", "[run].samples_per_shard = -3: Input should be greater than or equal to 1"),
-        ("[scenes]\nfiles = ['nope/missing.obj']\n", '[scenes].files[0] = "nope/missing.obj": no such file'),
+        (
+            "[run]\nsamples_per_shard = -3\n",
+            "[run].samples_per_shard = -3: Input should be greater than or equal to 1",
+        ),
+        (
+            "[scenes]\nfiles = ['nope/missing.obj']\n",
+            '[scenes].files[0] = "nope/missing.obj": no such file',
+        ),
         ("[labels]\nmode = '4d'\n", "[labels].mode = \"4d\": Input should be '3d' or '2d'"),
         ("[run\nname = 1\n", "not valid TOML"),
     ],
@@ -54,7 +60,11 @@ def test_defaults_are_the_papers_values():
 
 
 def test_checked_in_manifests_validate():
-    for name, samples, grid in [("smoke", None, (3, 3)), ("paper-3d", 48400, (3, 3)), ("paper-2d", 37172, (3, 1))]:
+    for name, samples, grid in [
+        ("smoke", None, (3, 3)),
+        ("paper-3d", 48400, (3, 3)),
+        ("paper-2d", 37172, (3, 1)),
+    ]:
         m = load_manifest(ROOT / "manifests" / f"{name}.toml")
         if samples:
             assert m.run.samples == samples

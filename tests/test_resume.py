@@ -36,8 +36,11 @@ runner = CliRunner()
 
 
 def cli_run(man: Path, out: Path, *extra: str):  # noqa: ANN201
-    return runner.invoke(app, ["run", str(man), "--out", str(out), "--workers", "0", *extra],
-                         env={"CI": "1", "NO_COLOR": "1"})
+    return runner.invoke(
+        app,
+        ["run", str(man), "--out", str(out), "--workers", "0", *extra],
+        env={"CI": "1", "NO_COLOR": "1"},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -105,9 +108,15 @@ def test_a_second_concurrent_run_on_the_same_out_is_refused(tmp_path):
     man = write_manifest(tmp_path, shards=2, samples=1)
     out = tmp_path / "out"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time\nfrom datafactory.io.lock import RunLock\n"
-         f"with RunLock({str(out)!r}):\n    print('locked', flush=True)\n    time.sleep(60)\n"],
-        stdout=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\nfrom datafactory.io.lock import RunLock\n"
+            f"with RunLock({str(out)!r}):\n    print('locked', flush=True)\n    time.sleep(60)\n",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert holder.stdout.readline().strip() == "locked"
         res = cli_run(man, out)
@@ -123,8 +132,13 @@ def test_a_second_concurrent_run_on_the_same_out_is_refused(tmp_path):
 
 def _kill_points() -> list[tuple[str, str, float]]:
     rnd = random.Random(5)  # "random" small delays, the same on every run of the suite
-    return [("0", "manifests", 1), ("0", "manifests", 6), ("0", "delay", rnd.uniform(0.3, 2.5)),
-            ("2", "manifests", 1), ("2", "delay", rnd.uniform(1.0, 4.0))]
+    return [
+        ("0", "manifests", 1),
+        ("0", "manifests", 6),
+        ("0", "delay", rnd.uniform(0.3, 2.5)),
+        ("2", "manifests", 1),
+        ("2", "delay", rnd.uniform(1.0, 4.0)),
+    ]
 
 
 @pytest.mark.parametrize(("workers", "when", "at"), _kill_points())
@@ -132,13 +146,21 @@ def test_a_driver_sigkilled_mid_run_is_finished_by_the_next_run(made, tmp_path, 
     man, ref = made
     out = tmp_path / "out"
     n = len(ref)
-    proc = subprocess.Popen(datafactory_cmd("run", str(man), "--out", str(out), "--workers", workers),
-                            env=quiet_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        datafactory_cmd("run", str(man), "--out", str(out), "--workers", workers),
+        env=quiet_env(),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     children: list[psutil.Process] = []
     try:
         if when == "manifests":
-            wait_for(lambda: len(list(out.glob("shards/*.manifest.json"))) >= at, 60,
-                     f"{at} shard manifest(s)", proc)
+            wait_for(
+                lambda: len(list(out.glob("shards/*.manifest.json"))) >= at,
+                60,
+                f"{at} shard manifest(s)",
+                proc,
+            )
         else:
             time.sleep(at)
         try:

@@ -28,8 +28,10 @@ def _run(tmp_path, name, data=SMALL):
 
 
 def _checksums(out):
-    return {p.name: {k: v["checksum"] for k, v in json.loads(p.read_text())["arrays"].items()}
-            for p in sorted((out / "shards").glob("*.manifest.json"))}
+    return {
+        p.name: {k: v["checksum"] for k, v in json.loads(p.read_text())["arrays"].items()}
+        for p in sorted((out / "shards").glob("*.manifest.json"))
+    }
 
 
 def test_same_manifest_same_arrays_and_shards_differ(tmp_path):
@@ -81,7 +83,9 @@ def test_reader_with_labels_keeps_shard_level_arrays_apart(tmp_path):
     data["audit"] = {"density_samples": 0}
     _, out, res = _run(tmp_path, "e", data)
     ds = datafactory.open_dataset(out)
-    assert "candidate_pixels" not in ds.arrays and {"goto", "lookat", "unseen_count"} <= set(ds.arrays)
+    assert "candidate_pixels" not in ds.arrays and {"goto", "lookat", "unseen_count"} <= set(
+        ds.arrays
+    )
     s = ds[1]  # fewer samples (2) than candidates (9): per-sample arrays only
     assert s["goto"].shape == (2,) and s["unseen_count"].shape == (9,)
     assert ds.shard_array("candidate_pixels").shape == (9, 2)

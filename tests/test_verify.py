@@ -41,8 +41,13 @@ def run_copy(made: Path, tmp_path: Path) -> Path:
 
 
 def _verify_cli(out: Path) -> subprocess.CompletedProcess:
-    return subprocess.run(datafactory_cmd("verify", str(out)), capture_output=True, text=True,
-                          env=quiet_env(), timeout=120)
+    return subprocess.run(
+        datafactory_cmd("verify", str(out)),
+        capture_output=True,
+        text=True,
+        env=quiet_env(),
+        timeout=120,
+    )
 
 
 def _problems(out: Path) -> dict[str, list[str]]:
@@ -103,7 +108,8 @@ def test_label_that_disagrees_with_its_counts(run_copy: Path):
         "shard-00000.zarr": [
             f"array 'goto': disagrees with the stored counts and centroids in 1 samples, first sample 1: "
             f"stored ({goto[1][0]:.3f}, {goto[1][1]:.3f}), counts give ({stored[0]:.3f}, {stored[1]:.3f}), "
-            f"off by {d:.3g} px"],
+            f"off by {d:.3g} px"
+        ],
         "shard-00001.zarr": [],
     }
     assert _verify_cli(run_copy).returncode == 1
@@ -123,6 +129,11 @@ def test_schema_and_ranges(run_copy: Path):
         rec["arrays"][k]["checksum"] = array_checksum(a)
     mpath.write_text(json.dumps(rec))
     got = _problems(run_copy)["shard-00001.zarr"]
-    assert any(p.startswith("array 'pose': rotation not orthonormal in 1 samples, first sample 0") for p in got)
-    assert any(p.startswith("array 'unseen_count': outside [0, H*W = 3072] (1 entries, first at (1, 0))")
-               for p in got)
+    assert any(
+        p.startswith("array 'pose': rotation not orthonormal in 1 samples, first sample 0")
+        for p in got
+    )
+    assert any(
+        p.startswith("array 'unseen_count': outside [0, H*W = 3072] (1 entries, first at (1, 0))")
+        for p in got
+    )

@@ -19,11 +19,15 @@ from datafactory.io.shard import checksum_problems, read_manifest, shard_paths
 VENV_BIN = Path(sys.executable).parent
 
 
-def write_manifest(folder: Path, shards: int = 4, samples: int = 2, seed: int = 3,
-                   name: str = "tiny.toml") -> Path:
+def write_manifest(
+    folder: Path, shards: int = 4, samples: int = 2, seed: int = 3, name: str = "tiny.toml"
+) -> Path:
     """A manifest of ``shards`` x ``samples`` 64x48 captures in two small rooms."""
     folder.mkdir(parents=True, exist_ok=True)
-    for fname, scene in (("room-a.ply", box_room((4.0, 3.0, 2.5))), ("room-b.ply", room_with_box())):
+    for fname, scene in (
+        ("room-a.ply", box_room((4.0, 3.0, 2.5))),
+        ("room-b.ply", room_with_box()),
+    ):
         if not (folder / fname).exists():
             trimesh.Trimesh(scene.vertices, scene.faces, process=False).export(folder / fname)
     path = folder / name
@@ -84,8 +88,9 @@ def quiet_env(**extra: str) -> dict[str, str]:
     return env
 
 
-def wait_for(cond, timeout_s: float, what: str, proc: subprocess.Popen | None = None,
-             poll_s: float = 0.02):  # noqa: ANN001, ANN201
+def wait_for(
+    cond, timeout_s: float, what: str, proc: subprocess.Popen | None = None, poll_s: float = 0.02
+):  # noqa: ANN001, ANN201
     """Poll ``cond()`` until truthy; fail after ``timeout_s`` (or if ``proc`` exits first)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -35,12 +35,15 @@ class AuditConfig:
 class Audit(Protocol):
     """One audit: a row per sample, then the arrays and summary of all rows."""
 
-    def sample(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig) -> dict:
+    def sample(
+        self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
+    ) -> dict:
         """The row of one capture (``depth_m``, ``pose``)."""
         ...
 
-    def summarise(self, rows: list[dict], idx: list[int], intr: Intrinsics,
-                  cfg: AuditConfig) -> tuple[dict[str, np.ndarray], dict]:
+    def summarise(
+        self, rows: list[dict], idx: list[int], intr: Intrinsics, cfg: AuditConfig
+    ) -> tuple[dict[str, np.ndarray], dict]:
         """Per-sample arrays (for ``NAME.npz``) and the JSON summary of the rows of samples ``idx``."""
         ...
 
@@ -54,8 +57,13 @@ def stats(x: np.ndarray) -> dict[str, float | None]:
     x = np.asarray(x, np.float64)
     if x.size == 0:
         return {"mean": None, "std": None, "median": None, "max": None, "n": 0}
-    return {"mean": float(x.mean()), "std": float(x.std()), "median": float(np.median(x)),
-            "max": float(x.max()), "n": int(x.size)}
+    return {
+        "mean": float(x.mean()),
+        "std": float(x.std()),
+        "median": float(np.median(x)),
+        "max": float(x.max()),
+        "n": int(x.size),
+    }
 
 
 def ratio(a: float, b: float) -> float:

@@ -29,8 +29,15 @@ from datafactory.types import F32
 
 PAPER_DENSITY = {"goto": (0.208, 0.104), "lookat": (0.021, 0.0194)}
 """GoToNet Table 2: distance between the k=9 and k=3 labels, screen diagonals, mean and std."""
-KEYS = ("sparse_goto", "sparse_lookat", "sparse_non_exposing", "dense_goto", "dense_lookat",
-        "dense_non_exposing", "dense_count")
+KEYS = (
+    "sparse_goto",
+    "sparse_lookat",
+    "sparse_non_exposing",
+    "dense_goto",
+    "dense_lookat",
+    "dense_non_exposing",
+    "dense_count",
+)
 
 
 def with_grid(cfg: LabelConfig, k: int) -> LabelConfig:
@@ -38,20 +45,31 @@ def with_grid(cfg: LabelConfig, k: int) -> LabelConfig:
     return cfg.with_labels(kx=k, ky=k, mode="3d", store_candidate_rgb=False)
 
 
-def density_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-                   cfg: AuditConfig) -> dict[str, np.ndarray | np.bool_]:
+def density_sample(
+    renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
+) -> dict[str, np.ndarray | np.bool_]:
     """Sparse (3x3, weighted) and dense (``dense_k`` squared, argmax N) labels of one capture,
     both with the manifest's labelling method."""
     sparse = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, 3))
     k = cfg.audit.dense_k
     dense = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, k))
-    d_goto, d_look, d_non = dense_label(dense.unseen_count, dense.unseen_centroid,
-                                        candidate_pixels(intr, k, k), depth_m, intr.shape,
-                                        cfg.labels.labels.non_exposing_fraction)
-    return {"sparse_goto": sparse.goto, "sparse_lookat": sparse.lookat,
-            "sparse_non_exposing": np.bool_(sparse.non_exposing),
-            "dense_goto": d_goto, "dense_lookat": d_look, "dense_non_exposing": np.bool_(d_non),
-            "dense_count": dense.unseen_count}
+    d_goto, d_look, d_non = dense_label(
+        dense.unseen_count,
+        dense.unseen_centroid,
+        candidate_pixels(intr, k, k),
+        depth_m,
+        intr.shape,
+        cfg.labels.labels.non_exposing_fraction,
+    )
+    return {
+        "sparse_goto": sparse.goto,
+        "sparse_lookat": sparse.lookat,
+        "sparse_non_exposing": np.bool_(sparse.non_exposing),
+        "dense_goto": d_goto,
+        "dense_lookat": d_look,
+        "dense_non_exposing": np.bool_(d_non),
+        "dense_count": dense.unseen_count,
+    }
 
 
 def density_summary(arrays: dict[str, np.ndarray], intr: Intrinsics) -> dict:
@@ -64,9 +82,14 @@ def density_summary(arrays: dict[str, np.ndarray], intr: Intrinsics) -> dict:
     out = {
         "samples": int(len(g)),
         "screen_diagonal_px": diag,
-        "non_exposing": {"sparse": int(sne.sum()), "dense": int(dne.sum()), "either": int((sne | dne).sum()),
-                         "both": int((sne & dne).sum())},
-        "goto": stats(g[keep]), "lookat": stats(m[keep]),
+        "non_exposing": {
+            "sparse": int(sne.sum()),
+            "dense": int(dne.sum()),
+            "either": int((sne | dne).sum()),
+            "both": int((sne & dne).sum()),
+        },
+        "goto": stats(g[keep]),
+        "lookat": stats(m[keep]),
         "all_samples": {"goto": stats(g), "lookat": stats(m)},
         "paper": {k: {"mean": v[0], "std": v[1]} for k, v in PAPER_DENSITY.items()},
         "samples_in_table": int(keep.sum()),
@@ -74,22 +97,35 @@ def density_summary(arrays: dict[str, np.ndarray], intr: Intrinsics) -> dict:
     return out
 
 
-def density_arrays(rows: list[dict], idx: list[int], intr: Intrinsics, dense_k: int) -> dict[str, np.ndarray]:
+def density_arrays(
+    rows: list[dict], idx: list[int], intr: Intrinsics, dense_k: int
+) -> dict[str, np.ndarray]:
     """The rows stacked per key, plus ``sample`` and the two distances in screen diagonals."""
     shapes = {"dense_count": (dense_k * dense_k,)}
-    arrays = {key: (np.array([r[key] for r in rows]) if rows else
-                    np.zeros((0, *shapes.get(key, (2,) if "non" not in key else ())))) for key in KEYS}
+    arrays = {
+        key: (
+            np.array([r[key] for r in rows])
+            if rows
+            else np.zeros((0, *shapes.get(key, (2,) if "non" not in key else ())))
+        )
+        for key in KEYS
+    }
     arrays["sample"] = np.array(idx, np.int64)
     diag = float(np.hypot(intr.width, intr.height))
-    arrays["goto_distance"] = (np.hypot(*(arrays["sparse_goto"] - arrays["dense_goto"]).T) / diag
-                               if rows else np.zeros(0))
-    arrays["lookat_distance"] = (np.hypot(*(arrays["sparse_lookat"] - arrays["dense_lookat"]).T) / diag
-                                 if rows else np.zeros(0))
+    arrays["goto_distance"] = (
+        np.hypot(*(arrays["sparse_goto"] - arrays["dense_goto"]).T) / diag if rows else np.zeros(0)
+    )
+    arrays["lookat_distance"] = (
+        np.hypot(*(arrays["sparse_lookat"] - arrays["dense_lookat"]).T) / diag
+        if rows
+        else np.zeros(0)
+    )
     return arrays
 
 
 def density_table(summary: dict) -> str:
     """The density audit as a Markdown table beside the paper's figures."""
+
     def cell(s: dict | None) -> str:
         if not s or s.get("mean") is None:
             return "n/a"
@@ -114,12 +150,14 @@ def density_table(summary: dict) -> str:
 class Density:
     """The density audit (:func:`density_sample`, :func:`density_summary`, :func:`density_table`)."""
 
-    def sample(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cfg: AuditConfig) -> dict:
+    def sample(
+        self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
+    ) -> dict:
         return density_sample(renderer, intr, depth_m, pose, cfg)
 
-    def summarise(self, rows: list[dict], idx: list[int], intr: Intrinsics,
-                  cfg: AuditConfig) -> tuple[dict[str, np.ndarray], dict]:
+    def summarise(
+        self, rows: list[dict], idx: list[int], intr: Intrinsics, cfg: AuditConfig
+    ) -> tuple[dict[str, np.ndarray], dict]:
         k = cfg.audit.dense_k
         arrays = density_arrays(rows, idx, intr, k)
         summary = density_summary(arrays, intr) if rows else {"samples": 0}

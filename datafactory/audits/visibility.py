@@ -65,8 +65,14 @@ def near_mask_in_capture(mask: Bool, uv_cap: np.ndarray, px: int) -> Bool:
     return inside & near[r, c]
 
 
-def classify_disagreement(renderer: Renderer, intr: Intrinsics, cand: Pose, cand_depth: F32,
-                          uv_cap: np.ndarray, cull_mask: Bool) -> dict[str, Bool]:
+def classify_disagreement(
+    renderer: Renderer,
+    intr: Intrinsics,
+    cand: Pose,
+    cand_depth: F32,
+    uv_cap: np.ndarray,
+    cull_mask: Bool,
+) -> dict[str, Bool]:
     """Disjoint (H, W) masks, one per :data:`CATEGORIES`, first match wins:
 
     culled_edge: projects into the capture within ``EDGE_PX`` of its cull mask (painted by
@@ -88,15 +94,17 @@ def classify_disagreement(renderer: Renderer, intr: Intrinsics, cand: Pose, cand
     grazing = cos < np.cos(np.radians(GRAZING_DEG))
     taken = np.zeros(intr.shape, bool)
     out = {}
-    for name, m in zip(CATEGORIES, (edge_c, edge_d, border, grazing, np.ones(intr.shape, bool)),
-                       strict=True):
+    for name, m in zip(
+        CATEGORIES, (edge_c, edge_d, border, grazing, np.ones(intr.shape, bool)), strict=True
+    ):
         out[name] = m & ~taken
         taken |= m
     return out
 
 
-def visibility_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-                      cfg: AuditConfig) -> dict:
+def visibility_sample(
+    renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
+) -> dict:
     """Paint against geometry for every valid candidate of one capture.
 
     Returns per-candidate (K,) int64 ``paint``, ``geometric``, ``both`` (unseen pixel
@@ -116,7 +124,9 @@ def visibility_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: 
         cp = Pose(poses[i])
         frame = renderer.render(intr, cp, overlay)
         p_mask = count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB, lab.delta_e_threshold).mask
-        rp = reproject(frame.depth_m, cp, depth_m, pose, intr, lc.visibility_tol_m, lc.visibility_tol_rel)
+        rp = reproject(
+            frame.depth_m, cp, depth_m, pose, intr, lc.visibility_tol_m, lc.visibility_tol_rel
+        )
         g_mask = rp.hit & ~rp.seen
         for key, m in (("paint", p_mask), ("geometric", g_mask)):
             cnt[key][i], cent[key][i] = count_and_centroid(np.flatnonzero(m), intr.width)
@@ -133,12 +143,21 @@ def visibility_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: 
     cull_angle = np.degrees(np.arccos(np.clip(cos[pm.cull_mask & (depth_m > 0)], 0.0, 1.0)))
     labels = {}
     for key in ("paint", "geometric"):
-        labels[key] = goto_lookat(cnt[key], cent[key], pixels, depth_m, intr.shape, lab.non_exposing_fraction)
-    return {**cnt, "valid": valid, "labels": labels, "disagree": disagree, "cull_angle_deg": cull_angle}
+        labels[key] = goto_lookat(
+            cnt[key], cent[key], pixels, depth_m, intr.shape, lab.non_exposing_fraction
+        )
+    return {
+        **cnt,
+        "valid": valid,
+        "labels": labels,
+        "disagree": disagree,
+        "cull_angle_deg": cull_angle,
+    }
 
 
 def visibility_table(summary: dict) -> str:
     """The visibility audit as Markdown: agreement, label error, where they disagree."""
+
     def f(s: dict, key: str = "median", fmt: str = ".3f") -> str:
         return "n/a" if s.get(key) is None else format(s[key], fmt)
 
@@ -148,18 +167,32 @@ def visibility_table(summary: dict) -> str:
         lines.append(f"| {key} of unseen | {f(s)} | {f(s, 'mean')} | {f(s, 'max')} |")
     for key in ("goto_error_px", "lookat_error_px"):
         s = summary[key]
-        lines.append(f"| {key.replace('_px', '')} (px) | {f(s, fmt='.2f')} | {f(s, 'mean', '.2f')} | "
-                     f"{f(s, 'max', '.2f')} |")
-    lines += ["", "| disagreeing pixels | paint only | geometric only | share |", "|---|---|---|---|"]
+        lines.append(
+            f"| {key.replace('_px', '')} (px) | {f(s, fmt='.2f')} | {f(s, 'mean', '.2f')} | "
+            f"{f(s, 'max', '.2f')} |"
+        )
+    lines += [
+        "",
+        "| disagreeing pixels | paint only | geometric only | share |",
+        "|---|---|---|---|",
+    ]
     for c, v in summary["disagreement"].items():
-        lines.append(f"| {c} | {v['paint_only']} | {v['geometric_only']} | {100 * v['share']:.1f}% |")
+        lines.append(
+            f"| {c} | {v['paint_only']} | {v['geometric_only']} | {100 * v['share']:.1f}% |"
+        )
     ca = summary.get("cull_mask_capture_angle_deg", {})
     if ca.get("median") is not None:
-        lines += ["", f"Culled capture pixels: median incidence {ca['median']:.1f} deg, "
-                  f"{100 * summary['cull_mask_grazing_fraction']:.0f}% above {GRAZING_DEG:g} deg."]
+        lines += [
+            "",
+            f"Culled capture pixels: median incidence {ca['median']:.1f} deg, "
+            f"{100 * summary['cull_mask_grazing_fraction']:.0f}% above {GRAZING_DEG:g} deg.",
+        ]
     ok = "meets" if summary.get("iou_median_ok") else "does NOT meet"
-    lines += ["", f"{summary['samples']} samples, {summary['candidates']} candidates; median IoU {ok} "
-              f"the required {summary['iou_required_median']}."]
+    lines += [
+        "",
+        f"{summary['samples']} samples, {summary['candidates']} candidates; median IoU {ok} "
+        f"the required {summary['iou_required_median']}.",
+    ]
     return "\n".join(lines)
 
 
@@ -167,12 +200,14 @@ def visibility_table(summary: dict) -> str:
 class Visibility:
     """The visibility audit (:func:`visibility_sample`, its summary, :func:`visibility_table`)."""
 
-    def sample(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cfg: AuditConfig) -> dict:
+    def sample(
+        self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
+    ) -> dict:
         return visibility_sample(renderer, intr, depth_m, pose, cfg)
 
-    def summarise(self, per: list[dict], idx: list[int], intr: Intrinsics,
-                  cfg: AuditConfig) -> tuple[dict[str, np.ndarray], dict]:
+    def summarise(
+        self, per: list[dict], idx: list[int], intr: Intrinsics, cfg: AuditConfig
+    ) -> tuple[dict[str, np.ndarray], dict]:
         P = np.array([s["paint"] for s in per], np.int64).reshape(len(per), -1)
         G = np.array([s["geometric"] for s in per], np.int64).reshape(len(per), -1)
         B = np.array([s["both"] for s in per], np.int64).reshape(len(per), -1)
@@ -180,39 +215,78 @@ class Visibility:
         iou = np.array([ratio(bb, pp + gg - bb) for pp, gg, bb in zip(p, g, b, strict=True)])
         prec = np.array([ratio(bb, pp) for pp, bb in zip(p, b, strict=True)])
         rec = np.array([ratio(bb, gg) for gg, bb in zip(g, b, strict=True)])
-        lab = {key: np.array([[*s["labels"][key][0], *s["labels"][key][1]] for s in per], np.float64).reshape(-1, 4)
-               for key in ("paint", "geometric")}
-        ne = {key: np.array([s["labels"][key][2] for s in per], bool) for key in ("paint", "geometric")}
+        lab = {
+            key: np.array(
+                [[*s["labels"][key][0], *s["labels"][key][1]] for s in per], np.float64
+            ).reshape(-1, 4)
+            for key in ("paint", "geometric")
+        }
+        ne = {
+            key: np.array([s["labels"][key][2] for s in per], bool)
+            for key in ("paint", "geometric")
+        }
         goto_err = np.hypot(*(lab["paint"][:, :2] - lab["geometric"][:, :2]).T)
         look_err = np.hypot(*(lab["paint"][:, 2:] - lab["geometric"][:, 2:]).T)
         dis = {c: [int(sum(s["disagree"][c][j] for s in per)) for j in (0, 1)] for c in CATEGORIES}
         n_dis = sum(sum(v) for v in dis.values())
-        arrays = {"sample": np.array(idx, np.int64), "paint_unseen": P, "geometric_unseen": G,
-                  "both_unseen": B, "iou": iou, "precision": prec, "recall": rec,
-                  "paint_labels": lab["paint"], "geometric_labels": lab["geometric"],
-                  "paint_non_exposing": ne["paint"], "geometric_non_exposing": ne["geometric"],
-                  "goto_error_px": goto_err, "lookat_error_px": look_err}
+        arrays = {
+            "sample": np.array(idx, np.int64),
+            "paint_unseen": P,
+            "geometric_unseen": G,
+            "both_unseen": B,
+            "iou": iou,
+            "precision": prec,
+            "recall": rec,
+            "paint_labels": lab["paint"],
+            "geometric_labels": lab["geometric"],
+            "paint_non_exposing": ne["paint"],
+            "geometric_non_exposing": ne["geometric"],
+            "goto_error_px": goto_err,
+            "lookat_error_px": look_err,
+        }
         summary = {
             "samples": len(idx),
             "candidates": int(sum(int(s["valid"].sum()) for s in per)),
-            "iou": stats(iou), "precision": stats(prec), "recall": stats(rec),
+            "iou": stats(iou),
+            "precision": stats(prec),
+            "recall": stats(rec),
             "iou_required_median": IOU_REQUIRED,
             "iou_median_ok": bool(len(iou) and np.median(iou) >= IOU_REQUIRED),
-            "goto_error_px": stats(goto_err), "lookat_error_px": stats(look_err),
-            "non_exposing": {"paint": int(ne["paint"].sum()), "geometric": int(ne["geometric"].sum())},
-            "unseen_pixels": {"paint": int(p.sum()), "geometric": int(g.sum()), "both": int(b.sum())},
-            "disagreement": {c: {"paint_only": v[0], "geometric_only": v[1],
-                                 "share": (sum(v) / n_dis) if n_dis else 0.0} for c, v in dis.items()},
-            "cull_mask_capture_angle_deg": stats(np.concatenate([s["cull_angle_deg"] for s in per])
-                                                  if per else np.zeros(0)),
-            "cull_mask_grazing_fraction": float(np.mean(np.concatenate(
-                [s["cull_angle_deg"] for s in per]) > GRAZING_DEG)) if per else 0.0,
+            "goto_error_px": stats(goto_err),
+            "lookat_error_px": stats(look_err),
+            "non_exposing": {
+                "paint": int(ne["paint"].sum()),
+                "geometric": int(ne["geometric"].sum()),
+            },
+            "unseen_pixels": {
+                "paint": int(p.sum()),
+                "geometric": int(g.sum()),
+                "both": int(b.sum()),
+            },
+            "disagreement": {
+                c: {
+                    "paint_only": v[0],
+                    "geometric_only": v[1],
+                    "share": (sum(v) / n_dis) if n_dis else 0.0,
+                }
+                for c, v in dis.items()
+            },
+            "cull_mask_capture_angle_deg": stats(
+                np.concatenate([s["cull_angle_deg"] for s in per]) if per else np.zeros(0)
+            ),
+            "cull_mask_grazing_fraction": float(
+                np.mean(np.concatenate([s["cull_angle_deg"] for s in per]) > GRAZING_DEG)
+            )
+            if per
+            else 0.0,
             "tolerance": {"m": cfg.labels.visibility_tol_m, "rel": cfg.labels.visibility_tol_rel},
-            "categories": {"culled_edge": f"projects within {EDGE_PX} px of the capture's cull mask",
-                           "depth_edge": f"within {EDGE_PX} px of a candidate-view depth discontinuity",
-                           "frame_border": "projects within 1 px of the capture image border",
-                           "grazing": f"ray-to-normal angle above {GRAZING_DEG:g} degrees",
-                           "other": "none of the above"},
+            "categories": {
+                "culled_edge": f"projects within {EDGE_PX} px of the capture's cull mask",
+                "depth_edge": f"within {EDGE_PX} px of a candidate-view depth discontinuity",
+                "frame_border": "projects within 1 px of the capture image border",
+                "grazing": f"ray-to-normal angle above {GRAZING_DEG:g} degrees",
+                "other": "none of the above",
+            },
         }
         return arrays, summary
 

@@ -45,8 +45,14 @@ def bench_manifest(base: Manifest | None = None) -> Manifest:
     """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only."""
     man = Manifest()
     upd = {
-        "run": man.run.model_copy(update={"name": "bench", "seed": 0, "shards": SHARDS,
-                                           "samples_per_shard": SAMPLES_PER_SHARD}),
+        "run": man.run.model_copy(
+            update={
+                "name": "bench",
+                "seed": 0,
+                "shards": SHARDS,
+                "samples_per_shard": SAMPLES_PER_SHARD,
+            }
+        ),
         "camera": man.camera.model_copy(update={"width": SIZE, "height": SIZE}),
         "labels": man.labels.model_copy(update={"kx": GRID, "ky": GRID, "mode": "3d"}),
         # the audits are timed on their own (dense audit row); keep them out of samples/s
@@ -75,8 +81,13 @@ def machine() -> dict:
         load = os.getloadavg()
     except (ImportError, OSError):
         ram_gib, load = float("nan"), (float("nan"),) * 3
-    return {"nproc": os.cpu_count(), "cpu": cpu, "ram_gib": round(ram_gib, 1),
-            "python": platform.python_version(), "loadavg_at_start": [round(x, 2) for x in load]}
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": cpu,
+        "ram_gib": round(ram_gib, 1),
+        "python": platform.python_version(),
+        "loadavg_at_start": [round(x, 2) for x in load],
+    }
 
 
 def _timed(fn: Callable[[], object]) -> tuple[float, object]:
@@ -104,7 +115,9 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
     cfg = man.labels
     paint_cfg = LabelConfig.of(man).with_labels(method="paint", store_candidate_rgb=False)
     r = renderer_for(plan1, plan1.scene_for_shard(0))
-    draws = sample_poses(r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0))
+    draws = sample_poses(
+        r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0)
+    )
     t = {}
     t["capture"], cap = _timed(lambda: capture(r, intr, draws.poses))
     bp = paint = renders = counting = fast = 0.0
@@ -126,13 +139,20 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
         for k in np.flatnonzero(valid):
             dt, frame = _timed(lambda: r.render(intr, Pose(cposes[k]), overlay))  # noqa: B023
             renders += dt
-            counting += _timed(lambda: count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB,  # noqa: B023
-                                                    cfg.delta_e_threshold))[0]
+            counting += _timed(
+                lambda f=frame: count_unseen(f.rgb, f.depth_m > 0, PAINT_RGB, cfg.delta_e_threshold)
+            )[0]
         fast += _timed(lambda: label_sample(r, intr, cap.depth_m[i], pose, paint_cfg))[0]  # noqa: B023
     n = float(n_samples)
-    t = {"capture": t["capture"] / n, "backproject": bp / n, "paint": paint / n,
-         "candidate_renders": renders / n, "cielab_counting": counting / n,
-         "label_reference": (paint + renders + counting) / n, "label_paint_fast": fast / n}
+    t = {
+        "capture": t["capture"] / n,
+        "backproject": bp / n,
+        "paint": paint / n,
+        "candidate_renders": renders / n,
+        "cielab_counting": counting / n,
+        "label_reference": (paint + renders + counting) / n,
+        "label_paint_fast": fast / n,
+    }
     t.update(_geometric_cost(r, intr, cap, man))
     t.update(_dense_cost(r, intr, cap, man))
     return t
@@ -146,8 +166,13 @@ def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # 
     for key, s in (("label_geometric_exact", 1), ("label_geometric", stride)):
         m = _with_stride(man, s)
         n = len(cap.pose)
-        out[key] = sum(_timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
-                       for i in range(n)) / n
+        out[key] = (
+            sum(
+                _timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+                for i in range(n)
+            )
+            / n
+        )
     return out
 
 
@@ -166,7 +191,9 @@ def _adaptive_stride(man: Manifest) -> int:
 
 
 def _with_stride(man: Manifest, stride: int) -> Manifest:
-    return man.model_copy(update={"labels": man.labels.model_copy(update={"geometric_stride": stride})})
+    return man.model_copy(
+        update={"labels": man.labels.model_copy(update={"geometric_stride": stride})}
+    )
 
 
 def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
@@ -187,7 +214,9 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     caps = []
     for shard, k in enumerate(per):
         r = renderer_for(plan1, plan1.scene_for_shard(shard))
-        draws = sample_poses(r, r.scene.bounds, man.poses, k, rng_for(man.run.seed, Stage.POSES, shard))
+        draws = sample_poses(
+            r, r.scene.bounds, man.poses, k, rng_for(man.run.seed, Stage.POSES, shard)
+        )
         c = capture(r, intr, draws.poses)
         caps += [(r, c.depth_m[i], c.pose[i]) for i in range(k)]
     st: dict = {}
@@ -205,12 +234,22 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
         rel_err += (d / np.maximum(ex.unseen_count[v], 1)).tolist()
 
     def mm(x: list) -> dict:
-        return {"median": float(np.median(x)), "max": float(np.max(x))} if x else {"median": None, "max": None}
+        return (
+            {"median": float(np.median(x)), "max": float(np.max(x))}
+            if x
+            else {"median": None, "max": None}
+        )
 
-    return {"stride": stride, "samples": len(caps),
-            "rays_per_pixel": st["rays"] / st["pixels"] if st.get("pixels") else None,
-            "goto_px": mm(goto), "lookat_px": mm(lookat), "count_abs": mm(abs_err), "count_rel": mm(rel_err),
-            "non_exposing_flips": flips}
+    return {
+        "stride": stride,
+        "samples": len(caps),
+        "rays_per_pixel": st["rays"] / st["pixels"] if st.get("pixels") else None,
+        "goto_px": mm(goto),
+        "lookat_px": mm(lookat),
+        "count_abs": mm(abs_err),
+        "count_rel": mm(rel_err),
+        "non_exposing_flips": flips,
+    }
 
 
 def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
@@ -223,18 +262,34 @@ def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | No
     paint81 = LabelConfig.of(dense).with_labels(method="paint", store_candidate_rgb=False)
     n = min(n, len(cap.pose))
     out: dict[str, float | None] = {}
-    out["label_paint_fast_k81"] = sum(
-        _timed(lambda: label_sample(r, intr, cap.depth_m[i], cap.pose[i], paint81))[0]  # noqa: B023
-        for i in range(n)) / n
+    out["label_paint_fast_k81"] = (
+        sum(
+            _timed(lambda: label_sample(r, intr, cap.depth_m[i], cap.pose[i], paint81))[0]  # noqa: B023
+            for i in range(n)
+        )
+        / n
+    )
 
-    for key, s in (("label_geometric_exact_k81", 1), ("label_geometric_k81", man.labels.geometric_stride)):
+    for key, s in (
+        ("label_geometric_exact_k81", 1),
+        ("label_geometric_k81", man.labels.geometric_stride),
+    ):
         m = _with_stride(dense, s)
-        out[key] = sum(_timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
-                       for i in range(n)) / n
+        out[key] = (
+            sum(
+                _timed(lambda: _geometric(r, intr, cap.depth_m[i], cap.pose[i], m))[0]  # noqa: B023
+                for i in range(n)
+            )
+            / n
+        )
     acfg = AuditConfig.of(man)
-    out["audit_density_sample"] = sum(
-        _timed(lambda: density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), acfg))[0]  # noqa: B023
-        for i in range(n)) / n
+    out["audit_density_sample"] = (
+        sum(
+            _timed(lambda: density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), acfg))[0]  # noqa: B023
+            for i in range(n)
+        )
+        / n
+    )
     return out
 
 
@@ -270,26 +325,37 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
     from datafactory.pipeline import make_shard
 
     runs = []
-    with dask_executor(workers, n_tasks=man.run.shards, render_threads=man.render.threads) as executor:
+    with dask_executor(
+        workers, n_tasks=man.run.shards, render_threads=man.render.threads
+    ) as executor:
         executor.client.run(_warm_worker)
         for rep in range(repeats):
-            plan = replace(_fresh_plan(man, root, f"w{workers}-r{rep}", scenes),
-                           render_threads=executor.render_threads)
-            dt, recs = _timed(lambda: executor.map_shards(plan, list(range(man.run.shards)),  # noqa: B023
-                                                          make_shard))
+            plan = replace(
+                _fresh_plan(man, root, f"w{workers}-r{rep}", scenes),
+                render_threads=executor.render_threads,
+            )
+            dt, recs = _timed(
+                lambda p=plan: executor.map_shards(p, list(range(man.run.shards)), make_shard)  # noqa: B023
+            )
             n = sum(r["samples"] for r in recs)
             per_worker: dict[int, list[float]] = {}
             for rec in sorted(recs, key=lambda r: r.get("worker", {}).get("finished", 0.0)):
                 w = rec.get("worker", {})
                 if "pid" in w:
                     per_worker.setdefault(w["pid"], []).append(w["peak_rss_mib"])
-            runs.append({
-                "seconds": dt, "samples": n, "samples_per_s": n / dt,
-                "write_s_per_sample": sum(r["timings"]["write_s"] for r in recs) / n,
-                "bytes_per_sample": _dir_bytes(plan.shards_dir) / n,
-                "peak_rss_mib_first_last": {str(pid): [v[0], v[-1]] for pid, v in per_worker.items()},
-                "peak_rss_mib_max": max((max(v) for v in per_worker.values()), default=None),
-            })
+            runs.append(
+                {
+                    "seconds": dt,
+                    "samples": n,
+                    "samples_per_s": n / dt,
+                    "write_s_per_sample": sum(r["timings"]["write_s"] for r in recs) / n,
+                    "bytes_per_sample": _dir_bytes(plan.shards_dir) / n,
+                    "peak_rss_mib_first_last": {
+                        str(pid): [v[0], v[-1]] for pid, v in per_worker.items()
+                    },
+                    "peak_rss_mib_max": max((max(v) for v in per_worker.values()), default=None),
+                }
+            )
             shutil.rmtree(plan.out_dir, ignore_errors=True)
     return {"runs": runs, "samples_per_s": statistics.median(r["samples_per_s"] for r in runs)}
 
@@ -305,14 +371,22 @@ def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
         shutil.rmtree(out, ignore_errors=True)
         write_run_state(man, out)  # OUT is datafactory's: it may hold the copied scenes
         shutil.copytree(scenes, out / "scenes")
-        dt, res = _timed(lambda: run_dataset(man, out, workers=workers, progress_factory=QuietProgress))  # noqa: B023
+        dt, res = _timed(
+            lambda o=out: run_dataset(man, o, workers=workers, progress_factory=QuietProgress)
+        )
         sps.append(res["samples"] / dt)
         shutil.rmtree(out, ignore_errors=True)
     return statistics.median(sps)
 
 
-def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: Path | None = None,
-              log: Callable[[str], None] = lambda s: None, adaptive_samples: int = 32) -> dict:
+def run_bench(
+    man: Manifest,
+    repeats: int = 3,
+    stage_samples: int = 8,
+    workdir: Path | None = None,
+    log: Callable[[str], None] = lambda s: None,
+    adaptive_samples: int = 32,
+) -> dict:
     """Every figure of the benchmark (medians over ``repeats``), as a JSON-ready dict."""
     from datafactory.pipeline import prepare_scenes
     from datafactory.run import plan_run
@@ -329,8 +403,10 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
             log(f"stage costs, repeat {rep + 1}/{repeats}")
             plan = plan_run(man, root / "stages")
             stages.append(stage_costs(plan, stage_samples))
-        med = {k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
-               for k in stages[0]}
+        med = {
+            k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
+            for k in stages[0]
+        }
         log("adaptive geometric labeller against the exact one")
         adaptive = adaptive_error(plan_run(man, root / "stages"), adaptive_samples)
         tp = {}
@@ -345,9 +421,15 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
         geo, fast, ref = med.get("label_geometric"), med["label_paint_fast"], med["label_reference"]
         geo_x = med.get("label_geometric_exact")
         return {
-            "workload": {"samples": man.run.samples, "k": GRID * GRID, "width": SIZE, "height": SIZE,
-                         "scenes": man.scenes.count if not man.scenes.files else len(man.scenes.files),
-                         "repeats": repeats, "stage_samples": stage_samples},
+            "workload": {
+                "samples": man.run.samples,
+                "k": GRID * GRID,
+                "width": SIZE,
+                "height": SIZE,
+                "scenes": man.scenes.count if not man.scenes.files else len(man.scenes.files),
+                "repeats": repeats,
+                "stage_samples": stage_samples,
+            },
             "machine": machine(),
             "seconds_per_sample": med,
             "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},
@@ -357,9 +439,12 @@ def run_bench(man: Manifest, repeats: int = 3, stage_samples: int = 8, workdir: 
             "geometric_speedup_vs_reference_paint": (ref / geo) if geo else None,
             "geometric_adaptive": adaptive,
             "paint_fast_speedup_vs_reference": med["label_reference"] / fast,
-            "peak_rss_mib_per_worker": {w: statistics.median(r["peak_rss_mib_max"] for r in tp[w]["runs"])
-                                        for w in tp},
-            "peak_rss_mib_first_last_shard": {w: tp[w]["runs"][-1]["peak_rss_mib_first_last"] for w in tp},
+            "peak_rss_mib_per_worker": {
+                w: statistics.median(r["peak_rss_mib_max"] for r in tp[w]["runs"]) for w in tp
+            },
+            "peak_rss_mib_first_last_shard": {
+                w: tp[w]["runs"][-1]["peak_rss_mib_first_last"] for w in tp
+            },
             "bytes_per_sample": statistics.median(r["bytes_per_sample"] for r in runs2),
             "runs": {f"workers_{w}": tp[w]["runs"] for w in tp},
         }
@@ -390,8 +475,10 @@ def print_table(res: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"datafactory bench: {res['workload']['samples']} samples, K = {res['workload']['k']}, "
-                    f"{res['workload']['width']}x{res['workload']['height']}, medians of {res['workload']['repeats']}")
+    t = Table(
+        title=f"datafactory bench: {res['workload']['samples']} samples, K = {res['workload']['k']}, "
+        f"{res['workload']['width']}x{res['workload']['height']}, medians of {res['workload']['repeats']}"
+    )
     t.add_column("figure")
     t.add_column("value", justify="right")
     sec = res["seconds_per_sample"]
@@ -401,44 +488,74 @@ def print_table(res: dict) -> None:
     sps = res["samples_per_s"]
     t.add_row("samples/s, 1 worker", f"{sps['workers_1']:.2f}")
     t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}")
-    t.add_row("samples/s, run_dataset(workers=2) incl. cluster start", f"{sps['run_dataset_workers_2']:.2f}")
+    t.add_row(
+        "samples/s, run_dataset(workers=2) incl. cluster start",
+        f"{sps['run_dataset_workers_2']:.2f}",
+    )
     t.add_row("scaling efficiency 1 -> 2 workers", f"{res['scaling_efficiency_1_to_2']:.2f}")
-    for key, name in (("geometric_speedup_vs_paint", "geometric labeller (adaptive) speed-up vs fast paint"),
-                      ("geometric_exact_speedup_vs_paint", "geometric labeller (exact) speed-up vs fast paint"),
-                      ("geometric_speedup_vs_reference_paint",
-                       "geometric labeller (adaptive) speed-up vs reference paint")):
+    for key, name in (
+        ("geometric_speedup_vs_paint", "geometric labeller (adaptive) speed-up vs fast paint"),
+        ("geometric_exact_speedup_vs_paint", "geometric labeller (exact) speed-up vs fast paint"),
+        (
+            "geometric_speedup_vs_reference_paint",
+            "geometric labeller (adaptive) speed-up vs reference paint",
+        ),
+    ):
         g = res.get(key)
         t.add_row(name, "n/a" if g is None else f"{g:.1f}x")
     a = res.get("geometric_adaptive")
     if a and a.get("rays_per_pixel") is not None:
-        t.add_row(f"adaptive (stride {a['stride']}): rays cast per pixel", f"{a['rays_per_pixel']:.3f}")
+        t.add_row(
+            f"adaptive (stride {a['stride']}): rays cast per pixel", f"{a['rays_per_pixel']:.3f}"
+        )
         for key, name in (("goto_px", "Goto"), ("lookat_px", "Lookat")):
-            t.add_row(f"adaptive vs exact: {name} distance, px, median / max",
-                      f"{a[key]['median']:.3f} / {a[key]['max']:.3f}")
-        t.add_row("adaptive vs exact: samples compared / non-exposing flag flips",
-                  f"{a['samples']} / {a['non_exposing_flips']}")
-        t.add_row("adaptive vs exact: unseen count error per candidate, median / max",
-                  f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
-                  f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)")
-    t.add_row("fast paint labeller speed-up vs reference", f"{res['paint_fast_speedup_vs_reference']:.1f}x")
+            t.add_row(
+                f"adaptive vs exact: {name} distance, px, median / max",
+                f"{a[key]['median']:.3f} / {a[key]['max']:.3f}",
+            )
+        t.add_row(
+            "adaptive vs exact: samples compared / non-exposing flag flips",
+            f"{a['samples']} / {a['non_exposing_flips']}",
+        )
+        t.add_row(
+            "adaptive vs exact: unseen count error per candidate, median / max",
+            f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
+            f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)",
+        )
+    t.add_row(
+        "fast paint labeller speed-up vs reference",
+        f"{res['paint_fast_speedup_vs_reference']:.1f}x",
+    )
     for w, v in res["peak_rss_mib_per_worker"].items():
         t.add_row(f"peak RSS per worker ({w} worker(s)), MiB", "?" if v is None else f"{v:.0f}")
     t.add_row("bytes per sample on disk", f"{res['bytes_per_sample']:,.0f}")
     m = res["machine"]
     Console().print(t)
-    Console().print(f"machine: {m['nproc']} x {m['cpu']}, {m['ram_gib']} GiB, load at start {m['loadavg_at_start']}")
+    Console().print(
+        f"machine: {m['nproc']} x {m['cpu']}, {m['ram_gib']} GiB, load at start {m['loadavg_at_start']}"
+    )
 
 
-def main(manifest: Path | None = None, json_path: Path = Path("out/bench/bench.json"), repeats: int = 3,
-         stage_samples: int = 8, adaptive_samples: int = 32) -> dict:
+def main(
+    manifest: Path | None = None,
+    json_path: Path = Path("out/bench/bench.json"),
+    repeats: int = 3,
+    stage_samples: int = 8,
+    adaptive_samples: int = 32,
+) -> dict:
     from datafactory.manifest import load_manifest
 
     man = bench_manifest(load_manifest(manifest) if manifest else None)
     from rich.console import Console
 
     console = Console(stderr=True)
-    res = run_bench(man, repeats=repeats, stage_samples=stage_samples, adaptive_samples=adaptive_samples,
-                    log=lambda s: console.log(s))
+    res = run_bench(
+        man,
+        repeats=repeats,
+        stage_samples=stage_samples,
+        adaptive_samples=adaptive_samples,
+        log=lambda s: console.log(s),
+    )
     json_path = Path(json_path)
     json_path.parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(res, indent=2, default=str))

@@ -24,21 +24,35 @@ def _pybullet_depth(scene, intr: Intrinsics, poses, near: float = 0.05, far: flo
 
     cid = p.connect(p.DIRECT)
     try:
-        vis = p.createVisualShape(p.GEOM_MESH, vertices=scene.vertices.tolist(),
-                                  indices=scene.faces.reshape(-1).tolist(), physicsClientId=cid)
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=scene.vertices.tolist(),
+            indices=scene.faces.reshape(-1).tolist(),
+            physicsClientId=cid,
+        )
         p.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=cid)
         fov = 90.0
-        proj = p.computeProjectionMatrixFOV(fov, intr.width / intr.height, near, far, physicsClientId=cid)
+        proj = p.computeProjectionMatrixFOV(
+            fov, intr.width / intr.height, near, far, physicsClientId=cid
+        )
         times, depths = [], []
         for T in poses:
             pose = Pose(T)
             eye = pose.t
             target = eye + pose.R @ [0, 0, 1]
             up = -(pose.R @ [0, 1, 0])
-            view = p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist(), physicsClientId=cid)
+            view = p.computeViewMatrix(
+                eye.tolist(), target.tolist(), up.tolist(), physicsClientId=cid
+            )
             t0 = time.perf_counter()
-            _, _, _, zbuf, _ = p.getCameraImage(intr.width, intr.height, view, proj,
-                                                renderer=p.ER_TINY_RENDERER, physicsClientId=cid)
+            _, _, _, zbuf, _ = p.getCameraImage(
+                intr.width,
+                intr.height,
+                view,
+                proj,
+                renderer=p.ER_TINY_RENDERER,
+                physicsClientId=cid,
+            )
             times.append(time.perf_counter() - t0)
             z = np.asarray(zbuf, np.float64).reshape(intr.height, intr.width)
             zlin = far * near / (far - (far - near) * z)  # OpenGL depth buffer -> z-depth

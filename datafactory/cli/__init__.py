@@ -10,8 +10,12 @@ import typer
 
 from datafactory.cli import audit, bench, inspect, run
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
-                  help="A reproducible dataset factory for learned drone exploration (GoToNet labels).")
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="A reproducible dataset factory for learned drone exploration (GoToNet labels).",
+)
 
 # In the order `datafactory --help` lists them.
 for _module in (run, audit, bench, inspect):

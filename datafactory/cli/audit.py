@@ -8,7 +8,9 @@ import typer
 
 from datafactory.cli.common import DirArg, SchedulerOpt, WorkersOpt, domain_errors
 
-audit_app = typer.Typer(no_args_is_help=True, help="Audits of a finished run (written to DIR/audit/).")
+audit_app = typer.Typer(
+    no_args_is_help=True, help="Audits of a finished run (written to DIR/audit/)."
+)
 
 
 def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None) -> None:
@@ -24,29 +26,40 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
 
     run = FinishedRun(run_dir)
     n = len(run.samples(run.man.audit.density_samples))
-    bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                   console=Console(stderr=True))
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+    )
     with bar:
         task = bar.add_task(f"audit {name}", total=n)
 
         def progress(k: int) -> None:
             bar.advance(task, k)
 
-        with open_executor(workers, scheduler, -(-n // AUDIT_CHUNK), run.man.render.threads) as executor:
+        with open_executor(
+            workers, scheduler, -(-n // AUDIT_CHUNK), run.man.render.threads
+        ) as executor:
             summary = run_audit(run_dir, name, executor, progress)
     typer.echo(AUDITS[name].table(summary))
 
 
 @audit_app.command("density")
 @domain_errors
-def audit_density_cmd(run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None) -> None:
+def audit_density_cmd(
+    run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None
+) -> None:
     """Dense (k=9, argmax) versus sparse (k=3, weighted) labels, beside the paper's table."""
     _audit(run_dir, "density", workers, scheduler)
 
 
 @audit_app.command("visibility")
 @domain_errors
-def audit_visibility_cmd(run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None) -> None:
+def audit_visibility_cmd(
+    run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None
+) -> None:
     """Paint-based unseen masks versus exact visibility: IoU, label error, disagreements."""
     _audit(run_dir, "visibility", workers, scheduler)
 

@@ -12,12 +12,23 @@ from datafactory.cli.common import domain_errors
 
 @domain_errors
 def bench(
-    manifest: Annotated[Path | None, typer.Argument(help="Optional manifest whose [scenes] replace the defaults.")] = None,
-    json_path: Annotated[Path, typer.Option("--json", help="Where to write the figures.")] = Path("out/bench/bench.json"),
+    manifest: Annotated[
+        Path | None, typer.Argument(help="Optional manifest whose [scenes] replace the defaults.")
+    ] = None,
+    json_path: Annotated[Path, typer.Option("--json", help="Where to write the figures.")] = Path(
+        "out/bench/bench.json"
+    ),
     repeats: Annotated[int, typer.Option(min=1, help="Repeats; every figure is their median.")] = 3,
-    stage_samples: Annotated[int, typer.Option(min=1, help="Captures the per-stage costs are timed on.")] = 8,
-    adaptive_samples: Annotated[int, typer.Option(
-        min=1, help="Captures (spread over the shards' scenes) the adaptive geometric labels are checked on.")] = 32,
+    stage_samples: Annotated[
+        int, typer.Option(min=1, help="Captures the per-stage costs are timed on.")
+    ] = 8,
+    adaptive_samples: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            help="Captures (spread over the shards' scenes) the adaptive geometric labels are checked on.",
+        ),
+    ] = 32,
 ) -> None:
     """Benchmark: 64 samples, K=9, 224x224; cost per stage, samples/s with 1 and 2 workers, memory."""
     from datafactory.benchmarks.bench import main as bench_main

@@ -12,16 +12,36 @@ import typer
 from datafactory.errors import DatafactoryError
 
 ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
-DirArg = Annotated[Path, typer.Argument(help="A finished run's output directory (has dataset.json).")]
+DirArg = Annotated[
+    Path, typer.Argument(help="A finished run's output directory (has dataset.json).")
+]
 RunDirArg = Annotated[Path, typer.Argument(help="A run's output directory (has run.json).")]
-OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="Output directory (default: out/<run name>).")]
-WorkersOpt = Annotated[int | None, typer.Option(
-    "--workers", help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
-    show_default=False)]
-SchedulerOpt = Annotated[str | None, typer.Option(
-    "--scheduler", envvar="DASK_SCHEDULER_ADDRESS", help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.")]
-ForceOpt = Annotated[bool, typer.Option(
-    "--force/--no-force", help="Regenerate everything, even if OUT was made from another manifest.")]
+OutOpt = Annotated[
+    Path | None, typer.Option("--out", "-o", help="Output directory (default: out/<run name>).")
+]
+WorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers",
+        help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
+        show_default=False,
+    ),
+]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--scheduler",
+        envvar="DASK_SCHEDULER_ADDRESS",
+        help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.",
+    ),
+]
+ForceOpt = Annotated[
+    bool,
+    typer.Option(
+        "--force/--no-force",
+        help="Regenerate everything, even if OUT was made from another manifest.",
+    ),
+]
 
 
 def _fail(msg: str, code: int = 2) -> None:
@@ -31,6 +51,7 @@ def _fail(msg: str, code: int = 2) -> None:
 
 def domain_errors(fn):  # noqa: ANN001, ANN201
     """A command that turns a :class:`DatafactoryError` into one line and exit code 2."""
+
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):  # noqa: ANN202
         try:
@@ -38,8 +59,10 @@ def domain_errors(fn):  # noqa: ANN001, ANN201
         except DatafactoryError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
-            typer.echo("interrupted: finished shards are kept; run the same command again to resume",
-                       err=True)
+            typer.echo(
+                "interrupted: finished shards are kept; run the same command again to resume",
+                err=True,
+            )
             raise typer.Exit(130) from None
 
     return wrapper

@@ -37,7 +37,9 @@ def _sample(ctx, i: int):  # noqa: ANN001, ANN202
 def sample(
     manifest: ManifestArg,
     shard: Annotated[int, typer.Option(help="Shard id whose poses to draw.")] = 0,
-    out: Annotated[Path | None, typer.Option(help="Write the poses as JSON here (else print).")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Write the poses as JSON here (else print).")
+    ] = None,
 ) -> None:
     """Stage 1b: draw one shard's collision-free poses (no images); prints rejections."""
     from datafactory.pipeline import build_scene
@@ -50,18 +52,29 @@ def sample(
     scene_id = shard % n_scenes
     scene = build_scene(man, scene_id)
     r = RaycastRenderer(scene)
-    draws = sample_poses(r, scene.bounds, man.poses, man.run.samples_in_shard(shard),
-                         rng_for(man.run.seed, Stage.POSES, shard))
-    rec = {"shard": shard, "scene_id": scene_id, "rejected": draws.rejected,
-           "T_world_cam": draws.poses.tolist(),
-           "clearance_m": [float(x) for x in r.distance(draws.poses[:, :3, 3])]}
+    draws = sample_poses(
+        r,
+        scene.bounds,
+        man.poses,
+        man.run.samples_in_shard(shard),
+        rng_for(man.run.seed, Stage.POSES, shard),
+    )
+    rec = {
+        "shard": shard,
+        "scene_id": scene_id,
+        "rejected": draws.rejected,
+        "T_world_cam": draws.poses.tolist(),
+        "clearance_m": [float(x) for x in r.distance(draws.poses[:, :3, 3])],
+    }
     text = json.dumps(rec, indent=1)
     if out is None:
         typer.echo(text)
     else:
         out.write_text(text + "\n")
-        typer.echo(f"{len(draws.poses)} poses of shard {shard} (scene {scene_id}) -> {out}; "
-                   f"rejected {draws.rejected}")
+        typer.echo(
+            f"{len(draws.poses)} poses of shard {shard} (scene {scene_id}) -> {out}; "
+            f"rejected {draws.rejected}"
+        )
 
 
 @domain_errors
@@ -79,7 +92,9 @@ def backproject(
     _, depth, pose = _sample(ctx, i)
     bp = backproject_depth(depth, ctx.intr, pose)
     rgb = np.asarray(ctx.ds[i]["rgb"]).reshape(-1, 3)[bp.valid.ravel()]
-    cloud = trimesh.PointCloud(bp.points[bp.valid], colors=np.c_[rgb, np.full(len(rgb), 255, np.uint8)])
+    cloud = trimesh.PointCloud(
+        bp.points[bp.valid], colors=np.c_[rgb, np.full(len(rgb), 255, np.uint8)]
+    )
     cloud.export(out)
     typer.echo(f"{int(bp.valid.sum())} points of sample {i} -> {out}")
 
@@ -88,7 +103,9 @@ def backproject(
 def paint(
     run_dir: DirArg,
     i: SampleOpt = 0,
-    out: Annotated[Path, typer.Option(help="Painted mesh (.ply), red, with the scene beside it.")] = Path("paint.ply"),
+    out: Annotated[
+        Path, typer.Option(help="Painted mesh (.ply), red, with the scene beside it.")
+    ] = Path("paint.ply"),
 ) -> None:
     """Stage 4: one sample's gradient-culled painted mesh (kept triangles + splats) as PLY."""
     import trimesh
@@ -101,11 +118,17 @@ def paint(
     used = np.unique(pm.faces)
     remap = np.full(len(pm.vertices), -1, np.int64)
     remap[used] = np.arange(len(used))
-    mesh = trimesh.Trimesh(pm.vertices[used], remap[pm.faces], process=False,
-                           face_colors=np.tile([255, 0, 0, 255], (len(pm.faces), 1)))
+    mesh = trimesh.Trimesh(
+        pm.vertices[used],
+        remap[pm.faces],
+        process=False,
+        face_colors=np.tile([255, 0, 0, 255], (len(pm.faces), 1)),
+    )
     mesh.export(out)
-    typer.echo(f"sample {i}: {pm.kept_triangles} triangles kept, {pm.culled_triangles} culled "
-               f"(gradient >= {pm.threshold:.3g}), {pm.splat_points} splats -> {out}")
+    typer.echo(
+        f"sample {i}: {pm.kept_triangles} triangles kept, {pm.culled_triangles} culled "
+        f"(gradient >= {pm.threshold:.3g}), {pm.splat_points} splats -> {out}"
+    )
 
 
 @domain_errors
@@ -132,8 +155,13 @@ def candidates(run_dir: DirArg, i: SampleOpt = 0) -> None:
     for col in ("k", "pixel (x, y)", "depth there, m", "valid", "new position (world), m"):
         t.add_column(col)
     for k in range(len(pix)):
-        t.add_row(str(k), f"({pix[k, 0]:.1f}, {pix[k, 1]:.1f})", f"{depth[rows[k], cols[k]]:.2f}",
-                  "yes" if valid[k] else "no (would collide)", np.array2string(poses[k][:3, 3], precision=2))
+        t.add_row(
+            str(k),
+            f"({pix[k, 0]:.1f}, {pix[k, 1]:.1f})",
+            f"{depth[rows[k], cols[k]]:.2f}",
+            "yes" if valid[k] else "no (would collide)",
+            np.array2string(poses[k][:3, 3], precision=2),
+        )
     Console().print(t)
 
 
@@ -141,7 +169,9 @@ def candidates(run_dir: DirArg, i: SampleOpt = 0) -> None:
 def count(
     run_dir: DirArg,
     i: SampleOpt = 0,
-    out: Annotated[Path | None, typer.Option(help="Write each candidate's painted view as PNG here.")] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="Write each candidate's painted view as PNG here.")
+    ] = None,
 ) -> None:
     """Stage 6: render one sample's candidates with paint, count unseen pixels, weigh.
 
@@ -177,18 +207,28 @@ def count(
         counts[k], cents[k] = u.count, u.centroid
         if out is not None:
             cv2.imwrite(str(out / f"sample-{i:05d}-candidate-{k:02d}.png"), f.rgb[..., ::-1])
-    goto, lookat, non_exp = goto_lookat(counts, cents, pix, depth, intr.shape, lab.non_exposing_fraction)
+    goto, lookat, non_exp = goto_lookat(
+        counts, cents, pix, depth, intr.shape, lab.non_exposing_fraction
+    )
     hw = intr.width * intr.height
     for k in range(len(pix)):
-        state = f"N = {counts[k]:6d} ({counts[k] / hw:6.2%})  m = ({cents[k, 0]:.1f}, {cents[k, 1]:.1f})" \
-            if valid[k] else "invalid (would collide)"
+        state = (
+            f"N = {counts[k]:6d} ({counts[k] / hw:6.2%})  m = ({cents[k, 0]:.1f}, {cents[k, 1]:.1f})"
+            if valid[k]
+            else "invalid (would collide)"
+        )
         typer.echo(f"candidate {k} at ({pix[k, 0]:.1f}, {pix[k, 1]:.1f}): {state}")
     stored = ctx.ds[i]
-    same = ("goto" in stored and np.array_equal(stored["goto"], goto)
-            and np.array_equal(stored["lookat"], lookat))
-    typer.echo(f"goto ({goto[0]:.1f}, {goto[1]:.1f})  lookat ({lookat[0]:.1f}, {lookat[1]:.1f})"
-               f"{'  non-exposing: deepest pixel' if non_exp else ''}; "
-               f"{'equal to' if same else 'DIFFERENT from'} the stored labels")
+    same = (
+        "goto" in stored
+        and np.array_equal(stored["goto"], goto)
+        and np.array_equal(stored["lookat"], lookat)
+    )
+    typer.echo(
+        f"goto ({goto[0]:.1f}, {goto[1]:.1f})  lookat ({lookat[0]:.1f}, {lookat[1]:.1f})"
+        f"{'  non-exposing: deepest pixel' if non_exp else ''}; "
+        f"{'equal to' if same else 'DIFFERENT from'} the stored labels"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -21,8 +21,10 @@ from datafactory.cli.common import (
 def validate(manifest: ManifestArg) -> None:
     """Check a manifest; print its hash and size. Writes nothing."""
     man = load(manifest)
-    typer.echo(f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
-               f"{man.run.samples_per_shard} samples)")
+    typer.echo(
+        f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
+        f"{man.run.samples_per_shard} samples)"
+    )
 
 
 @domain_errors
@@ -42,25 +44,36 @@ def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
 
 
 @domain_errors
-def capture(manifest: ManifestArg, out: OutOpt = None, workers: WorkersOpt = None, force: ForceOpt = False) -> None:
+def capture(
+    manifest: ManifestArg, out: OutOpt = None, workers: WorkersOpt = None, force: ForceOpt = False
+) -> None:
     """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels."""
     from datafactory.run import run_dataset
 
     man = load(manifest)
     man = man.model_copy(update={"labels": man.labels.model_copy(update={"enabled": False})})
     res = run_dataset(man, out_dir(man, out), workers=workers, force=force)
-    typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
+    typer.echo(
+        f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}"
+    )
 
 
 @domain_errors
-def run(manifest: ManifestArg, out: OutOpt = None, workers: WorkersOpt = None, scheduler: SchedulerOpt = None,
-        force: ForceOpt = False) -> None:
+def run(
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    force: ForceOpt = False,
+) -> None:
     """Every stage, shard by shard: scenes, poses, RGB-D, labels; then the index."""
     from datafactory.run import run_dataset
 
     man = load(manifest)
     res = run_dataset(man, out_dir(man, out), workers=workers, force=force, scheduler=scheduler)
-    typer.echo(f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}")
+    typer.echo(
+        f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}"
+    )
     if res["report"]:
         typer.echo(f"QA report: {res['report']}")
 
@@ -82,22 +95,37 @@ def label(run_dir: RunDirArg, workers: WorkersOpt = None, scheduler: SchedulerOp
 
     state = read_manifest(run_dir / "run.json")
     if state is None:
-        raise ShardError(f"{run_dir}: no run.json; label a directory written by `datafactory run` or `capture`")
+        raise ShardError(
+            f"{run_dir}: no run.json; label a directory written by `datafactory run` or `capture`"
+        )
     man = parse_manifest(state["manifest"], f"{run_dir / 'run.json'} [manifest]")
     index = run_dir / "dataset.json"
     if not index.is_file():
-        raise ShardError(f"{run_dir}: no dataset.json (the run has not finished); run it again first")
+        raise ShardError(
+            f"{run_dir}: no dataset.json (the run has not finished); run it again first"
+        )
     scene_files = json.loads(index.read_text())["scenes"]
     plan = make_plan(man, run_dir, tuple(scene_files[k] for k in sorted(scene_files, key=int)))
     with RunLock(run_dir):
         done = [i for i in range(man.run.shards) if shard_is_complete(plan, i)]
         total = sum(man.run.samples_in_shard(i) for i in done)
-        with rp.Progress(rp.TextColumn("{task.description}"), rp.BarColumn(), rp.MofNCompleteColumn(),
-                         rp.TimeRemainingColumn(), transient=False) as bar, \
-                open_executor(workers, scheduler, len(done), man.render.threads) as executor:
+        with (
+            rp.Progress(
+                rp.TextColumn("{task.description}"),
+                rp.BarColumn(),
+                rp.MofNCompleteColumn(),
+                rp.TimeRemainingColumn(),
+                transient=False,
+            ) as bar,
+            open_executor(workers, scheduler, len(done), man.render.threads) as executor,
+        ):
             task = bar.add_task(f"labels ({len(done)} shards)", total=total)
-            executor.map_shards(replace(plan, render_threads=executor.render_threads), done, relabel_shard,
-                                progress=lambda n: bar.advance(task, n))
+            executor.map_shards(
+                replace(plan, render_threads=executor.render_threads),
+                done,
+                relabel_shard,
+                progress=lambda n: bar.advance(task, n),
+            )
     typer.echo(f"labelled {total} samples in {len(done)} shards of {run_dir}")
 
 

@@ -19,8 +19,9 @@ __all__ = ["AUDIT_CHUNK", "Executor", "Progress", "ShardTask", "open_executor"]
 
 
 @contextlib.contextmanager
-def open_executor(workers: int | None, scheduler: str | None, n_tasks: int,
-                  render_threads: int = 0) -> Iterator[Executor]:
+def open_executor(
+    workers: int | None, scheduler: str | None, n_tasks: int, render_threads: int = 0
+) -> Iterator[Executor]:
     """The executor of a run, its cluster (if any) stopped or disconnected on exit.
 
     Parameters

@@ -34,8 +34,13 @@ class Executor(Protocol):
 
     render_threads: int
 
-    def map_shards(self, plan: RunPlan, shard_ids: Sequence[int], task: ShardTask,
-                   progress: Progress | None = None) -> list[dict]:
+    def map_shards(
+        self,
+        plan: RunPlan,
+        shard_ids: Sequence[int],
+        task: ShardTask,
+        progress: Progress | None = None,
+    ) -> list[dict]:
         """``task(plan, shard_id, progress)`` for every shard id; the records of those that finished.
 
         ``progress(n)`` is called in this thread with samples finished; a shard's count
@@ -49,8 +54,14 @@ class Executor(Protocol):
         """
         ...
 
-    def map(self, fn: Callable, args: Sequence[tuple], weights: Sequence[int] | None = None,
-            progress: Progress | None = None, name: str = "task") -> list:
+    def map(
+        self,
+        fn: Callable,
+        args: Sequence[tuple],
+        weights: Sequence[int] | None = None,
+        progress: Progress | None = None,
+        name: str = "task",
+    ) -> list:
         """``[fn(*a) for a in args]``, in the order of ``args``.
 
         ``progress(weights[i])`` (1 without ``weights``) is called in this thread as

@@ -58,19 +58,31 @@ class DaskExecutor:
         self.render_threads = render_threads
         self.retries = retries
 
-    def map_shards(self, plan: RunPlan, shard_ids: Sequence[int], task: ShardTask,
-                   progress: Progress | None = None) -> list[dict]:
+    def map_shards(
+        self,
+        plan: RunPlan,
+        shard_ids: Sequence[int],
+        task: ShardTask,
+        progress: Progress | None = None,
+    ) -> list[dict]:
         if not shard_ids:
             return []
         # Workers elsewhere resolve a relative OUT against their own cwd.
         plan = replace(plan, out=str(Path(plan.out).resolve()))
         return _map_shards(self.client, plan, shard_ids, task, progress, self.retries)
 
-    def map(self, fn: Callable, args: Sequence[tuple], weights: Sequence[int] | None = None,
-            progress: Progress | None = None, name: str = "task") -> list:
+    def map(
+        self,
+        fn: Callable,
+        args: Sequence[tuple],
+        weights: Sequence[int] | None = None,
+        progress: Progress | None = None,
+        name: str = "task",
+    ) -> list:
         # One call's keys must not collide with another's on a shared cluster.
-        return _map_ordered(self.client, fn, args, f"{name}-{uuid.uuid4().hex[:8]}", progress, weights,
-                            self.retries)
+        return _map_ordered(
+            self.client, fn, args, f"{name}-{uuid.uuid4().hex[:8]}", progress, weights, self.retries
+        )
 
     def chunk(self, n_items: int) -> int:
         # A task is sent, scheduled and its result gathered: a few samples amortise that.
@@ -92,8 +104,13 @@ def distributed_available() -> bool:
 
 
 @contextlib.contextmanager
-def dask_executor(workers: int | None = None, scheduler: str | None = None, n_tasks: int | None = None,
-                  render_threads: int = 0, dashboard: bool = False) -> Iterator[DaskExecutor]:
+def dask_executor(
+    workers: int | None = None,
+    scheduler: str | None = None,
+    n_tasks: int | None = None,
+    render_threads: int = 0,
+    dashboard: bool = False,
+) -> Iterator[DaskExecutor]:
     """A :class:`DaskExecutor` on the run's cluster (see :func:`cluster_client`), closed on exit.
 
     ``render_threads`` is the manifest's ``[render] threads`` (see :func:`dask_render_threads`).
@@ -139,8 +156,10 @@ def _import_distributed():  # noqa: ANN202
     try:
         import distributed
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
-        raise DatafactoryError("dask.distributed is not installed: pip install 'dask[distributed]', "
-                               "or run in-process with --workers 0") from exc
+        raise DatafactoryError(
+            "dask.distributed is not installed: pip install 'dask[distributed]', "
+            "or run in-process with --workers 0"
+        ) from exc
     return distributed
 
 
@@ -153,8 +172,12 @@ def default_workers() -> int:
 
 
 @contextlib.contextmanager
-def cluster_client(workers: int | None = None, scheduler: str | None = None, dashboard: bool = False,
-                   n_tasks: int | None = None) -> Iterator:
+def cluster_client(
+    workers: int | None = None,
+    scheduler: str | None = None,
+    dashboard: bool = False,
+    n_tasks: int | None = None,
+) -> Iterator:
     """A ``distributed.Client`` of the run's cluster, closed (and a local cluster stopped) on exit.
 
     ``scheduler``: connect to that existing cluster (``workers`` is ignored). Otherwise a
@@ -170,7 +193,10 @@ def cluster_client(workers: int | None = None, scheduler: str | None = None, das
     n = workers or default_workers()
     if n_tasks is not None:
         n = max(1, min(n, n_tasks))
-    with local_cluster(n, dashboard) as cluster, distributed.Client(cluster, set_as_default=False) as c:
+    with (
+        local_cluster(n, dashboard) as cluster,
+        distributed.Client(cluster, set_as_default=False) as c,
+    ):
         if dashboard:
             log.warning("dask dashboard: %s", c.dashboard_link)
         yield c
@@ -193,9 +219,14 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
             # Without a dashboard the scheduler still serves health routes over HTTP, on
             # port 8787 unless told otherwise: a free loopback port, so nothing warns.
             http = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-            cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                                               dashboard_address=":8787" if dashboard else None,
-                                               silence_logs=logging.ERROR, scheduler_kwargs=http)
+            cluster = distributed.LocalCluster(
+                n_workers=n_workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":8787" if dashboard else None,
+                silence_logs=logging.ERROR,
+                scheduler_kwargs=http,
+            )
         with cluster:
             yield cluster
     finally:
@@ -213,14 +244,18 @@ def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout
     try:
         client = distributed.Client(address, timeout=f"{timeout_s}s", set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:
-        raise DatafactoryError(f"cannot reach the Dask scheduler at {address!r} (--scheduler or "
-                               f"DASK_SCHEDULER_ADDRESS): {exc}") from None
+        raise DatafactoryError(
+            f"cannot reach the Dask scheduler at {address!r} (--scheduler or "
+            f"DASK_SCHEDULER_ADDRESS): {exc}"
+        ) from None
     try:
         client.wait_for_workers(1, timeout=workers_timeout_s)
     except TimeoutError:
         client.close()
-        raise DatafactoryError(f"the Dask scheduler at {address!r} has had no worker for "
-                               f"{workers_timeout_s:.0f} s; start some with `dask worker {address}`") from None
+        raise DatafactoryError(
+            f"the Dask scheduler at {address!r} has had no worker for "
+            f"{workers_timeout_s:.0f} s; start some with `dask worker {address}`"
+        ) from None
     return client
 
 
@@ -228,12 +263,24 @@ def _warn_malloc_trim(client) -> None:  # noqa: ANN001
     got = client.run(os.getenv, "MALLOC_TRIM_THRESHOLD_")
     slow = sorted(w for w, v in got.items() if v == "65536")
     if slow:
-        log.warning("%d worker(s) run with MALLOC_TRIM_THRESHOLD_=65536 (e.g. %s), which slows "
-                    "rendering; start them with DASK_CONFIG=%s", len(slow), slow[0], DASK_YAML)
+        log.warning(
+            "%d worker(s) run with MALLOC_TRIM_THRESHOLD_=65536 (e.g. %s), which slows "
+            "rendering; start them with DASK_CONFIG=%s",
+            len(slow),
+            slow[0],
+            DASK_YAML,
+        )
 
 
-def _map_ordered(client, fn: Callable, args: Sequence[tuple], name: str, progress: Progress | None,  # noqa: ANN001
-                 weights: Sequence[int] | None, retries: int) -> list:
+def _map_ordered(
+    client,
+    fn: Callable,
+    args: Sequence[tuple],
+    name: str,
+    progress: Progress | None,  # noqa: ANN001
+    weights: Sequence[int] | None,
+    retries: int,
+) -> list:
     """``[fn(*a) for a in args]`` as one Dask task each, results in the order of ``args``.
 
     ``progress(weights[i])`` is called in this thread as task ``i`` finishes. A task that
@@ -243,8 +290,10 @@ def _map_ordered(client, fn: Callable, args: Sequence[tuple], name: str, progres
     """
     from distributed import as_completed
 
-    futures = {client.submit(fn, *a, key=f"{name}-{i}", pure=False, retries=retries): i
-               for i, a in enumerate(args)}
+    futures = {
+        client.submit(fn, *a, key=f"{name}-{i}", pure=False, retries=retries): i
+        for i, a in enumerate(args)
+    }
     results: list = [None] * len(args)
     failures: list[tuple[int, str]] = []
     for fut in as_completed(list(futures), loop=client.loop):
@@ -264,8 +313,14 @@ def _map_ordered(client, fn: Callable, args: Sequence[tuple], name: str, progres
     return results
 
 
-def _map_shards(client, plan: RunPlan, shard_ids: Sequence[int], task: ShardTask,  # noqa: ANN001
-                progress: Progress | None, retries: int) -> list[dict]:
+def _map_shards(
+    client,
+    plan: RunPlan,
+    shard_ids: Sequence[int],
+    task: ShardTask,  # noqa: ANN001
+    progress: Progress | None,
+    retries: int,
+) -> list[dict]:
     from distributed import as_completed
 
     topic = f"datafactory-progress-{uuid.uuid4().hex[:12]}"
@@ -296,9 +351,19 @@ def _map_shards(client, plan: RunPlan, shard_ids: Sequence[int], task: ShardTask
     # The key names the task and the dataset (manifest and OUT), so two runs sharing a
     # cluster never share a task, and a rerun after a killed driver joins a still-running one.
     key = hashlib.sha256(f"{plan.manifest_hash}|{plan.out}".encode()).hexdigest()[:8]
-    futures = {client.submit(shard_task, task, plan, sid, topic if progress else "",
-                             key=f"{task.__name__}-{sid}-{key}", pure=False, retries=retries): sid
-               for sid in shard_ids}
+    futures = {
+        client.submit(
+            shard_task,
+            task,
+            plan,
+            sid,
+            topic if progress else "",
+            key=f"{task.__name__}-{sid}-{key}",
+            pure=False,
+            retries=retries,
+        ): sid
+        for sid in shard_ids
+    }
     records: list[dict] = []
     failures: list[tuple[int, BaseException | str]] = []
     ac = as_completed(list(futures), loop=client.loop)

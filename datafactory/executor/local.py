@@ -23,8 +23,13 @@ class LocalExecutor:
     def __init__(self, render_threads: int = 0) -> None:
         self.render_threads = render_threads
 
-    def map_shards(self, plan: RunPlan, shard_ids: Sequence[int], task: ShardTask,
-                   progress: Progress | None = None) -> list[dict]:
+    def map_shards(
+        self,
+        plan: RunPlan,
+        shard_ids: Sequence[int],
+        task: ShardTask,
+        progress: Progress | None = None,
+    ) -> list[dict]:
         records, failures = [], []
         for sid in shard_ids:
             try:
@@ -35,8 +40,14 @@ class LocalExecutor:
             raise_failures(failures)
         return records
 
-    def map(self, fn: Callable, args: Sequence[tuple], weights: Sequence[int] | None = None,
-            progress: Progress | None = None, name: str = "task") -> list:
+    def map(
+        self,
+        fn: Callable,
+        args: Sequence[tuple],
+        weights: Sequence[int] | None = None,
+        progress: Progress | None = None,
+        name: str = "task",
+    ) -> list:
         results = []
         for i, a in enumerate(args):
             results.append(fn(*a))

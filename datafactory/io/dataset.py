@@ -29,7 +29,9 @@ class Dataset:
             raise ShardError(f"{self.root}: not a finished dataset (no dataset.json)")
         self.index = json.loads(index_path.read_text())
         self.manifest: dict = self.index["manifest"]
-        self._groups = [zarr.open_group(str(self.root / s["path"]), mode="r") for s in self.index["shards"]]
+        self._groups = [
+            zarr.open_group(str(self.root / s["path"]), mode="r") for s in self.index["shards"]
+        ]
         self._sizes = [int(s["samples"]) for s in self.index["shards"]]
         self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(np.int64)
 

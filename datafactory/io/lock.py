@@ -26,8 +26,10 @@ class RunLock:
             fh.seek(0)
             holder = fh.read().strip() or "another process"
             fh.close()
-            raise RunLockedError(f"{self.path.parent}: another run is writing here ({holder}); "
-                                 "wait for it to finish or use another --out") from None
+            raise RunLockedError(
+                f"{self.path.parent}: another run is writing here ({holder}); "
+                "wait for it to finish or use another --out"
+            ) from None
         fh.seek(0)
         fh.truncate()
         fh.write(f"pid {os.getpid()}")

@@ -26,8 +26,16 @@ LOCK = ".lock"
 OWNED: dict[str, tuple[str, ...]] = {
     # folder of OUT ('' = OUT itself) -> regular expressions of the names datafactory gives
     "": (r"dataset\.json", r"run\.json", r"\.lock", r"\.(dataset|run)\.json\.tmp-.*"),
-    "shards": (r"shard-\d{5}\.zarr", r"shard-\d{5}\.manifest\.json", r"\.shard-\d{5}\.(zarr|manifest\.json)\.tmp-.*"),
-    "scenes": (r"scene-\d{5}\.(npz|ply)", r"\.scene-\d{5}\.(npz|ply)\.tmp-.*", r"scene-\d{5}\.(tmp\.ply|npz\.tmp\.npz)"),
+    "shards": (
+        r"shard-\d{5}\.zarr",
+        r"shard-\d{5}\.manifest\.json",
+        r"\.shard-\d{5}\.(zarr|manifest\.json)\.tmp-.*",
+    ),
+    "scenes": (
+        r"scene-\d{5}\.(npz|ply)",
+        r"\.scene-\d{5}\.(npz|ply)\.tmp-.*",
+        r"scene-\d{5}\.(tmp\.ply|npz\.tmp\.npz)",
+    ),
     "report": (r"index\.html", r"\.index\.html\.tmp-.*"),
     "audit": (r"(density|visibility)\.(json|npz)", r"\.(density|visibility)\.(json|npz)\.tmp-.*"),
 }
@@ -77,7 +85,9 @@ def check_out(out: Path, force: bool = False) -> None:
     out = Path(out)
     why = _dangerous(out)
     if why:
-        raise OutDirError(f"--out {str(out)!r}: refused, {why}; give a folder of its own, e.g. out/NAME")
+        raise OutDirError(
+            f"--out {str(out)!r}: refused, {why}; give a folder of its own, e.g. out/NAME"
+        )
     for p in (out, *out.parents):
         if p.exists() and not p.is_dir():
             what = "is a file" if p == out else f"is inside {p}, which is a file"
@@ -90,8 +100,10 @@ def check_out(out: Path, force: bool = False) -> None:
         raise OutDirError(f"--out {out}: cannot be read ({exc.strerror or exc})") from None
     if names - {LOCK}:
         verb = "--force never deletes files datafactory did not write; " if force else ""
-        raise OutDirError(f"--out {out}: is not empty and was not made by datafactory (no run.json); "
-                          f"{verb}give a new or empty folder")
+        raise OutDirError(
+            f"--out {out}: is not empty and was not made by datafactory (no run.json); "
+            f"{verb}give a new or empty folder"
+        )
 
 
 def wipe(out: Path) -> list[Path]:
@@ -102,7 +114,9 @@ def wipe(out: Path) -> list[Path]:
     """
     out = Path(out)
     if not is_ours(out):
-        raise OutDirError(f"--out {out}: was not made by datafactory (no run.json); nothing removed")
+        raise OutDirError(
+            f"--out {out}: was not made by datafactory (no run.json); nothing removed"
+        )
     kept: list[Path] = []
     for folder in OWNED:
         d = out / folder if folder else out

@@ -30,10 +30,13 @@ class FinishedRun:
 
         self.root = Path(root)
         self.ds: Dataset = open_dataset(self.root)
-        self.man: Manifest = parse_manifest(self.ds.manifest, f"{self.root / 'dataset.json'} [manifest]")
+        self.man: Manifest = parse_manifest(
+            self.ds.manifest, f"{self.root / 'dataset.json'} [manifest]"
+        )
         scenes = self.ds.index["scenes"]
-        self.plan = make_plan(self.man, self.root, tuple(scenes[k] for k in sorted(scenes, key=int)),
-                              render_threads)
+        self.plan = make_plan(
+            self.man, self.root, tuple(scenes[k] for k in sorted(scenes, key=int)), render_threads
+        )
         self.intr: Intrinsics = self.plan.intrinsics
 
     def renderer(self, scene_id: int) -> Renderer:

@@ -82,9 +82,19 @@ def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], 
         arr = np.asarray(arrays[name])
         chunks = _chunks(arr)
         group.create_array(name, data=arr, chunks=chunks, shards=_sharding(arr, chunks))
-        entries[name] = {"shape": list(arr.shape), "dtype": arr.dtype.str, "checksum": array_checksum(arr)}
+        entries[name] = {
+            "shape": list(arr.shape),
+            "dtype": arr.dtype.str,
+            "checksum": array_checksum(arr),
+        }
     replace_dir(tmp, final)
-    record = {"format": SHARD_FORMAT, "shard_id": shard_id, "path": final.name, "arrays": entries, **meta}
+    record = {
+        "format": SHARD_FORMAT,
+        "shard_id": shard_id,
+        "path": final.name,
+        "arrays": entries,
+        **meta,
+    }
     write_json(manifest_path, record)
     return record
 
@@ -124,5 +134,7 @@ def checksum_problems(shard_path: Path, record: dict) -> list[str]:
             continue
         got = array_checksum(np.asarray(arr))
         if got != entry["checksum"]:
-            problems.append(f"array {name!r}: checksum mismatch (expected {entry['checksum'][:19]}..., got {got[:19]}...)")
+            problems.append(
+                f"array {name!r}: checksum mismatch (expected {entry['checksum'][:19]}..., got {got[:19]}...)"
+            )
     return problems

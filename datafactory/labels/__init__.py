@@ -43,8 +43,14 @@ def labeller_for(cfg: LabelConfig, reference: bool = False) -> Labeller:
     return fast
 
 
-def label_sample(renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: F64 | Pose, cfg: LabelConfig,
-                 reference: bool = False) -> SampleLabels:
+def label_sample(
+    renderer: Renderer,
+    intr: Intrinsics,
+    depth_m: F32,
+    pose: F64 | Pose,
+    cfg: LabelConfig,
+    reference: bool = False,
+) -> SampleLabels:
     """Labels of one capture by the labeller ``cfg`` names (see :func:`labeller_for`)."""
     return _label_sample(labeller_for(cfg, reference), renderer, intr, depth_m, pose, cfg)
 

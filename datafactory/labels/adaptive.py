@@ -116,8 +116,17 @@ def adaptive_levels(h: int, w: int, stride: int) -> tuple[np.ndarray, tuple[_Lev
     return first, tuple(levels)
 
 
-def adaptive_unseen(caster: RayCaster, planes: np.ndarray, origins: F64, dirs32: F32, h: int, w: int,
-                    stride: int, exact_unseen: ExactTest, stats: dict | None) -> tuple[Bool, Bool]:
+def adaptive_unseen(
+    caster: RayCaster,
+    planes: np.ndarray,
+    origins: F64,
+    dirs32: F32,
+    h: int,
+    w: int,
+    stride: int,
+    exact_unseen: ExactTest,
+    stats: dict | None,
+) -> tuple[Bool, Bool]:
     """(G, N) bool unseen masks of the candidates at ``origins`` by adaptive sampling, and
     (G, N) bool: the pixels that were ray cast.
 

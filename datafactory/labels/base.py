@@ -35,8 +35,12 @@ class LabelConfig:
 
     @staticmethod
     def of(man: Manifest) -> LabelConfig:
-        return LabelConfig(man.labels, man.poses.clearance_m, man.audit.visibility_tolerance_m,
-                           man.audit.visibility_tolerance_rel)
+        return LabelConfig(
+            man.labels,
+            man.poses.clearance_m,
+            man.audit.visibility_tolerance_m,
+            man.audit.visibility_tolerance_rel,
+        )
 
     def with_labels(self, **update: object) -> LabelConfig:
         """This config with some ``[labels]`` settings changed (e.g. the audit's grids)."""
@@ -85,8 +89,15 @@ class Labeller(Protocol):
     @property
     def stores_candidate_rgb(self) -> bool: ...
 
-    def unseen(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cands: CandidatePlan, cfg: LabelConfig) -> Unseen:
+    def unseen(
+        self,
+        renderer: Renderer,
+        intr: Intrinsics,
+        depth_m: F32,
+        pose: Pose,
+        cands: CandidatePlan,
+        cfg: LabelConfig,
+    ) -> Unseen:
         """The unseen pixels of every valid candidate of the capture (``depth_m``, ``pose``)."""
         ...
 
@@ -131,8 +142,14 @@ def plan(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelConfig) -> Candid
     return CandidatePlan(pixels, valid, poses)
 
 
-def label_sample(labeller: Labeller, renderer: Renderer, intr: Intrinsics, depth_m: F32,
-                 pose: F64 | Pose, cfg: LabelConfig) -> SampleLabels:
+def label_sample(
+    labeller: Labeller,
+    renderer: Renderer,
+    intr: Intrinsics,
+    depth_m: F32,
+    pose: F64 | Pose,
+    cfg: LabelConfig,
+) -> SampleLabels:
     """Labels of one capture by ``labeller``: the skeleton every method shares.
 
     Parameters
@@ -150,7 +167,18 @@ def label_sample(labeller: Labeller, renderer: Renderer, intr: Intrinsics, depth
     assert len(u.pixels) == todo.size, "one pixel set per valid candidate"
     for i, pix in zip(todo, u.pixels, strict=True):
         counts[i], centroids[i] = count_and_centroid(pix, intr.width)
-    goto, lookat, non_exp = goto_lookat(counts, centroids, cands.pixels, depth_m, intr.shape,
-                                        cfg.labels.non_exposing_fraction)
-    return SampleLabels(goto, lookat, non_exp, counts, centroids, cands.valid, u.candidate_rgb,
-                        u.kept_triangles, u.culled_triangles, u.splat_points)
+    goto, lookat, non_exp = goto_lookat(
+        counts, centroids, cands.pixels, depth_m, intr.shape, cfg.labels.non_exposing_fraction
+    )
+    return SampleLabels(
+        goto,
+        lookat,
+        non_exp,
+        counts,
+        centroids,
+        cands.valid,
+        u.candidate_rgb,
+        u.kept_triangles,
+        u.culled_triangles,
+        u.splat_points,
+    )

@@ -15,8 +15,14 @@ ABS_MARGIN_M = 1e-4
 """Float32 slack of :func:`reachable_faces`'s plane tests, besides its pixel margin."""
 
 
-def reachable_faces(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Pose, origins: F64,
-                    margin_px: float = 1.0) -> Bool:
+def reachable_faces(
+    vertices: F64,
+    faces: np.ndarray,
+    intr: Intrinsics,
+    pose: Pose,
+    origins: F64,
+    margin_px: float = 1.0,
+) -> Bool:
     """(F,) bool: triangles some candidate ray can hit.
 
     Every ray of a candidate at ``origins[i]`` (orientation ``pose.R``) lies inside the
@@ -40,7 +46,7 @@ def reachable_faces(vertices: F64, faces: np.ndarray, intr: Intrinsics, pose: Po
     # Each candidate's 5 bits go into one uint64 per vertex, 12 candidates a word, so the
     # three per-face gathers (the cost) happen once per 12 candidates, not per candidate.
     for g0 in range(0, len(off), 12):
-        group = off[g0:g0 + 12]
+        group = off[g0 : g0 + 12]
         word = np.zeros(len(pc), np.uint64)
         for j, (ox, oy, oz) in enumerate(group):
             x, y, z = x0 - ox, y0 - oy, z0 - oz

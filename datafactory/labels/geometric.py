@@ -48,10 +48,19 @@ class GeometricReference:
 
     stores_candidate_rgb: bool = True
 
-    def unseen(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cands: CandidatePlan, cfg: LabelConfig) -> Unseen:
+    def unseen(
+        self,
+        renderer: Renderer,
+        intr: Intrinsics,
+        depth_m: F32,
+        pose: Pose,
+        cands: CandidatePlan,
+        cfg: LabelConfig,
+    ) -> Unseen:
         k = len(cands.pixels)
-        cand_rgb = np.zeros((k, *intr.shape, 3), np.uint8) if cfg.labels.store_candidate_rgb else None
+        cand_rgb = (
+            np.zeros((k, *intr.shape, 3), np.uint8) if cfg.labels.store_candidate_rgb else None
+        )
         pixels = []
         for i in cands.todo:
             cp = Pose(cands.poses[i])
@@ -60,7 +69,9 @@ class GeometricReference:
                 cand_rgb[i], cd = frame.rgb, frame.depth_m
             else:
                 cd = renderer.render_depth(intr, cp)
-            mask = geometric_unseen(cd, cp, depth_m, pose, intr, cfg.visibility_tol_m, cfg.visibility_tol_rel)
+            mask = geometric_unseen(
+                cd, cp, depth_m, pose, intr, cfg.visibility_tol_m, cfg.visibility_tol_rel
+            )
             pixels.append(np.flatnonzero(mask))
         return Unseen(pixels, cand_rgb)
 
@@ -75,8 +86,15 @@ class Geometric:
     stats: dict | None = field(default=None, compare=False)
     stores_candidate_rgb: bool = False
 
-    def unseen(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cands: CandidatePlan, cfg: LabelConfig) -> Unseen:
+    def unseen(
+        self,
+        renderer: Renderer,
+        intr: Intrinsics,
+        depth_m: F32,
+        pose: Pose,
+        cands: CandidatePlan,
+        cfg: LabelConfig,
+    ) -> Unseen:
         todo = cands.todo
         if not todo.size:
             return Unseen([])
@@ -88,25 +106,38 @@ class Geometric:
         tables = capture_tables(depth_m, intr)
         faces: Bool | None = None
         if CULL_FACES:
-            faces = reachable_faces(renderer.scene.vertices, renderer.scene.faces, intr, pose,
-                                    poses[todo, :3, 3])
+            faces = reachable_faces(
+                renderer.scene.vertices, renderer.scene.faces, intr, pose, poses[todo, :3, 3]
+            )
             faces = None if faces.all() else faces
         tol_m, tol_rel = cfg.visibility_tol_m, cfg.visibility_tol_rel
         stride = cfg.labels.geometric_stride
         if stride > 1 and h >= 2 and w >= 2:
+
             def exact(t_j: F32, pix: np.ndarray, origin_rows: F64) -> Bool:
                 return unseen_at(t_j, pix, origin_rows, pose, intr, tables, tol_m, tol_rel)
 
-            masks, _ = adaptive_unseen(renderer.caster(faces), renderer.face_planes(), poses[todo, :3, 3],
-                                       dirs.astype(np.float32), h, w, stride, exact, stats)
+            masks, _ = adaptive_unseen(
+                renderer.caster(faces),
+                renderer.face_planes(),
+                poses[todo, :3, 3],
+                dirs.astype(np.float32),
+                h,
+                w,
+                stride,
+                exact,
+                stats,
+            )
             return Unseen([np.flatnonzero(m) for m in masks])
         pixels = []
         per_call = max(1, MAX_RAYS_PER_CALL // n)
         for g0 in range(0, todo.size, per_call):
-            origins = poses[todo[g0:g0 + per_call], :3, 3]
+            origins = poses[todo[g0 : g0 + per_call], :3, 3]
             t = renderer.cast_t_shared(origins, dirs, faces)
-            pixels += [unseen_pixels(t[j], origins[j], pose, intr, tables, tol_m, tol_rel)
-                       for j in range(len(origins))]
+            pixels += [
+                unseen_pixels(t[j], origins[j], pose, intr, tables, tol_m, tol_rel)
+                for j in range(len(origins))
+            ]
         if stats is not None:
             stats["rays"] = stats.get("rays", 0) + todo.size * n
             stats["pixels"] = stats.get("pixels", 0) + todo.size * n

@@ -64,7 +64,11 @@ def far_from_paint(rgb_u8: U8, paint_rgb: tuple[int, int, int], threshold: float
         lut = np.full(1 << 24, -1, np.int8)
         _LUTS[key] = lut
     c = np.asarray(rgb_u8, np.uint8).reshape(-1, 3)
-    code = (c[:, 0].astype(np.int32) << 16) | (c[:, 1].astype(np.int32) << 8) | c[:, 2].astype(np.int32)
+    code = (
+        (c[:, 0].astype(np.int32) << 16)
+        | (c[:, 1].astype(np.int32) << 8)
+        | c[:, 2].astype(np.int32)
+    )
     got = lut[code]
     unknown = got < 0
     if unknown.any():
@@ -75,8 +79,14 @@ def far_from_paint(rgb_u8: U8, paint_rgb: tuple[int, int, int], threshold: float
     return got.astype(bool)
 
 
-def unseen_pixels(renderer: Renderer, overlay: PaintOverlay, intr: Intrinsics, pose: Pose,
-                  origins: F64, threshold: float) -> list[np.ndarray]:
+def unseen_pixels(
+    renderer: Renderer,
+    overlay: PaintOverlay,
+    intr: Intrinsics,
+    pose: Pose,
+    origins: F64,
+    threshold: float,
+) -> list[np.ndarray]:
     """Unseen pixels of candidate views that share ``pose``'s orientation.
 
     Parameters
@@ -97,7 +107,7 @@ def unseen_pixels(renderer: Renderer, overlay: PaintOverlay, intr: Intrinsics, p
     dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
     per_call = max(1, MAX_RAYS_PER_CALL // n)
     for g0 in range(0, c, per_call):
-        org = np.asarray(origins[g0:g0 + per_call], np.float64)
+        org = np.asarray(origins[g0 : g0 + per_call], np.float64)
         g = len(org)
         cand, sub = renderer.unpainted_hits(overlay, org, dirs)
         gi, pix = np.divmod(cand, n)
@@ -108,7 +118,7 @@ def unseen_pixels(renderer: Renderer, overlay: PaintOverlay, intr: Intrinsics, p
             gi, pix = gi[far], pix[far]
         # ascending flat index: candidate-major, row-major within a candidate
         bounds = np.searchsorted(gi, np.arange(g + 1))
-        out += [pix[bounds[j]:bounds[j + 1]] for j in range(g)]
+        out += [pix[bounds[j] : bounds[j + 1]] for j in range(g)]
     return out
 
 
@@ -118,8 +128,15 @@ class PaintFast:
 
     stores_candidate_rgb: bool = False
 
-    def unseen(self, renderer: Renderer, intr: Intrinsics, depth_m: np.ndarray, pose: Pose,
-               cands: CandidatePlan, cfg: LabelConfig) -> Unseen:
+    def unseen(
+        self,
+        renderer: Renderer,
+        intr: Intrinsics,
+        depth_m: np.ndarray,
+        pose: Pose,
+        cands: CandidatePlan,
+        cfg: LabelConfig,
+    ) -> Unseen:
         pm = paint_reference(depth_m, intr, pose, cfg.labels)
         idx = cands.todo
         pixels: list[np.ndarray] = []
@@ -127,5 +144,7 @@ class PaintFast:
             origins = cands.poses[idx, :3, 3]
             faces = pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, origins)]
             overlay = renderer.make_overlay(pm.vertices, faces)
-            pixels = unseen_pixels(renderer, overlay, intr, pose, origins, cfg.labels.delta_e_threshold)
+            pixels = unseen_pixels(
+                renderer, overlay, intr, pose, origins, cfg.labels.delta_e_threshold
+            )
         return Unseen(pixels, None, pm.kept_triangles, pm.culled_triangles, pm.splat_points)

@@ -24,8 +24,15 @@ class PaintReference:
 
     stores_candidate_rgb: bool = True
 
-    def unseen(self, renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose,
-               cands: CandidatePlan, cfg: LabelConfig) -> Unseen:
+    def unseen(
+        self,
+        renderer: Renderer,
+        intr: Intrinsics,
+        depth_m: F32,
+        pose: Pose,
+        cands: CandidatePlan,
+        cfg: LabelConfig,
+    ) -> Unseen:
         lab = cfg.labels
         pm = paint_reference(depth_m, intr, pose, lab)
         overlay = renderer.make_overlay(pm.vertices, pm.faces)

@@ -57,8 +57,15 @@ def _as_pose(p: F64 | Pose) -> Pose:
     return p if isinstance(p, Pose) else Pose(p)
 
 
-def reproject(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: F64 | Pose,
-              intr: Intrinsics, tol_m: float, tol_rel: float) -> Reprojection:
+def reproject(
+    cand_depth: F32,
+    cand_pose: F64 | Pose,
+    cap_depth: F32,
+    cap_pose: F64 | Pose,
+    intr: Intrinsics,
+    tol_m: float,
+    tol_rel: float,
+) -> Reprojection:
     """Map a candidate view into the capture camera and decide which pixels are seen.
 
     Parameters
@@ -96,8 +103,12 @@ def reproject(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: 
         fu, fv = uc - c0, vc - r0
         d = dist.ravel()[idx]
         tol = tol_m + tol_rel * d
-        corners = [(r0, c0, (1 - fu) * (1 - fv)), (r0, c1, fu * (1 - fv)),
-                   (r1, c0, (1 - fu) * fv), (r1, c1, fu * fv)]
+        corners = [
+            (r0, c0, (1 - fu) * (1 - fv)),
+            (r0, c1, fu * (1 - fv)),
+            (r1, c0, (1 - fu) * fv),
+            (r1, c1, fu * fv),
+        ]
         ok = np.zeros(idx.size, bool)
         all_valid = np.ones(idx.size, bool)
         iz = np.zeros(idx.size)
@@ -115,8 +126,15 @@ def reproject(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: 
     return Reprojection(uv, dist, bp.valid, in_frame, seen)
 
 
-def geometric_unseen(cand_depth: F32, cand_pose: F64 | Pose, cap_depth: F32, cap_pose: F64 | Pose,
-                     intr: Intrinsics, tol_m: float, tol_rel: float) -> Bool:
+def geometric_unseen(
+    cand_depth: F32,
+    cand_pose: F64 | Pose,
+    cap_depth: F32,
+    cap_pose: F64 | Pose,
+    intr: Intrinsics,
+    tol_m: float,
+    tol_rel: float,
+) -> Bool:
     """(H, W) bool: candidate pixels that hit geometry the capture did not see.
 
     See :func:`reproject` for the parameters and the module doc for the test.
@@ -142,15 +160,30 @@ def camera_rays_t(intr: Intrinsics) -> F64:
     return rays
 
 
-def unseen_pixels(t: F32, cand_t: F64, pose: Pose, intr: Intrinsics, tables: tuple[F64, Bool, F64],
-                   tol_m: float, tol_rel: float) -> np.ndarray:
+def unseen_pixels(
+    t: F32,
+    cand_t: F64,
+    pose: Pose,
+    intr: Intrinsics,
+    tables: tuple[F64, Bool, F64],
+    tol_m: float,
+    tol_rel: float,
+) -> np.ndarray:
     """Flat indices (ascending) of ``geometric_unseen`` for a candidate at ``cand_t`` with the
     capture's orientation, from its (N,) float32 ray distances ``t`` (inf = miss)."""
     return np.flatnonzero(unseen_at(t, None, cand_t, pose, intr, tables, tol_m, tol_rel))
 
 
-def unseen_at(t: F32, pix: np.ndarray | None, cand_t: F64, pose: Pose, intr: Intrinsics,
-               tables: tuple[F64, Bool, F64], tol_m: float, tol_rel: float) -> Bool:
+def unseen_at(
+    t: F32,
+    pix: np.ndarray | None,
+    cand_t: F64,
+    pose: Pose,
+    intr: Intrinsics,
+    tables: tuple[F64, Bool, F64],
+    tol_m: float,
+    tol_rel: float,
+) -> Bool:
     """(M,) bool ``geometric_unseen`` of the candidate pixels ``pix`` (flat indices; None =
     all N), from their float32 ray distances ``t`` (inf = miss), for a candidate at
     ``cand_t`` (3,), or one per pixel (3, M), with the capture's orientation.
@@ -210,8 +243,18 @@ def unseen_at(t: F32, pix: np.ndarray | None, cand_t: F64, pose: Pose, intr: Int
     return unseen
 
 
-def seen_in_frame(uc: F64, vc: F64, c0: np.ndarray, r0: np.ndarray, d: F64, tol: F64, zi: F64,
-                   w: int, h: int, tables: tuple[F64, Bool, F64]) -> Bool:
+def seen_in_frame(
+    uc: F64,
+    vc: F64,
+    c0: np.ndarray,
+    r0: np.ndarray,
+    d: F64,
+    tol: F64,
+    zi: F64,
+    w: int,
+    h: int,
+    tables: tuple[F64, Bool, F64],
+) -> Bool:
     """:func:`reproject`'s bilinear and nearest-of-four test of in-frame points."""
     cap, cap_valid, inv_z = tables
     c1, r1 = np.minimum(c0 + 1, w - 1), np.minimum(r0 + 1, h - 1)

@@ -36,8 +36,14 @@ def deepest_pixel(depth_m: F32) -> F32:
     return np.array([c, r], np.float32)
 
 
-def goto_lookat(counts: np.ndarray, centroids: F32, pixels: F32, depth_m: F32, hw: tuple[int, int],
-                non_exposing_fraction: float) -> tuple[F32, F32, bool]:
+def goto_lookat(
+    counts: np.ndarray,
+    centroids: F32,
+    pixels: F32,
+    depth_m: F32,
+    hw: tuple[int, int],
+    non_exposing_fraction: float,
+) -> tuple[F32, F32, bool]:
     """Goto and Lookat pixels from the candidates' unseen counts.
 
     Parameters
@@ -65,8 +71,14 @@ def goto_lookat(counts: np.ndarray, centroids: F32, pixels: F32, depth_m: F32, h
     return goto.astype(np.float32), lookat.astype(np.float32), False
 
 
-def dense_label(counts: np.ndarray, centroids: F32, pixels: F32, depth_m: F32, hw: tuple[int, int],
-                non_exposing_fraction: float) -> tuple[F32, F32, bool]:
+def dense_label(
+    counts: np.ndarray,
+    centroids: F32,
+    pixels: F32,
+    depth_m: F32,
+    hw: tuple[int, int],
+    non_exposing_fraction: float,
+) -> tuple[F32, F32, bool]:
     """The paper's dense label: the candidate with the largest N (first on ties), its pixel
     as Goto and its unseen centroid as Lookat; the deepest pixel when it does not expose."""
     n = np.asarray(counts)
@@ -74,8 +86,11 @@ def dense_label(counts: np.ndarray, centroids: F32, pixels: F32, depth_m: F32, h
     if n[best] == 0 or n[best] / float(hw[0] * hw[1]) < non_exposing_fraction:
         p = deepest_pixel(depth_m)
         return p, p.copy(), True
-    return (np.asarray(pixels[best], np.float32).copy(), np.asarray(centroids[best], np.float32).copy(),
-            False)
+    return (
+        np.asarray(pixels[best], np.float32).copy(),
+        np.asarray(centroids[best], np.float32).copy(),
+        False,
+    )
 
 
 def goto_spread(goto: F32, intr: Intrinsics) -> dict[str, float]:
@@ -85,5 +100,8 @@ def goto_spread(goto: F32, intr: Intrinsics) -> dict[str, float]:
     if len(g) == 0:
         return {"goto_std_x_px": 0.0, "goto_std_y_px": 0.0, "goto_far_from_centre_fraction": 0.0}
     r = np.hypot(g[:, 0] - intr.cx, g[:, 1] - intr.cy)
-    return {"goto_std_x_px": float(g[:, 0].std()), "goto_std_y_px": float(g[:, 1].std()),
-            "goto_far_from_centre_fraction": float(np.mean(r > FAR_FROM_CENTRE_PX))}
+    return {
+        "goto_std_x_px": float(g[:, 0].std()),
+        "goto_std_y_px": float(g[:, 1].std()),
+        "goto_far_from_centre_fraction": float(np.mean(r > FAR_FROM_CENTRE_PX)),
+    }

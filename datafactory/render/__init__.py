@@ -21,12 +21,19 @@ BACKENDS: dict[str, str] = {
 """``[render] backend`` -> ``module:class`` (imported when first used: open3d is heavy)."""
 
 
-def make_renderer(backend: str, scene: SceneMesh, threads: int = 0, paint_tol_m: float = 0.02,
-                  paint_tol_rel: float = 0.01) -> Renderer:
+def make_renderer(
+    backend: str,
+    scene: SceneMesh,
+    threads: int = 0,
+    paint_tol_m: float = 0.02,
+    paint_tol_rel: float = 0.01,
+) -> Renderer:
     """A renderer of ``scene`` from the backend named ``backend`` (a key of :data:`BACKENDS`)."""
     module, name = BACKENDS[backend].split(":")
     cls = getattr(importlib.import_module(module), name)
-    renderer: Renderer = cls(scene, threads=threads, paint_tol_m=paint_tol_m, paint_tol_rel=paint_tol_rel)
+    renderer: Renderer = cls(
+        scene, threads=threads, paint_tol_m=paint_tol_m, paint_tol_rel=paint_tol_rel
+    )
     return renderer
 
 

@@ -145,8 +145,9 @@ class Renderer(Protocol):
         ...
 
 
-def unpainted_hits_reference(renderer: Renderer, overlay: PaintOverlay, origins: F64,
-                             dirs: F64) -> tuple[I64, Hits]:
+def unpainted_hits_reference(
+    renderer: Renderer, overlay: PaintOverlay, origins: F64, dirs: F64
+) -> tuple[I64, Hits]:
     """:meth:`Renderer.unpainted_hits` by definition: cast every ray at the scene and at the
     paint, composite with :func:`paint_wins`, keep the scene hits paint does not win."""
     g, n = len(origins), len(dirs)

@@ -97,13 +97,16 @@ class RayCaster:
 
     ``face_index`` maps the BVH's triangles to the scene's (None: the same)."""
 
-    def __init__(self, bvh: o3d.t.geometry.RaycastingScene, face_index: np.ndarray | None,
-                 threads: int) -> None:
+    def __init__(
+        self, bvh: o3d.t.geometry.RaycastingScene, face_index: np.ndarray | None, threads: int
+    ) -> None:
         self._bvh, self._index, self._threads = bvh, face_index, threads
 
     def _cast(self, rays: F32) -> dict:
-        return self._bvh.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
-                                   nthreads=self._threads)
+        return self._bvh.cast_rays(
+            o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32)),
+            nthreads=self._threads,
+        )
 
     def cast_t(self, rays: F32) -> F32:
         """(M,) float32 distance, inf = miss."""
@@ -133,8 +136,13 @@ class RaycastRenderer:
     paint_tol_m, paint_tol_rel : paint wins where t_paint <= t_scene + tol_m + tol_rel * t_scene.
     """
 
-    def __init__(self, scene: SceneMesh, threads: int = 0, paint_tol_m: float = 0.02,
-                 paint_tol_rel: float = 0.01) -> None:
+    def __init__(
+        self,
+        scene: SceneMesh,
+        threads: int = 0,
+        paint_tol_m: float = 0.02,
+        paint_tol_rel: float = 0.01,
+    ) -> None:
         self.scene = scene
         self.threads = threads
         self.paint_tol_m = paint_tol_m
@@ -143,7 +151,9 @@ class RaycastRenderer:
         self._planes: np.ndarray | None = None
         tri = scene.vertices[scene.faces]
         n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self._face_normals = (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)).astype(np.float32)
+        self._face_normals = (
+            n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        ).astype(np.float32)
 
     # -- queries -----------------------------------------------------------------
     def face_planes(self) -> I64:
@@ -155,7 +165,9 @@ class RaycastRenderer:
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
             off = np.einsum("ij,ij->i", n, tri[:, 0])
             key = np.round(np.column_stack([n, off]) * 1e4).astype(np.int64)
-            self._planes = np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+            self._planes = (
+                np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
+            )
         return self._planes
 
     def caster(self, faces: Bool | None = None) -> RayCaster:
@@ -211,7 +223,9 @@ class RaycastRenderer:
             occ = np.empty((probe.size, 6), np.float32)
             occ[:, :3] = rays[probe, :3]
             occ[:, 3:] = np.asarray(dirs, np.float64)[probe % n] * seg[:, None]
-            blocked = self._bvh.test_occlusions(_tensor(occ), tnear=0.0, tfar=1.0, nthreads=th).numpy()
+            blocked = self._bvh.test_occlusions(
+                _tensor(occ), tnear=0.0, tfar=1.0, nthreads=th
+            ).numpy()
             exact[probe[~blocked]] = False  # nothing in front of the paint: painted
         idx = np.flatnonzero(exact)
         out = self._bvh.cast_rays(_tensor(rays[idx]), nthreads=th)
@@ -228,7 +242,9 @@ class RaycastRenderer:
         rgb = np.zeros((len(hits.prim), 3), np.float32)
         if hit.any():
             n = hits.normal[hit]
-            a = albedo(self.scene.materials, self.scene.face_material[hits.prim[hit]], points[hit], n)
+            a = albedo(
+                self.scene.materials, self.scene.face_material[hits.prim[hit]], points[hit], n
+            )
             s = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIR.astype(np.float32))
             rgb[hit] = a * s[:, None]
         return rgb
@@ -251,7 +267,7 @@ class RaycastRenderer:
         return self.caster(faces).cast_t(rays.reshape(-1, 6)).reshape(g, n)
 
     def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
-        dirs = (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)
+        dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
         hits = self.cast(pose.t, dirs)
         t = hits.t_m
         finite = np.isfinite(t)
@@ -260,7 +276,9 @@ class RaycastRenderer:
         rgb = np.clip(np.rint(self.shade(points, hits) * 255.0), 0, 255).astype(np.uint8)
         painted = None
         if overlay is not None:
-            painted = paint_wins(t, overlay.cast_t(pose.t, dirs), self.paint_tol_m, self.paint_tol_rel)
+            painted = paint_wins(
+                t, overlay.cast_t(pose.t, dirs), self.paint_tol_m, self.paint_tol_rel
+            )
             rgb[painted] = PAINT_RGB
             painted = painted.reshape(intr.shape)
         return Frame(rgb.reshape(intr.height, intr.width, 3), depth.reshape(intr.shape), painted)

@@ -21,8 +21,13 @@ def _face_colors(mesh) -> np.ndarray:  # noqa: ANN001 - a trimesh.Trimesh
     return fc.astype(np.uint8)
 
 
-def load_mesh_file(path: str | Path, up_axis: str = "z", scale: float = 1.0,
-                   red_threshold: float = 65.0, name: str | None = None) -> SceneMesh:
+def load_mesh_file(
+    path: str | Path,
+    up_axis: str = "z",
+    scale: float = 1.0,
+    red_threshold: float = 65.0,
+    name: str | None = None,
+) -> SceneMesh:
     """Load a mesh file as a z-up scene in metres.
 
     Colours within ``red_threshold`` (CIELAB ΔE, after shading) of the paint colour
@@ -56,6 +61,11 @@ def load_mesh_file(path: str | Path, up_axis: str = "z", scale: float = 1.0,
     color_a[too_red] = (150, 150, 150)
     color_b = (color_a.astype(np.float32) * 0.8).astype(np.uint8)
     m = len(uniq)
-    mats = Materials(color_a, color_b, np.full(m, int(Pattern.FLAT_NOISE), np.int32),
-                     np.full(m, 0.5, np.float32), np.arange(m, dtype=np.int32))
+    mats = Materials(
+        color_a,
+        color_b,
+        np.full(m, int(Pattern.FLAT_NOISE), np.int32),
+        np.full(m, 0.5, np.float32),
+        np.arange(m, dtype=np.int32),
+    )
     return SceneMesh(v, faces, face_material.astype(np.int32), mats, name or path.stem, "imported")

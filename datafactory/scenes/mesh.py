@@ -124,7 +124,11 @@ class SceneMesh:
         import trimesh
 
         colors = np.concatenate(
-            [self.materials.color_a[self.face_material], np.full((len(self.faces), 1), 255, np.uint8)], axis=1
+            [
+                self.materials.color_a[self.face_material],
+                np.full((len(self.faces), 1), 255, np.uint8),
+            ],
+            axis=1,
         )
         return trimesh.Trimesh(self.vertices, self.faces, face_colors=colors, process=False)
 

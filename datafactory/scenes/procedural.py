@@ -544,7 +544,9 @@ def build_scene(
             pieces = [c]
             spans, lines = rows, ((0, c.x0, +1), (0, c.x1, -1))
             ends: tuple[tuple[int, float, int, float, float], ...] = (
-                (1, 0.0, +1, c.x0, c.x1), (1, Y, -1, c.x0, c.x1))
+                (1, 0.0, +1, c.x0, c.x1),
+                (1, Y, -1, c.x0, c.x1),
+            )
         else:
             # floor pieces between vertical corridors (which own the crossing squares)
             xs = sorted([0.0, X] + [v for vc in vert for v in (vc.x0, vc.x1)])

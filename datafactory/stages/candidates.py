@@ -52,8 +52,9 @@ def candidate_valid(depth_m: F32, pixels: F32, step_m: float, clearance_m: float
     return (d <= 0) | (d >= step_m + clearance_m)
 
 
-def plan_candidates(depth_m: F32, intr: Intrinsics, pose: Pose, labels: LabelsSection,
-                    clearance_m: float) -> tuple[F32, Bool, F64]:
+def plan_candidates(
+    depth_m: F32, intr: Intrinsics, pose: Pose, labels: LabelsSection, clearance_m: float
+) -> tuple[F32, Bool, F64]:
     """The K candidates of one capture: ``[labels]`` grid and step, ``[poses] clearance_m``.
 
     Returns

@@ -37,7 +37,9 @@ def delta_e(rgb_u8: U8, ref_rgb: tuple[int, int, int]) -> F64:
     return np.linalg.norm(rgb_to_lab(rgb_u8) - ref, axis=-1)
 
 
-def count_unseen(rgb_u8: U8, hit: Bool, paint_rgb: tuple[int, int, int], threshold: float) -> UnseenPixels:
+def count_unseen(
+    rgb_u8: U8, hit: Bool, paint_rgb: tuple[int, int, int], threshold: float
+) -> UnseenPixels:
     """Unseen pixels of one candidate image.
 
     Parameters

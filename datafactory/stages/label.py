@@ -18,8 +18,13 @@ from datafactory.stages.candidates import candidate_pixels
 from datafactory.stages.capture import Capture
 
 
-def label_capture(renderer: Renderer, intr: Intrinsics, cap: Capture, cfg: LabelConfig,
-                  progress: Callable[[int], None] | None = None) -> tuple[dict[str, np.ndarray], dict]:
+def label_capture(
+    renderer: Renderer,
+    intr: Intrinsics,
+    cap: Capture,
+    cfg: LabelConfig,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[dict[str, np.ndarray], dict]:
     """Labels of every sample of a shard's capture.
 
     Returns
@@ -42,14 +47,17 @@ def label_capture(renderer: Renderer, intr: Intrinsics, cap: Capture, cfg: Label
         "goto": np.array([s.goto for s in labels], np.float32).reshape(n, 2),
         "lookat": np.array([s.lookat for s in labels], np.float32).reshape(n, 2),
         "unseen_count": np.array([s.unseen_count for s in labels], np.int32).reshape(n, k),
-        "unseen_centroid": np.array([s.unseen_centroid for s in labels], np.float32).reshape(n, k, 2),
+        "unseen_centroid": np.array([s.unseen_centroid for s in labels], np.float32).reshape(
+            n, k, 2
+        ),
         "candidate_valid": np.array([s.candidate_valid for s in labels], bool).reshape(n, k),
         "non_exposing": np.array([s.non_exposing for s in labels], bool).reshape(n),
         "candidate_pixels": pixels,
     }
     if cfg.labels.store_candidate_rgb:
         arrays["candidate_rgb"] = np.array([s.candidate_rgb for s in labels], np.uint8).reshape(
-            n, k, *intr.shape, 3)
+            n, k, *intr.shape, 3
+        )
 
     def mean(values: list[int]) -> float:
         return float(np.mean(values)) if values else 0.0

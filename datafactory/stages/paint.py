@@ -91,8 +91,13 @@ def grid_triangles(height: int, width: int) -> I32:
     return tris
 
 
-def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
-                  normals: F64 | None = None, origin: F64 | None = None) -> tuple[F64, I32]:
+def splat_squares(
+    points: F64,
+    rays_world: F64,
+    half_size_m: F64,
+    normals: F64 | None = None,
+    origin: F64 | None = None,
+) -> tuple[F64, I32]:
     """Squares centred at ``points`` (P, 3), seen from the capture as a square of
     ``2 half_size_m`` across, perpendicular to their unit rays (P, 3).
 
@@ -117,7 +122,9 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
     # The square is shifted by a tenth of its half-size along ``a``: the diagonal that
     # splits it into two triangles then misses the point, so the capture's own ray
     # through the point hits a triangle's interior, not an edge a ray cast may miss.
-    offsets = np.stack([-a - b, a - b, a + b, -a + b], axis=1) + SPLAT_SHIFT * a[:, None, :]  # (P, 4, 3)
+    offsets = (
+        np.stack([-a - b, a - b, a + b, -a + b], axis=1) + SPLAT_SHIFT * a[:, None, :]
+    )  # (P, 4, 3)
     corners = points[:, None, :] + offsets
     if normals is not None:
         assert origin is not None
@@ -130,7 +137,9 @@ def splat_squares(points: F64, rays_world: F64, half_size_m: F64,
         scale = num / np.where(ok[:, None] & (np.abs(den) > 1e-12), den, 1.0)
         corners = np.where(ok[:, None, None], origin + scale[..., None] * rel, corners)
     base = (4 * np.arange(p, dtype=np.int32))[:, None]
-    faces = np.concatenate([base + np.array([0, 1, 2], np.int32), base + np.array([0, 2, 3], np.int32)], axis=1)
+    faces = np.concatenate(
+        [base + np.array([0, 1, 2], np.int32), base + np.array([0, 2, 3], np.int32)], axis=1
+    )
     return corners.reshape(-1, 3), faces.reshape(-1, 3)
 
 
@@ -227,8 +236,16 @@ def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSecti
     corners, sfaces = splat_squares(verts[splat_idx], rays_world, half, normals, pose.t)
     vertices = np.concatenate([verts, corners], axis=0)
     faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32)
-    return PaintMesh(vertices, faces, int(len(kept)), int(dropped.sum()), int(len(splat_idx)),
-                     cull.reshape(h, w), grad, thr)
+    return PaintMesh(
+        vertices,
+        faces,
+        int(len(kept)),
+        int(dropped.sum()),
+        int(len(splat_idx)),
+        cull.reshape(h, w),
+        grad,
+        thr,
+    )
 
 
 paint = paint_reference

@@ -33,11 +33,19 @@ class PoseDraws:
 
     @property
     def rejected(self) -> dict[str, int]:
-        return {"clearance": self.rejected_clearance, "outside_or_inside_solid": self.rejected_outside}
+        return {
+            "clearance": self.rejected_clearance,
+            "outside_or_inside_solid": self.rejected_outside,
+        }
 
 
-def free_space_mask(renderer: Renderer, points: F64, clearance_m: float,
-                    dirs: F64 | None = None, front_fraction: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+def free_space_mask(
+    renderer: Renderer,
+    points: F64,
+    clearance_m: float,
+    dirs: F64 | None = None,
+    front_fraction: float = 0.9,
+) -> tuple[np.ndarray, np.ndarray]:
     """Which points are valid camera positions.
 
     A point is free when (1) its distance to every surface is at least
@@ -61,20 +69,30 @@ def free_space_mask(renderer: Renderer, points: F64, clearance_m: float,
         d = np.tile(dirs, (len(idx), 1))
         hits = renderer.cast(o, d)
         hit = np.isfinite(hits.t_m).reshape(len(idx), n_d)
-        facing = (np.einsum("ij,ij->i", hits.normal.astype(np.float64), d) < 0).reshape(len(idx), n_d)
+        facing = (np.einsum("ij,ij->i", hits.normal.astype(np.float64), d) < 0).reshape(
+            len(idx), n_d
+        )
         enclosed = hit.all(axis=1) & (facing.mean(axis=1) >= front_fraction)
         free[idx] = enclosed
     return clear, free
 
 
-def sample_poses(renderer: Renderer, bounds: F64, cfg: PosesSection, n: int,
-                 rng: np.random.Generator, batch: int = 128) -> PoseDraws:
+def sample_poses(
+    renderer: Renderer,
+    bounds: F64,
+    cfg: PosesSection,
+    n: int,
+    rng: np.random.Generator,
+    batch: int = 128,
+) -> PoseDraws:
     """Draw ``n`` poses: uniform position in ``bounds``, rejected until free; random yaw,
     pitch and roll uniform within the manifest's bounds."""
     lo = np.asarray(bounds[0], dtype=np.float64) + cfg.clearance_m
     hi = np.asarray(bounds[1], dtype=np.float64) - cfg.clearance_m
     if np.any(hi <= lo):
-        raise SceneError(f"scene bounds {bounds.tolist()} leave no room for clearance {cfg.clearance_m} m")
+        raise SceneError(
+            f"scene bounds {bounds.tolist()} leave no room for clearance {cfg.clearance_m} m"
+        )
     accepted: list[F64] = []
     rej_clear = rej_out = 0
     while len(accepted) < n:
@@ -97,7 +115,9 @@ def sample_poses(renderer: Renderer, bounds: F64, cfg: PosesSection, n: int,
                 rej_out += 1
                 continue
             yaw = 2 * math.pi * ang[k, 0]
-            pitch = math.radians(cfg.pitch_deg[0] + (cfg.pitch_deg[1] - cfg.pitch_deg[0]) * ang[k, 1])
+            pitch = math.radians(
+                cfg.pitch_deg[0] + (cfg.pitch_deg[1] - cfg.pitch_deg[0]) * ang[k, 1]
+            )
             roll = math.radians(cfg.roll_deg[0] + (cfg.roll_deg[1] - cfg.roll_deg[0]) * ang[k, 2])
             T = np.eye(4)
             T[:3, :3] = rotation_from_ypr(yaw, pitch, roll)

@@ -28,6 +28,7 @@ def audit_density(root: Path) -> dict:
 def audit_visibility(root: Path) -> dict:
     return run_audit(root, "visibility", LocalExecutor(0))
 
+
 TINY = {
     "run": {"name": "aud", "seed": 4, "shards": 2, "samples_per_shard": 2},
     "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
@@ -60,8 +61,9 @@ def test_density_audit(made: Path):
     arr = np.load(made / "audit" / "density.npz")
     assert arr["dense_count"].shape == (3, 81)
     diag = np.hypot(64, 48)
-    np.testing.assert_allclose(arr["goto_distance"],
-                               np.hypot(*(arr["sparse_goto"] - arr["dense_goto"]).T) / diag)
+    np.testing.assert_allclose(
+        arr["goto_distance"], np.hypot(*(arr["sparse_goto"] - arr["dense_goto"]).T) / diag
+    )
     keep = ~(arr["sparse_non_exposing"] | arr["dense_non_exposing"])
     assert s["samples_in_table"] == keep.sum()
     if keep.any():
@@ -82,7 +84,13 @@ def test_visibility_audit(made: Path):
     assert np.all((arr["iou"] >= 0) & (arr["iou"] <= 1))
     b, p, g = (arr[k].sum(1) for k in ("both_unseen", "paint_unseen", "geometric_unseen"))
     assert np.all(b <= np.minimum(p, g))
-    assert set(s["disagreement"]) == {"culled_edge", "depth_edge", "frame_border", "grazing", "other"}
+    assert set(s["disagreement"]) == {
+        "culled_edge",
+        "depth_edge",
+        "frame_border",
+        "grazing",
+        "other",
+    }
     assert "iou of unseen" in visibility_table(s)
 
 
@@ -107,6 +115,7 @@ def test_audits_on_a_cluster_equal_the_in_process_audits(made: Path):
     same arrays and summaries as the in-process loop, rows in sample order; progress
     counts every sample once."""
     from datafactory.executor.dask import dask_executor
+
     local = run_audits(made, LocalExecutor(0))
     want = {k: dict(np.load(made / "audit" / f"{k}.npz")) for k in ("density", "visibility")}
     done: list[int] = []

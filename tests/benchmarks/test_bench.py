@@ -9,17 +9,33 @@ from datafactory.benchmarks.bench import bench_manifest, run_bench
 
 def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
     man = bench_manifest()
-    man = man.model_copy(update={
-        "run": man.run.model_copy(update={"shards": 2, "samples_per_shard": 2}),
-        "camera": man.camera.model_copy(update={"width": 48, "height": 48}),
-        "scenes": man.scenes.model_copy(update={"count": 1, "procedural": man.scenes.procedural.model_copy(
-            update={"rooms_x": 1, "rooms_y": 2})}),
-    })
+    man = man.model_copy(
+        update={
+            "run": man.run.model_copy(update={"shards": 2, "samples_per_shard": 2}),
+            "camera": man.camera.model_copy(update={"width": 48, "height": 48}),
+            "scenes": man.scenes.model_copy(
+                update={
+                    "count": 1,
+                    "procedural": man.scenes.procedural.model_copy(
+                        update={"rooms_x": 1, "rooms_y": 2}
+                    ),
+                }
+            ),
+        }
+    )
     assert man.labels.grid == (3, 3) and man.audit.density_samples == 0
     res = run_bench(man, repeats=1, stage_samples=1, workdir=tmp_path, adaptive_samples=3)
     per = res["seconds_per_sample"]
-    for key in ("capture", "backproject", "paint", "label_reference", "label_paint_fast", "label_geometric",
-                "label_geometric_exact", "write"):
+    for key in (
+        "capture",
+        "backproject",
+        "paint",
+        "label_reference",
+        "label_paint_fast",
+        "label_geometric",
+        "label_geometric_exact",
+        "write",
+    ):
         assert per[key] is not None and per[key] > 0, key
     sps = res["samples_per_s"]
     assert all(v > 0 for v in (sps["workers_1"], sps["workers_2"], sps["run_dataset_workers_2"]))

@@ -27,12 +27,20 @@ def one_error_line(res) -> str:  # noqa: ANN001
 
 
 def tree(root: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()
+    }
 
 
 def users_folder(root: Path) -> dict[str, bytes]:
     """A folder of the user's own, with names datafactory also uses."""
-    for rel in ("scenes/my-scan.ply", "report/notes.md", "shards/keep.txt", "audit/a.csv", "paper.tex"):
+    for rel in (
+        "scenes/my-scan.ply",
+        "report/notes.md",
+        "shards/keep.txt",
+        "audit/a.csv",
+        "paper.tex",
+    ):
         p = root / rel
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_bytes(f"mine: {rel}".encode())
@@ -44,7 +52,9 @@ def test_a_folder_datafactory_did_not_make_is_refused_and_untouched(tmp_path, fo
     man = write_manifest(tmp_path, shards=1, samples=1)
     d = tmp_path / "d"
     before = users_folder(d)
-    line = one_error_line(cli("run", str(man), "--out", str(d), "--workers", "0", *(["--force"] if force else [])))
+    line = one_error_line(
+        cli("run", str(man), "--out", str(d), "--workers", "0", *(["--force"] if force else []))
+    )
     assert "not made by datafactory" in line
     assert ("--force never deletes" in line) == force
     assert tree(d) == before  # not even a lock file
@@ -66,7 +76,9 @@ def test_a_parent_of_the_working_directory_is_refused(tmp_path, monkeypatch):
     man = write_manifest(tmp_path, shards=1, samples=1)
     (tmp_path / "a" / "b").mkdir(parents=True)
     monkeypatch.chdir(tmp_path / "a" / "b")
-    line = one_error_line(cli("run", str(man), "--out", str(tmp_path / "a"), "--force", "--workers", "0"))
+    line = one_error_line(
+        cli("run", str(man), "--out", str(tmp_path / "a"), "--force", "--workers", "0")
+    )
     assert "one of its parents" in line
 
 
@@ -75,7 +87,9 @@ def test_an_out_that_is_a_file_or_inside_one_is_refused(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
     assert "is a file" in one_error_line(cli("run", str(man), "--out", str(f), "--workers", "0"))
-    assert "is inside" in one_error_line(cli("run", str(man), "--out", str(f / "sub"), "--workers", "0"))
+    assert "is inside" in one_error_line(
+        cli("run", str(man), "--out", str(f / "sub"), "--workers", "0")
+    )
     assert f.read_text() == "x"
 
 
@@ -84,8 +98,11 @@ def test_force_on_our_out_removes_only_what_datafactory_wrote(tmp_path):
     out = tmp_path / "out"
     assert cli("run", str(man), "--out", str(out), "--workers", "0").exit_code == 0
     ref = checksums(out)
-    mine = {out / "scenes" / "my-scan.ply": b"scan", out / "notes.txt": b"notes",
-            out / "shards" / "README": b"readme"}
+    mine = {
+        out / "scenes" / "my-scan.ply": b"scan",
+        out / "notes.txt": b"notes",
+        out / "shards" / "README": b"readme",
+    }
     for p, b in mine.items():
         p.write_bytes(b)
     other = write_manifest(tmp_path, shards=2, samples=1, seed=4, name="other.toml")

@@ -33,7 +33,11 @@ def test_write_shard_is_zarr_v3_with_manifest_last(tmp_path, rng):
     assert g.metadata.zarr_format == 3
     for k, v in arrays.items():
         assert np.array_equal(g[k][...], v) and g[k].dtype == v.dtype
-        assert rec["arrays"][k] == {"shape": list(v.shape), "dtype": v.dtype.str, "checksum": array_checksum(v)}
+        assert rec["arrays"][k] == {
+            "shape": list(v.shape),
+            "dtype": v.dtype.str,
+            "checksum": array_checksum(v),
+        }
     assert json.loads(mpath.read_text()) == rec == read_manifest(mpath)
     assert checksum_problems(zpath, rec) == []
     assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]  # no leftovers
@@ -64,7 +68,9 @@ def test_per_sample_arrays_are_one_file_each_and_read_one_sample(tmp_path, rng):
     write_shard(tmp_path, 0, arrays, {"samples": 3})
     zpath, _ = shard_paths(tmp_path, 0)
     for name in ("rgb", "depth", "pose"):  # pose is (3, 4, 4): per sample too
-        chunk_files = [p for p in (zpath / name).rglob("*") if p.is_file() and p.name != "zarr.json"]
+        chunk_files = [
+            p for p in (zpath / name).rglob("*") if p.is_file() and p.name != "zarr.json"
+        ]
         assert len(chunk_files) == 1, (name, chunk_files)
     g = zarr.open_group(str(zpath), mode="r")
     assert g["rgb"].chunks == (1, 8, 6, 3) and g["rgb"].shards == (3, 8, 6, 3)

@@ -18,8 +18,18 @@ from datafactory.stages.capture import capture
 from datafactory.stages.label import label_capture
 from datafactory.stages.poses import sample_poses
 
-FIELDS = ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid", "candidate_valid",
-          "candidate_rgb", "kept_triangles", "culled_triangles", "splat_points")
+FIELDS = (
+    "goto",
+    "lookat",
+    "non_exposing",
+    "unseen_count",
+    "unseen_centroid",
+    "candidate_valid",
+    "candidate_rgb",
+    "kept_triangles",
+    "culled_triangles",
+    "splat_points",
+)
 METHODS = sorted(LABELLERS)
 CHUNK_MODULE = {"paint": paint_fast_mod, "geometric": geometric_mod}
 SEED = {"paint": 2024, "geometric": 2025}
@@ -40,7 +50,9 @@ def captures(request):  # noqa: ANN001, ANN201
     renderer = RaycastRenderer(scene, threads=1)
     intr = Intrinsics.from_fov(96, 72, 90.0)
     cfg = _config(method)
-    draws = sample_poses(renderer, scene.bounds, parse_manifest({}).poses, 6 if method == "paint" else 8, rng)
+    draws = sample_poses(
+        renderer, scene.bounds, parse_manifest({}).poses, 6 if method == "paint" else 8, rng
+    )
     return method, renderer, intr, capture(renderer, intr, draws.poses), cfg
 
 
@@ -77,13 +89,19 @@ def test_fast_labels_equal_the_reference(captures):  # noqa: ANN001
 
 def test_fast_labels_equal_the_reference_in_chunks_at_k81(captures, monkeypatch):  # noqa: ANN001
     method, renderer, intr, cap, _ = captures
-    extra = {"visibility_tolerance_m": 1e-3, "visibility_tolerance_rel": 0.0} if method == "geometric" else {}
+    extra = (
+        {"visibility_tolerance_m": 1e-3, "visibility_tolerance_rel": 0.0}
+        if method == "geometric"
+        else {}
+    )
     dense = _config(method, kx=9, ky=9)
     if extra:  # and a tight tolerance
         from dataclasses import replace
 
         dense = replace(dense, visibility_tol_m=1e-3, visibility_tol_rel=0.0)
-    monkeypatch.setattr(CHUNK_MODULE[method], "MAX_RAYS_PER_CALL", 5 * intr.width * intr.height)  # 5 a call
+    monkeypatch.setattr(
+        CHUNK_MODULE[method], "MAX_RAYS_PER_CALL", 5 * intr.width * intr.height
+    )  # 5 a call
     for i in range(2 if method == "geometric" else 1):
         ref = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], dense, reference=True)
         fast = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], dense)
@@ -122,7 +140,9 @@ def test_plain_paint_query_labels_equal_the_reference():
     fast_r, plain_r = RaycastRenderer(scene, threads=1), _PlainQuery(scene, threads=1)
     intr = Intrinsics.from_fov(96, 72, 90.0)
     cfg = _config("paint")
-    cap = capture(fast_r, intr, sample_poses(fast_r, scene.bounds, parse_manifest({}).poses, 2, rng).poses)
+    cap = capture(
+        fast_r, intr, sample_poses(fast_r, scene.bounds, parse_manifest({}).poses, 2, rng).poses
+    )
     for i in range(2):
         ref = label_sample(fast_r, intr, cap.depth_m[i], cap.pose[i], cfg, reference=True)
         assert_same_labels(ref, label_sample(plain_r, intr, cap.depth_m[i], cap.pose[i], cfg))
@@ -141,8 +161,9 @@ def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN00
         cands = plan(cap.depth_m[i], intr, pose, cfg)
         origins = cands.poses[cands.todo, :3, 3]
         pm = paint_reference(cap.depth_m[i], intr, pose, cfg.labels)
-        overlay = renderer.make_overlay(pm.vertices, pm.faces[reachable_faces(pm.vertices, pm.faces, intr,
-                                                                              pose, origins)])
+        overlay = renderer.make_overlay(
+            pm.vertices, pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, origins)]
+        )
         dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
         idx, hits = renderer.unpainted_hits(overlay, origins, dirs)
         ref_idx, ref_hits = unpainted_hits_reference(renderer, overlay, origins, dirs)

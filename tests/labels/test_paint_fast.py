@@ -34,7 +34,9 @@ def test_far_from_paint_is_the_reference_delta_e(rng):
     for thr in (20.0, 65.0):
         want = delta_e(cols, PAINT_RGB) > thr
         np.testing.assert_array_equal(far_from_paint(cols, PAINT_RGB, thr), want)
-        np.testing.assert_array_equal(far_from_paint(cols[::-1], PAINT_RGB, thr), want[::-1])  # cached
+        np.testing.assert_array_equal(
+            far_from_paint(cols[::-1], PAINT_RGB, thr), want[::-1]
+        )  # cached
     assert not far_from_paint(cols[:1], PAINT_RGB, 65.0)[0]
 
 
@@ -55,7 +57,9 @@ def test_reachable_faces_keeps_what_the_view_sees_and_drops_the_rest():
         _tri([-0.1, -0.1, 2.0], [0.1, -0.1, 2.0], [0.0, 0.1, 2.0]),  # straight ahead
         _tri([-0.1, -0.1, -2.0], [0.1, -0.1, -2.0], [0.0, 0.1, -2.0]),  # behind
         _tri([-5.0, 0.0, 1.0], [-4.0, 0.0, 1.0], [-4.5, 0.5, 1.0]),  # far left of the 90 deg view
-        _tri([-9.0, -9.0, 3.0], [9.0, -9.0, 3.0], [0.0, 9.0, 3.0]),  # covers the view, vertices outside
+        _tri(
+            [-9.0, -9.0, 3.0], [9.0, -9.0, 3.0], [0.0, 9.0, 3.0]
+        ),  # covers the view, vertices outside
     ]
     verts = np.concatenate(tris)
     faces = np.arange(len(verts)).reshape(-1, 3)

@@ -91,8 +91,13 @@ def label_sample_geometric(renderer, intr, depth, pose, man, stats=None):  # noq
 
 
 def _manifest(method: str):  # noqa: ANN202
-    return parse_manifest({"camera": {"width": 64, "height": 48},
-                           "labels": {"method": method}, "poses": {"clearance_m": 0.2}})
+    return parse_manifest(
+        {
+            "camera": {"width": 64, "height": 48},
+            "labels": {"method": method},
+            "poses": {"clearance_m": 0.2},
+        }
+    )
 
 
 def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
@@ -108,7 +113,9 @@ def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
     np.testing.assert_array_equal(via.goto, lab.goto)
     # paint and geometry see the same scene: similar counts, nearly the same labels
     paint = label_sample(r, tiny_intr, depth, cap, LabelConfig.of(_manifest("paint")))
-    np.testing.assert_allclose(paint.unseen_count, lab.unseen_count, atol=0.2 * lab.unseen_count.max())
+    np.testing.assert_allclose(
+        paint.unseen_count, lab.unseen_count, atol=0.2 * lab.unseen_count.max()
+    )
     assert np.hypot(*(paint.goto - lab.goto)) < 3.0
 
 
@@ -127,7 +134,9 @@ def procedural_captures():  # noqa: ANN201
 
 
 def _with_stride(man: Manifest, stride: int) -> Manifest:
-    return man.model_copy(update={"labels": man.labels.model_copy(update={"geometric_stride": stride})})
+    return man.model_copy(
+        update={"labels": man.labels.model_copy(update={"geometric_stride": stride})}
+    )
 
 
 class _FakeCaster:
@@ -160,8 +169,9 @@ def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, str
         return truth[origin_rows[0].astype(int), pix]  # origin x = candidate
 
     caster = _FakeCaster(dirs32, lambda pix: pix)
-    unseen, cast = adaptive.adaptive_unseen(caster, np.arange(n), origins, dirs32, h, w, stride,
-                                               exact, None)
+    unseen, cast = adaptive.adaptive_unseen(
+        caster, np.arange(n), origins, dirs32, h, w, stride, exact, None
+    )
     assert cast.all() and caster.rays == 2 * n  # each pixel once
     np.testing.assert_array_equal(unseen, truth)
 
@@ -172,8 +182,16 @@ def test_adaptive_sampling_of_one_plane_casts_only_the_first_grid():
     caster = _FakeCaster(dirs32, lambda pix: np.zeros(len(pix), np.int64))
     for seen_state in (False, True):
         unseen, cast = adaptive.adaptive_unseen(
-            caster, np.zeros(1, np.int64), np.zeros((1, 3)), dirs32, h, w, stride,
-            lambda t, pix, o, s=seen_state: np.full(len(pix), s), None)
+            caster,
+            np.zeros(1, np.int64),
+            np.zeros((1, 3)),
+            dirs32,
+            h,
+            w,
+            stride,
+            lambda t, pix, o, s=seen_state: np.full(len(pix), s),
+            None,
+        )
         first, _ = adaptive.adaptive_levels(h, w, stride)
         assert cast.sum() == len(first) == 9 * 6  # rows 0, 4, ..., 28, 29; cols 0, ..., 16, 19
         assert np.all(unseen == seen_state)
@@ -191,9 +209,21 @@ def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
     t = renderer.cast_t_shared(poses[todo, :3, 3], dirs)
     tables = visibility.capture_tables(depth, intr)
     aud = man.audit
-    exact = np.stack([visibility.unseen_at(t[j], None, poses[i, :3, 3], pose, intr, tables,
-                                            aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
-                      for j, i in enumerate(todo)])
+    exact = np.stack(
+        [
+            visibility.unseen_at(
+                t[j],
+                None,
+                poses[i, :3, 3],
+                pose,
+                intr,
+                tables,
+                aud.visibility_tolerance_m,
+                aud.visibility_tolerance_rel,
+            )
+            for j, i in enumerate(todo)
+        ]
+    )
     return exact, poses[todo, :3, 3], dirs, tables, pose
 
 
@@ -203,16 +233,35 @@ def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures)
     aud = man.audit
     cast_frac, agree = [], []
     for i in range(len(cap.pose)):
-        truth, origins, dirs, tables, pose = _exact_masks(renderer, intr, cap.depth_m[i], cap.pose[i], man)
+        truth, origins, dirs, tables, pose = _exact_masks(
+            renderer, intr, cap.depth_m[i], cap.pose[i], man
+        )
         if not len(origins):
             continue
 
-        def exact(t, pix, o):  # noqa: ANN001, ANN202
-            return visibility.unseen_at(t, pix, o, pose, intr, tables,  # noqa: B023
-                                         aud.visibility_tolerance_m, aud.visibility_tolerance_rel)
+        def exact(t, pix, o, pose=pose, tables=tables):  # noqa: ANN001, ANN202
+            return visibility.unseen_at(
+                t,
+                pix,
+                o,
+                pose,
+                intr,
+                tables,
+                aud.visibility_tolerance_m,
+                aud.visibility_tolerance_rel,
+            )
 
         unseen, cast = adaptive.adaptive_unseen(
-            renderer.caster(), renderer.face_planes(), origins, dirs.astype(np.float32), h, w, 4, exact, None)
+            renderer.caster(),
+            renderer.face_planes(),
+            origins,
+            dirs.astype(np.float32),
+            h,
+            w,
+            4,
+            exact,
+            None,
+        )
         np.testing.assert_array_equal(unseen[cast], truth[cast])  # a cast pixel is the exact test
         cast_frac.append(cast.mean())
         agree.append((unseen == truth).mean())
@@ -228,7 +277,9 @@ def test_adaptive_labels_are_within_the_documented_tolerance(procedural_captures
     for i in range(len(cap.pose)):
         ref = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], man)
         st: dict = {}
-        ada = label_sample_geometric(renderer, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, 4), st)
+        ada = label_sample_geometric(
+            renderer, intr, cap.depth_m[i], cap.pose[i], _with_stride(man, 4), st
+        )
         if ref.candidate_valid.any():
             assert st["rays"] < 0.6 * st["pixels"]
         np.testing.assert_array_equal(ada.candidate_valid, ref.candidate_valid)
@@ -249,7 +300,10 @@ def test_adaptive_labels_are_nearly_exact_in_the_box_room(tiny_intr: Intrinsics)
         st: dict = {}
         ada = label_sample_geometric(r, tiny_intr, depth, cap, _with_stride(man, stride), st)
         assert np.abs(ada.unseen_count - exact.unseen_count).max() <= 2
-        assert np.hypot(*(ada.goto - exact.goto)) < 0.1 and np.hypot(*(ada.lookat - exact.lookat)) < 0.1
+        assert (
+            np.hypot(*(ada.goto - exact.goto)) < 0.1
+            and np.hypot(*(ada.lookat - exact.lookat)) < 0.1
+        )
         assert st["rays"] < 0.7 * st["pixels"]
 
 

@@ -205,7 +205,9 @@ def test_a_bad_config_is_refused_by_validate():
 
     with pytest.raises(ManifestError, match=r"\[scenes\]\.procedural\.rooms_x = 0"):
         parse_manifest({"scenes": {"procedural": {"rooms_x": 0}}})
-    with pytest.raises(ManifestError, match="room_size_m minimum 1.0 is too small for door_width_m"):
+    with pytest.raises(
+        ManifestError, match="room_size_m minimum 1.0 is too small for door_width_m"
+    ):
         parse_manifest({"scenes": {"procedural": {"room_size_m": [1.0, 2.0]}}})
     with pytest.raises(ManifestError, match="corridor_width_m"):
         parse_manifest({"scenes": {"procedural": {"corridor_width_m": 0.1}}})

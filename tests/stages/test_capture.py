@@ -20,7 +20,9 @@ def _pose(pos, yaw=0.0, pitch=0.0, roll=0.0) -> Pose:
 
 def test_plane_depth_matches_closed_form(paper_intr: Intrinsics):
     # A large plane x = 5 facing -x; camera at the origin looking along +x.
-    plane = trimesh.Trimesh([[5, -50, -50], [5, 50, -50], [5, 50, 50], [5, -50, 50]], [[0, 2, 1], [0, 3, 2]])
+    plane = trimesh.Trimesh(
+        [[5, -50, -50], [5, 50, -50], [5, 50, 50], [5, -50, 50]], [[0, 2, 1], [0, 3, 2]]
+    )
     r = RaycastRenderer(mesh_part(plane))
     f = r.render(paper_intr, _pose([0.0, 0.0, 0.0]))
     rays = pixel_rays(paper_intr)

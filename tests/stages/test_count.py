@@ -68,7 +68,10 @@ def test_rendered_paint_stays_red_and_the_scene_never_does(tiny_intr: Intrinsics
     from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 
     cfg = LabelsSection()
-    for scene in (room_with_box(), generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), np.random.default_rng(3))):
+    for scene in (
+        room_with_box(),
+        generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), np.random.default_rng(3)),
+    ):
         r = RaycastRenderer(scene)
         lo, hi = scene.bounds
         pose = cam_pose((lo + hi) / 2 * [1, 1, 0] + [0, 0, 1.2], yaw=0.3, pitch=0.1)

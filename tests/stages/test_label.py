@@ -34,9 +34,13 @@ def test_goto_and_lookat_by_hand():
     pixels = np.array([[10, 10], [30, 10], [10, 30], [30, 30]], np.float32)
     centroids = np.array([[0, 0], [14, 7], [np.nan, np.nan], [28, 0]], np.float32)
     # 3 of 100 pixels = 3% >= 1.5%: exposing. w = (1, 4, 0, 9) / 14
-    goto, lookat, non_exp = goto_lookat(counts, centroids, pixels, np.ones((10, 10), np.float32), (10, 10), 0.015)
+    goto, lookat, non_exp = goto_lookat(
+        counts, centroids, pixels, np.ones((10, 10), np.float32), (10, 10), 0.015
+    )
     assert not non_exp
-    np.testing.assert_allclose(goto, [(10 + 4 * 30 + 9 * 30) / 14, (10 + 4 * 10 + 9 * 30) / 14], rtol=1e-6)
+    np.testing.assert_allclose(
+        goto, [(10 + 4 * 30 + 9 * 30) / 14, (10 + 4 * 10 + 9 * 30) / 14], rtol=1e-6
+    )
     np.testing.assert_allclose(lookat, [(4 * 14 + 9 * 28) / 14, 4 * 7 / 14], rtol=1e-6)
     assert goto.dtype == lookat.dtype == np.float32
 
@@ -46,12 +50,16 @@ def test_non_exposing_falls_back_to_the_deepest_pixel():
     depth[7, 3] = 9.0
     counts = np.array([149, 0, 10, 0])  # best is 1.49% < 1.5%
     pixels = np.zeros((4, 2), np.float32)
-    goto, lookat, non_exp = goto_lookat(counts, np.zeros((4, 2), np.float32), pixels, depth, (100, 100), 0.015)
+    goto, lookat, non_exp = goto_lookat(
+        counts, np.zeros((4, 2), np.float32), pixels, depth, (100, 100), 0.015
+    )
     assert non_exp
     np.testing.assert_array_equal(goto, [3, 7])  # (x, y)
     np.testing.assert_array_equal(lookat, [3, 7])
     # exactly at the fraction exposes
-    assert not goto_lookat(np.array([150, 0, 0, 0]), np.zeros((4, 2)), pixels, depth, (100, 100), 0.015)[2]
+    assert not goto_lookat(
+        np.array([150, 0, 0, 0]), np.zeros((4, 2)), pixels, depth, (100, 100), 0.015
+    )[2]
     # no hit is open space, deeper than any hit
     depth[50, 60] = 0.0
     np.testing.assert_array_equal(deepest_pixel(depth), [60, 50])
@@ -62,11 +70,18 @@ def test_facing_a_wall_is_non_exposing(tiny_intr: Intrinsics):
     pose = cam_pose([5.4, 2.0, 1.5])  # 0.6 m from the x = 6 wall, looking at it
     f = r.render(tiny_intr, pose)
     s = label_sample(r, tiny_intr, f.depth_m, pose, LabelConfig.of(Manifest()), reference=True)
-    assert not s.candidate_valid.any() and (s.unseen_count == 0).all() and np.isnan(s.unseen_centroid).all()
+    assert (
+        not s.candidate_valid.any()
+        and (s.unseen_count == 0).all()
+        and np.isnan(s.unseen_centroid).all()
+    )
     assert s.non_exposing
     np.testing.assert_array_equal(s.goto, deepest_pixel(f.depth_m))
     np.testing.assert_array_equal(s.lookat, s.goto)
-    assert s.goto[0] in (0, tiny_intr.width - 1) and s.goto[1] in (0, tiny_intr.height - 1)  # a corner
+    assert s.goto[0] in (0, tiny_intr.width - 1) and s.goto[1] in (
+        0,
+        tiny_intr.height - 1,
+    )  # a corner
 
 
 def _stub_scene() -> SceneMesh:
@@ -75,7 +90,9 @@ def _stub_scene() -> SceneMesh:
     looking along +x (image left is world +y)."""
     stub = trimesh.creation.box(bounds=[[3.4, 3.3, -0.1], [3.6, 6.1, 3.1]])
     mat = one_material((200, 200, 90), (150, 150, 60), Pattern.CHECKER)
-    return SceneMesh.merge([box_room((8.0, 6.0, 3.0)), mesh_part(stub, material=mat)], "stub", "procedural")
+    return SceneMesh.merge(
+        [box_room((8.0, 6.0, 3.0)), mesh_part(stub, material=mat)], "stub", "procedural"
+    )
 
 
 def test_moving_sideways_reveals_the_wall_behind_the_stub(paper_intr: Intrinsics):
@@ -114,15 +131,27 @@ def test_2d_mode_labels_lie_on_the_centre_row(tiny_intr: Intrinsics):
     r = RaycastRenderer(_stub_scene())
     pose = cam_pose([1.0, 3.0, 1.5])
     f = r.render(tiny_intr, pose)
-    s = label_sample(r, tiny_intr, f.depth_m, pose, LabelConfig.of(Manifest(labels=LabelsSection(mode="2d", kx=3, ky=3))), reference=True)
+    s = label_sample(
+        r,
+        tiny_intr,
+        f.depth_m,
+        pose,
+        LabelConfig.of(Manifest(labels=LabelsSection(mode="2d", kx=3, ky=3))),
+        reference=True,
+    )
     assert s.unseen_count.shape == (3,) and not s.non_exposing
     assert s.goto[1] == pytest.approx(tiny_intr.cy) and s.goto[0] > tiny_intr.cx
 
 
 def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
     r = RaycastRenderer(_stub_scene())
-    poses = np.stack([cam_pose([1.0, 3.0, 1.5]).T_world_cam, cam_pose([7.4, 3.0, 1.5]).T_world_cam,
-                      cam_pose([2.0, 1.0, 1.2], yaw=0.5).T_world_cam])
+    poses = np.stack(
+        [
+            cam_pose([1.0, 3.0, 1.5]).T_world_cam,
+            cam_pose([7.4, 3.0, 1.5]).T_world_cam,
+            cam_pose([2.0, 1.0, 1.2], yaw=0.5).T_world_cam,
+        ]
+    )
     cap = capture(r, tiny_intr, poses)
     man = Manifest(labels=LabelsSection(store_candidate_rgb=True))
     calls = []
@@ -130,17 +159,30 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
     assert calls == [1, 1, 1]
     shapes = {k: (v.shape, v.dtype.str) for k, v in arrays.items()}
     assert shapes == {
-        "goto": ((3, 2), "<f4"), "lookat": ((3, 2), "<f4"), "unseen_count": ((3, 9), "<i4"),
-        "unseen_centroid": ((3, 9, 2), "<f4"), "candidate_valid": ((3, 9), "|b1"), "non_exposing": ((3,), "|b1"),
-        "candidate_pixels": ((9, 2), "<f4"), "candidate_rgb": ((3, 9, 48, 64, 3), "|u1"),
+        "goto": ((3, 2), "<f4"),
+        "lookat": ((3, 2), "<f4"),
+        "unseen_count": ((3, 9), "<i4"),
+        "unseen_centroid": ((3, 9, 2), "<f4"),
+        "candidate_valid": ((3, 9), "|b1"),
+        "non_exposing": ((3,), "|b1"),
+        "candidate_pixels": ((9, 2), "<f4"),
+        "candidate_rgb": ((3, 9, 48, 64, 3), "|u1"),
     }
     assert not arrays["candidate_valid"][1].any()  # facing the far wall from 0.6 m
-    np.testing.assert_array_equal(np.isnan(arrays["unseen_centroid"][..., 0]), arrays["unseen_count"] == 0)
+    np.testing.assert_array_equal(
+        np.isnan(arrays["unseen_centroid"][..., 0]), arrays["unseen_count"] == 0
+    )
     assert (arrays["unseen_count"][~arrays["candidate_valid"]] == 0).all()
     assert (arrays["candidate_rgb"][1] == 0).all() and arrays["candidate_rgb"][0].any()
     assert stats["non_exposing_rate"] == pytest.approx(1 / 3)
-    for key in ("mean_kept_triangles", "mean_culled_triangles", "mean_splat_points", "goto_std_x_px",
-                "goto_std_y_px", "goto_far_from_centre_fraction"):
+    for key in (
+        "mean_kept_triangles",
+        "mean_culled_triangles",
+        "mean_splat_points",
+        "goto_std_x_px",
+        "goto_std_y_px",
+        "goto_far_from_centre_fraction",
+    ):
         assert isinstance(stats[key], float)
     assert stats["goto_std_x_px"] == pytest.approx(float(arrays["goto"][:, 0].std()))
     # no candidate images unless asked for
@@ -149,10 +191,12 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
 
 def _smoke(shards: int, samples: int, **labels):  # noqa: ANN003, ANN202
     man = load_manifest("manifests/smoke.toml")
-    return man.model_copy(update={
-        "run": man.run.model_copy(update={"shards": shards, "samples_per_shard": samples}),
-        "labels": man.labels.model_copy(update=labels),
-    })
+    return man.model_copy(
+        update={
+            "run": man.run.model_copy(update={"shards": shards, "samples_per_shard": samples}),
+            "labels": man.labels.model_copy(update=labels),
+        }
+    )
 
 
 def test_labels_vary_on_the_smoke_run(tmp_path):
@@ -191,7 +235,9 @@ def test_label_command_relabels_captured_shards(tmp_path):
     from datafactory.run import run_dataset
 
     man = _smoke(1, 3)
-    man = man.model_copy(update={"camera": man.camera.model_copy(update={"width": 64, "height": 48})})
+    man = man.model_copy(
+        update={"camera": man.camera.model_copy(update={"width": 64, "height": 48})}
+    )
     captured = man.model_copy(update={"labels": man.labels.model_copy(update={"enabled": False})})
     run_dataset(captured, tmp_path / "cap", workers=0, progress_factory=QuietProgress)
     assert "goto" not in zarr.open_group(str(tmp_path / "cap/shards/shard-00000.zarr"), mode="r")

@@ -39,7 +39,12 @@ EXACT_SELF_VIEW_MAX_FRACTION = 0.005
 
 def _plane(p0, u, v, half=50.0) -> trimesh.Trimesh:
     p0, u, v = (np.asarray(a, float) for a in (p0, u, v))
-    quad = [p0 - half * u - half * v, p0 + half * u - half * v, p0 + half * u + half * v, p0 - half * u + half * v]
+    quad = [
+        p0 - half * u - half * v,
+        p0 + half * u - half * v,
+        p0 + half * u + half * v,
+        p0 - half * u + half * v,
+    ]
     return trimesh.Trimesh(quad, [[0, 2, 1], [0, 3, 2]])
 
 
@@ -71,7 +76,9 @@ def test_paint_matches_the_definition_on_a_real_capture(tiny_intr: Intrinsics):
     bad = (pm.cull_mask | ~valid).ravel()
     dropped = bad[tris].any(axis=1)
     np.testing.assert_array_equal(pm.faces[: pm.kept_triangles], tris[~dropped])
-    assert pm.culled_triangles == dropped.sum() and pm.kept_triangles + pm.culled_triangles == len(tris)
+    assert pm.culled_triangles == dropped.sum() and pm.kept_triangles + pm.culled_triangles == len(
+        tris
+    )
     splat = np.zeros(h * w, bool)
     splat[tris[dropped].ravel()] = True
     border = np.zeros((h, w), bool)
@@ -114,7 +121,9 @@ def test_ray_splats_are_squares_on_the_point_facing_the_ray(tiny_intr: Intrinsic
     _, depth, corners, centre, idx, ray, normal = _splats_on_a_slanted_plane(tiny_intr, cfg)
     np.testing.assert_allclose(np.abs((normal * ray).sum(1)), 1.0, atol=1e-9)
     half = np.linalg.norm(corners[:, 0] - centre, axis=1) / np.sqrt(2)
-    np.testing.assert_allclose(half, cfg.splat_radius_px * depth.ravel()[idx] / tiny_intr.fx, rtol=1e-6)
+    np.testing.assert_allclose(
+        half, cfg.splat_radius_px * depth.ravel()[idx] / tiny_intr.fx, rtol=1e-6
+    )
 
 
 def test_surface_splats_lie_on_the_surface_and_keep_their_footprint(tiny_intr: Intrinsics):
@@ -131,7 +140,9 @@ def test_surface_splats_lie_on_the_surface_and_keep_their_footprint(tiny_intr: I
     if (~on).any():
         np.testing.assert_allclose(np.abs((normal[~on] * ray[~on]).sum(1)), 1.0, atol=1e-9)
     # ... and seen from the capture camera, they cover the pixels of the ray-facing square
-    _, _, ray_corners, _, ray_idx, _, _ = _splats_on_a_slanted_plane(tiny_intr, LabelsSection(splat_orientation="ray"))
+    _, _, ray_corners, _, ray_idx, _, _ = _splats_on_a_slanted_plane(
+        tiny_intr, LabelsSection(splat_orientation="ray")
+    )
     assert np.array_equal(idx, ray_idx)
     uv, _ = project(corners.reshape(-1, 3), tiny_intr, pose)
     uv_ray, _ = project(ray_corners.reshape(-1, 3), tiny_intr, pose)
@@ -176,7 +187,9 @@ def test_self_view_sees_only_culled_edges(scene_kind: str, tiny_intr: Intrinsics
 
 def test_self_view_bound_at_paper_resolution(paper_intr: Intrinsics):
     r = RaycastRenderer(room_with_box())
-    u_exact, u, near_cull = _self_view(r, paper_intr, cam_pose([0.8, 1.4, 1.3], yaw=0.25, pitch=-0.1))
+    u_exact, u, near_cull = _self_view(
+        r, paper_intr, cam_pose([0.8, 1.4, 1.3], yaw=0.25, pitch=-0.1)
+    )
     assert u_exact.count / (224 * 224) <= EXACT_SELF_VIEW_MAX_FRACTION
     assert u.count / (224 * 224) <= SELF_VIEW_MAX_FRACTION
     assert (u.mask & ~near_cull).sum() <= SELF_VIEW_MAX_OUTSIDE_CULL_PX
@@ -187,15 +200,21 @@ def _painted_interior(tol_m: float, tol_rel: float, tilt_rad: float):  # noqa: A
     interior of A's painted region (2 px inside A's image, 3 px from culled pixels)."""
     intr = Intrinsics.from_fov(64, 48, 90.0)
     c, s = np.cos(tilt_rad), np.sin(tilt_rad)
-    r = RaycastRenderer(mesh_part(_plane([5, 0, 0], [s, c, 0], [0, 0, 1])), paint_tol_m=tol_m,
-                        paint_tol_rel=tol_rel)
+    r = RaycastRenderer(
+        mesh_part(_plane([5, 0, 0], [s, c, 0], [0, 0, 1])), paint_tol_m=tol_m, paint_tol_rel=tol_rel
+    )
     a = cam_pose([0.0, 0.0, 0.0])
     pm, ov = paint_overlay(r, _capture(r, intr, a), intr, a, CFG)
     b = cam_pose([-0.6, 0.8, 0.0], yaw=-0.1)
     assert np.isclose(np.linalg.norm(b.t - a.t), 1.0)
     frame = r.render(intr, b, ov)
     uv, _ = project(backproject_depth(frame.depth_m, intr, b).points, intr, a)
-    inside = (uv[..., 0] >= 2) & (uv[..., 0] <= intr.width - 3) & (uv[..., 1] >= 2) & (uv[..., 1] <= intr.height - 3)
+    inside = (
+        (uv[..., 0] >= 2)
+        & (uv[..., 0] <= intr.width - 3)
+        & (uv[..., 1] >= 2)
+        & (uv[..., 1] <= intr.height - 3)
+    )
     inside &= frame.depth_m > 0
     iu, iv = np.rint(uv[inside]).astype(int).T
     interior = inside.copy()

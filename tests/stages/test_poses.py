@@ -19,7 +19,13 @@ def _ypr(R):
     return pitch
 
 
-@pytest.mark.parametrize("make", [lambda: room_with_box(), lambda: generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), np.random.default_rng(3))])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: room_with_box(),
+        lambda: generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), np.random.default_rng(3)),
+    ],
+)
 def test_poses_keep_clearance_and_stay_inside(make, rng):
     scene = make()
     r = RaycastRenderer(scene)
@@ -56,7 +62,17 @@ def test_rejections_are_counted_and_an_impossible_scene_fails_clearly(rng):
     draws = sample_poses(r, scene.bounds, PosesSection(clearance_m=0.6), 30, rng)
     assert draws.rejected["clearance"] > 0
     # An open plane has no enclosed free space.
-    plane = mesh_part(trimesh.Trimesh([[0, 0, 0], [5, 0, 0], [5, 5, 0], [0, 5, 0]], [[0, 1, 2], [0, 2, 3]]))
-    plane = SceneMesh(np.vstack([plane.vertices, [[0, 0, 3]]]), plane.faces, plane.face_material, plane.materials)
+    plane = mesh_part(
+        trimesh.Trimesh([[0, 0, 0], [5, 0, 0], [5, 5, 0], [0, 5, 0]], [[0, 1, 2], [0, 2, 3]])
+    )
+    plane = SceneMesh(
+        np.vstack([plane.vertices, [[0, 0, 3]]]), plane.faces, plane.face_material, plane.materials
+    )
     with pytest.raises(SceneError, match="poses found"):
-        sample_poses(RaycastRenderer(plane), plane.bounds, PosesSection(clearance_m=0.1, max_attempts=500), 2, rng)
+        sample_poses(
+            RaycastRenderer(plane),
+            plane.bounds,
+            PosesSection(clearance_m=0.1, max_attempts=500),
+            2,
+            rng,
+        )
