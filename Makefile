@@ -35,6 +35,8 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check datafactory tests
+	$(BIN)/ruff format --check datafactory tests
+	$(BIN)/mypy datafactory
 
 bench: setup
 	$(BIN)/datafactory bench

@@ -20,6 +20,7 @@ every figure reported is the median over the repeats.
 
 from __future__ import annotations
 
+import functools
 import json
 import platform
 import shutil
@@ -29,6 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -90,22 +92,31 @@ def machine() -> dict:
     }
 
 
-def _timed(fn: Callable[[], object]) -> tuple[float, object]:
+T = TypeVar("T")
+
+
+def _counter(frame, threshold: float) -> Callable[[], object]:  # noqa: ANN001
+    """The reference ΔE count of one rendered candidate, as a thunk to time."""
+    from datafactory.render.base import PAINT_RGB
+    from datafactory.stages.count import count_unseen
+
+    return lambda: count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB, threshold)
+
+
+def _timed(fn: Callable[[], T]) -> tuple[float, T]:
     t0 = time.perf_counter()
     out = fn()
     return time.perf_counter() - t0, out
 
 
-def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
+def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN001
     """Seconds per sample of each stage, on the first shard's captures, one thread."""
     from datafactory.camera import Pose
     from datafactory.pipeline import renderer_for
-    from datafactory.render.base import PAINT_RGB
     from datafactory.seeding import Stage, rng_for
     from datafactory.stages.backproject import backproject_depth
     from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
     from datafactory.stages.capture import capture
-    from datafactory.stages.count import count_unseen
     from datafactory.stages.paint import paint_reference
     from datafactory.stages.poses import sample_poses
 
@@ -118,8 +129,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
     draws = sample_poses(
         r, r.scene.bounds, man.poses, n_samples, rng_for(man.run.seed, Stage.POSES, 0)
     )
-    t = {}
-    t["capture"], cap = _timed(lambda: capture(r, intr, draws.poses))
+    capture_s, cap = _timed(lambda: capture(r, intr, draws.poses))
     bp = paint = renders = counting = fast = 0.0
     for i in range(n_samples):
         pose = Pose(cap.pose[i])
@@ -139,13 +149,11 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
         for k in np.flatnonzero(valid):
             dt, frame = _timed(lambda: r.render(intr, Pose(cposes[k]), overlay))  # noqa: B023
             renders += dt
-            counting += _timed(
-                lambda f=frame: count_unseen(f.rgb, f.depth_m > 0, PAINT_RGB, cfg.delta_e_threshold)
-            )[0]
+            counting += _timed(_counter(frame, cfg.delta_e_threshold))[0]
         fast += _timed(lambda: label_sample(r, intr, cap.depth_m[i], pose, paint_cfg))[0]  # noqa: B023
     n = float(n_samples)
-    t = {
-        "capture": t["capture"] / n,
+    costs = {
+        "capture": capture_s / n,
         "backproject": bp / n,
         "paint": paint / n,
         "candidate_renders": renders / n,
@@ -153,6 +161,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float]:  # noqa: ANN001
         "label_reference": (paint + renders + counting) / n,
         "label_paint_fast": fast / n,
     }
+    t: dict[str, float | None] = {**costs}
     t.update(_geometric_cost(r, intr, cap, man))
     t.update(_dense_cost(r, intr, cap, man))
     return t
@@ -162,7 +171,7 @@ def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # 
     """Seconds per sample of the geometric labeller, exact (stride 1) and adaptive (the
     manifest's ``geometric_stride``, 4 by default; 4 if the manifest says 1)."""
     stride = _adaptive_stride(man)
-    out = {}
+    out: dict[str, float | None] = {}
     for key, s in (("label_geometric_exact", 1), ("label_geometric", stride)):
         m = _with_stride(man, s)
         n = len(cap.pose)
@@ -335,7 +344,9 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
                 render_threads=executor.render_threads,
             )
             dt, recs = _timed(
-                lambda p=plan: executor.map_shards(p, list(range(man.run.shards)), make_shard)  # noqa: B023
+                functools.partial(
+                    executor.map_shards, plan, list(range(man.run.shards)), make_shard
+                )
             )
             n = sum(r["samples"] for r in recs)
             per_worker: dict[int, list[float]] = {}
@@ -372,7 +383,9 @@ def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
         write_run_state(man, out)  # OUT is datafactory's: it may hold the copied scenes
         shutil.copytree(scenes, out / "scenes")
         dt, res = _timed(
-            lambda o=out: run_dataset(man, o, workers=workers, progress_factory=QuietProgress)
+            functools.partial(
+                run_dataset, man, out, workers=workers, progress_factory=QuietProgress
+            )
         )
         sps.append(res["samples"] / dt)
         shutil.rmtree(out, ignore_errors=True)
@@ -438,7 +451,7 @@ def run_bench(
             "geometric_exact_speedup_vs_paint": (fast / geo_x) if geo_x else None,
             "geometric_speedup_vs_reference_paint": (ref / geo) if geo else None,
             "geometric_adaptive": adaptive,
-            "paint_fast_speedup_vs_reference": med["label_reference"] / fast,
+            "paint_fast_speedup_vs_reference": (ref / fast) if ref is not None else None,
             "peak_rss_mib_per_worker": {
                 w: statistics.median(r["peak_rss_mib_max"] for r in tp[w]["runs"]) for w in tp
             },

@@ -211,13 +211,13 @@ def count(
         counts, cents, pix, depth, intr.shape, lab.non_exposing_fraction
     )
     hw = intr.width * intr.height
-    for k in range(len(pix)):
+    for j in range(len(pix)):
         state = (
-            f"N = {counts[k]:6d} ({counts[k] / hw:6.2%})  m = ({cents[k, 0]:.1f}, {cents[k, 1]:.1f})"
-            if valid[k]
+            f"N = {counts[j]:6d} ({counts[j] / hw:6.2%})  m = ({cents[j, 0]:.1f}, {cents[j, 1]:.1f})"
+            if valid[j]
             else "invalid (would collide)"
         )
-        typer.echo(f"candidate {k} at ({pix[k, 0]:.1f}, {pix[k, 1]:.1f}): {state}")
+        typer.echo(f"candidate {j} at ({pix[j, 0]:.1f}, {pix[j, 1]:.1f}): {state}")
     stored = ctx.ds[i]
     same = (
         "goto" in stored

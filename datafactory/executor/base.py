@@ -74,7 +74,7 @@ class Executor(Protocol):
         ...
 
 
-def raise_failures(failures: list[tuple[int, BaseException | str]]) -> None:
+def raise_failures(failures: Sequence[tuple[int, BaseException | str]]) -> None:
     """Raise one :class:`ShardError` naming each ``(shard id, cause)``, in shard order."""
     lines = [f"shard {sid}: {cause(exc)}" for sid, exc in sorted(failures, key=lambda f: f[0])]
     raise ShardError(f"{len(failures)} shard(s) failed:\n" + "\n".join(lines))
