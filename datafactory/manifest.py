@@ -13,26 +13,39 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
 from datafactory.errors import ManifestError
+from datafactory.flights.config import FlightsSection
+from datafactory.train.config import TrainSection
 
-PosInt = Annotated[int, Field(ge=1)]
-NonNegInt = Annotated[int, Field(ge=0)]
-PosFloat = Annotated[float, Field(gt=0)]
+# Strict scalars: a TOML string, boolean or float is never coerced into an int (or a
+# string into a float or a boolean); an int is accepted where a float is asked for.
+# Every float must be finite (allow_inf_nan=False) and every count and size has an
+# upper bound that the error message states.
+Int = Annotated[int, Strict()]
+Float = Annotated[float, Strict()]
+Bool = Annotated[bool, Strict()]
+Str = Annotated[str, Strict()]
+
+
+Fraction = Annotated[float, Strict(), Field(ge=0, le=1)]
+MAX_SEED = 2**63 - 1
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False, allow_inf_nan=False)
 
 
 class RunSection(_Strict):
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9._-]+$")] = "run"
-    seed: NonNegInt = 0
-    shards: PosInt = 1
-    samples_per_shard: PosInt = 16
-    total_samples: PosInt | None = None
+    name: Annotated[
+        str, Strict(), Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9._-]+$")
+    ] = "run"
+    seed: Annotated[int, Strict(), Field(ge=0, le=MAX_SEED)] = 0
+    shards: Annotated[int, Strict(), Field(ge=1, le=1_000_000)] = 1
+    samples_per_shard: Annotated[int, Strict(), Field(ge=1, le=100_000)] = 16
+    total_samples: Annotated[int, Strict(), Field(ge=1, le=100_000_000)] | None = None
     """When set, the run makes exactly this many samples: ``shards`` becomes
     ceil(total / samples_per_shard) and the last shard holds the remainder."""
 
@@ -62,17 +75,27 @@ class ProceduralConfig(_Strict):
     (:func:`datafactory.scenes.procedural.generate_scene`); lengths in metres, ranges as
     (min, max)."""
 
-    rooms_x: PosInt = 3
-    rooms_y: PosInt = 2
-    room_size_m: tuple[PosFloat, PosFloat] = (3.5, 6.0)
-    corridor_width_m: PosFloat = 1.6
-    corridor_probability: Annotated[float, Field(ge=0, le=1)] = 0.5
-    height_m: tuple[PosFloat, PosFloat] = (2.6, 3.4)
-    wall_thickness_m: PosFloat = 0.12
-    door_width_m: PosFloat = 1.0
-    door_height_m: PosFloat = 2.1
-    furniture_per_room: tuple[NonNegInt, NonNegInt] = (3, 7)
-    clutter_per_room: tuple[NonNegInt, NonNegInt] = (2, 6)
+    rooms_x: Annotated[int, Strict(), Field(ge=1, le=32)] = 3
+    rooms_y: Annotated[int, Strict(), Field(ge=1, le=32)] = 2
+    room_size_m: tuple[
+        Annotated[float, Strict(), Field(gt=0, le=100.0)],
+        Annotated[float, Strict(), Field(gt=0, le=100.0)],
+    ] = (3.5, 6.0)
+    corridor_width_m: Annotated[float, Strict(), Field(gt=0, le=20.0)] = 1.6
+    corridor_probability: Fraction = 0.5
+    height_m: tuple[
+        Annotated[float, Strict(), Field(gt=0, le=50.0)],
+        Annotated[float, Strict(), Field(gt=0, le=50.0)],
+    ] = (2.6, 3.4)
+    wall_thickness_m: Annotated[float, Strict(), Field(gt=0, le=5.0)] = 0.12
+    door_width_m: Annotated[float, Strict(), Field(gt=0, le=20.0)] = 1.0
+    door_height_m: Annotated[float, Strict(), Field(gt=0, le=50.0)] = 2.1
+    furniture_per_room: tuple[
+        Annotated[int, Strict(), Field(ge=0, le=100)], Annotated[int, Strict(), Field(ge=0, le=100)]
+    ] = (3, 7)
+    clutter_per_room: tuple[
+        Annotated[int, Strict(), Field(ge=0, le=200)], Annotated[int, Strict(), Field(ge=0, le=200)]
+    ] = (2, 6)
 
     @model_validator(mode="after")
     def _consistent(self) -> ProceduralConfig:
@@ -96,26 +119,28 @@ class ProceduralConfig(_Strict):
 
 
 class ScenesSection(_Strict):
-    count: PosInt = 4
+    count: Annotated[int, Strict(), Field(ge=1, le=100_000)] = 4
     """Procedural scenes to generate (ignored when ``files`` is given)."""
-    files: list[str] = Field(default_factory=list)
+    files: Annotated[list[Str], Field(max_length=100_000)] = Field(default_factory=list)
     """Mesh files (OBJ, GLB, PLY, STL, ...) relative to the manifest."""
+    allow_outside_paths: Bool = False
+    """``files`` may name files outside the manifest's folder and the working directory."""
     up_axis: Literal["z", "y"] = "z"
-    scale: PosFloat = 1.0
+    scale: Annotated[float, Strict(), Field(gt=0, le=1000.0)] = 1.0
     procedural: ProceduralConfig = Field(default_factory=ProceduralConfig)
 
 
 class CameraSection(_Strict):
-    width: PosInt = 224
-    height: PosInt = 224
-    fov_deg: Annotated[float, Field(gt=0, lt=180)] = 90.0
+    width: Annotated[int, Strict(), Field(ge=2, le=4096)] = 224
+    height: Annotated[int, Strict(), Field(ge=2, le=4096)] = 224
+    fov_deg: Annotated[float, Strict(), Field(ge=1, le=170)] = 90.0
 
 
 class PosesSection(_Strict):
-    clearance_m: Annotated[float, Field(ge=0)] = 0.3
-    pitch_deg: tuple[float, float] = (-15.0, 15.0)
-    roll_deg: tuple[float, float] = (-5.0, 5.0)
-    max_attempts: PosInt = 20000
+    clearance_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.3
+    pitch_deg: tuple[Float, Float] = (-15.0, 15.0)
+    roll_deg: tuple[Float, Float] = (-5.0, 5.0)
+    max_attempts: Annotated[int, Strict(), Field(ge=1, le=10_000_000)] = 20000
     """Rejected draws allowed per shard before the scene is declared unusable."""
 
     @model_validator(mode="after")
@@ -128,7 +153,7 @@ class PosesSection(_Strict):
 
 
 class LabelsSection(_Strict):
-    enabled: bool = True
+    enabled: Bool = True
     mode: Literal["3d", "2d"] = "3d"
     """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
     method: Literal["paint", "geometric"] = "paint"
@@ -139,20 +164,21 @@ class LabelsSection(_Strict):
     their state when all four hit the same plane with the same seen state, and is split
     in four otherwise, down to single pixels (``labels/adaptive.py``; BENCHMARKS.md
     gives the measured error against s = 1 and the speed)."""
-    kx: PosInt = 3
-    ky: PosInt = 3
-    step_m: PosFloat = 1.0
-    cull_top_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.04
-    delta_e_threshold: PosFloat = 65.0
-    non_exposing_fraction: Annotated[float, Field(ge=0, le=1)] = 0.015
-    splat_radius_px: PosFloat = 0.75
+    kx: Annotated[int, Strict(), Field(ge=1, le=32)] = 3
+    ky: Annotated[int, Strict(), Field(ge=1, le=32)] = 3
+    step_m: Annotated[float, Strict(), Field(gt=0, le=100.0)] = 1.0
+    cull_top_fraction: Annotated[float, Strict(), Field(ge=0, lt=1)] = 0.04
+    delta_e_threshold: Annotated[float, Strict(), Field(gt=0, le=400.0)] = 65.0
+    """CIE76 ΔE above which a pixel is not paint; ΔE in CIELAB never exceeds ~375."""
+    non_exposing_fraction: Fraction = 0.015
+    splat_radius_px: Annotated[float, Strict(), Field(gt=0, le=100.0)] = 0.75
     """Half-size of a painted point's splat, in capture-image pixels at its depth."""
     splat_orientation: Literal["surface", "ray"] = "surface"
     """``surface``: splats lie on the local surface plane (estimated from the depth);
     ``ray``: splats face the capture ray (they stand off slanted surfaces)."""
-    paint_tolerance_m: Annotated[float, Field(ge=0)] = 0.02
-    paint_tolerance_rel: Annotated[float, Field(ge=0)] = 0.01
-    store_candidate_rgb: bool = False
+    paint_tolerance_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.02
+    paint_tolerance_rel: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.01
+    store_candidate_rgb: Bool = False
 
     @property
     def grid(self) -> tuple[int, int]:
@@ -161,25 +187,28 @@ class LabelsSection(_Strict):
 
 
 class AuditSection(_Strict):
-    density_samples: NonNegInt = 16
+    density_samples: Annotated[int, Strict(), Field(ge=0, le=10_000_000)] = 16
     """Samples per run for the dense (9x9) versus sparse (3x3) audit; the paper used 1183."""
-    dense_k: PosInt = 9
-    visibility_tolerance_m: Annotated[float, Field(ge=0)] = 0.03
-    visibility_tolerance_rel: Annotated[float, Field(ge=0)] = 0.01
+    dense_k: Annotated[int, Strict(), Field(ge=1, le=32)] = 9
+    visibility_tolerance_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.03
+    visibility_tolerance_rel: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.01
 
 
 class RenderSection(_Strict):
     backend: Literal["raycast"] = "raycast"
     """A key of :data:`datafactory.render.BACKENDS`: ``raycast`` (open3d / Embree)."""
-    threads: NonNegInt = 0
+    threads: Annotated[int, Strict(), Field(ge=0, le=1024)] = 0
     """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
 
 
-HASH_EXCLUDED_SECTIONS: tuple[str, ...] = ()
+HASH_EXCLUDED_SECTIONS: tuple[str, ...] = ("train", "flights")
 """Sections that configure work done *with* a finished dataset (not the dataset itself):
 never part of the manifest hash, so changing them never invalidates shards."""
 
-HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {("render", "backend"): "raycast"}
+HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
+    ("render", "backend"): "raycast",
+    ("scenes", "allow_outside_paths"): False,
+}
 """Settings added after the first release that make the same data at their default: they
 enter the manifest hash only when set to something else, so an OUT made by an earlier
 version from the same manifest keeps its hash and resumes."""
@@ -193,6 +222,8 @@ class Manifest(_Strict):
     labels: LabelsSection = Field(default_factory=LabelsSection)
     audit: AuditSection = Field(default_factory=AuditSection)
     render: RenderSection = Field(default_factory=RenderSection)
+    flights: FlightsSection = Field(default_factory=FlightsSection)
+    train: TrainSection = Field(default_factory=TrainSection)
 
     def resolved(self) -> dict:
         return self.model_dump(mode="json")
@@ -204,8 +235,8 @@ class Manifest(_Strict):
         for section in HASH_EXCLUDED_SECTIONS:
             data.pop(section, None)
         for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
-            if data[section].get(key) == default:
-                del data[section][key]
+            if data[section].get(key, default) == default:
+                data[section].pop(key, None)
         blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 
@@ -253,8 +284,8 @@ def parse_manifest(data: dict, source: str = "<manifest>") -> Manifest:
     try:
         return Manifest.model_validate(data)
     except ValidationError as exc:
-        lines = [f"{source}: {_describe(e)}" for e in exc.errors()]
-        raise ManifestError("\n".join(lines)) from None
+        # One line, however many problems: each named by its key, separated by "; ".
+        raise ManifestError(f"{source}: " + "; ".join(_describe(e) for e in exc.errors())) from None
 
 
 def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
@@ -263,18 +294,33 @@ def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
     if not path.is_file():
         raise ManifestError(f"{path}: manifest file not found")
     try:
-        data = tomllib.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ManifestError(
+            f"{path}: not UTF-8 text (byte {exc.start} is 0x{exc.object[exc.start]:02x}); "
+            "a manifest is a TOML file in UTF-8"
+        ) from None
+    except OSError as exc:
+        raise ManifestError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ManifestError(f"{path}: not valid TOML: {exc}") from None
     man = parse_manifest(data, str(path))
     if man.scenes.files:
         resolved = []
+        roots = (path.parent.resolve(), Path.cwd().resolve())
         for i, f in enumerate(man.scenes.files):
             p = (path.parent / f).resolve()
+            where = f"{path}: [scenes].files[{i}] = {json.dumps(f)}"
+            if not man.scenes.allow_outside_paths and not any(p.is_relative_to(r) for r in roots):
+                raise ManifestError(
+                    f"{where}: resolves to {p}, outside the manifest's folder and the working "
+                    "directory; move the file, or set [scenes] allow_outside_paths = true"
+                )
             if check_files and not p.is_file():
                 raise ManifestError(
-                    f"{path}: [scenes].files[{i}] = {json.dumps(f)}: no such file "
-                    f"(looked for {p}); paths are relative to the manifest"
+                    f"{where}: no such file (looked for {p}); paths are relative to the manifest"
                 )
             resolved.append(str(p))
         scenes = man.scenes.model_copy(update={"files": resolved})

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from datafactory.camera import Intrinsics
-from datafactory.errors import SceneError
+from datafactory.errors import SceneError, ShardError
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
 from datafactory.labels import LabelConfig
@@ -87,16 +87,35 @@ def prepare_scenes(man: Manifest, out: Path, progress: Progress | None = None) -
     """Write every scene the run uses under ``OUT/scenes/`` (skipping ones already there)."""
     (out / "scenes").mkdir(parents=True, exist_ok=True)
     remove_stale_tmp(out / "scenes")
+    for old in (
+        *(out / "scenes").glob("scene-*.tmp.ply"),
+        *(out / "scenes").glob("scene-*.npz.tmp.npz"),
+    ):
+        old.unlink()  # interrupted writes of versions before io.atomic.tmp_name was used here
     n = len(man.scenes.files) if man.scenes.files else man.scenes.count
     paths = []
     for sid in range(n):
         p = scene_path(out, sid)
         if not p.exists():
             build_scene(man, sid).save(p)
+        elif not p.with_suffix(".ply").exists():  # killed between the .npz and its .ply
+            SceneMesh.load(p).save_ply(p.with_suffix(".ply"))
         paths.append(str(p.relative_to(out)))
         if progress:
             progress(1)
     return tuple(paths)
+
+
+def check_scene_files(man: Manifest, out: Path | None = None) -> int:
+    """Load every imported scene file not yet built into ``OUT/scenes/``, so that a bad file
+    (not a mesh, no triangles, NaN vertices, a bad face index) is refused, naming it,
+    before anything is written. Returns how many files were checked."""
+    n = 0
+    for sid in range(len(man.scenes.files)):
+        if out is None or not scene_path(out, sid).exists():
+            build_scene(man, sid)
+            n += 1
+    return n
 
 
 def make_plan(
@@ -150,7 +169,10 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
 def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
     """True when the shard's manifest exists, matches this run and its checksums verify."""
     zpath, mpath = shard_paths(plan.shards_dir, shard_id)
-    rec = read_manifest(mpath)
+    try:
+        rec = read_manifest(mpath)
+    except ShardError:  # a truncated or garbled manifest: the shard is made again
+        return False
     if rec is None or rec.get("manifest_hash") != plan.manifest_hash:
         return False
     return not check or not checksum_problems(zpath, rec)

@@ -7,7 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from datafactory.audits import AUDITS, AuditConfig
-from datafactory.errors import ManifestError
+from datafactory.errors import ManifestError, ShardError
 from datafactory.executor import Executor, Progress
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.lock import RunLock
@@ -17,6 +17,7 @@ from datafactory.io.shard import read_manifest, shard_paths
 from datafactory.manifest import Manifest
 from datafactory.pipeline import (
     RunPlan,
+    check_scene_files,
     make_plan,
     make_shard,
     prepare_scenes,
@@ -58,6 +59,8 @@ def plan_run(
     if force and (out / RUN_STATE).is_file():
         wipe(out)
     out.mkdir(parents=True, exist_ok=True)
+    for folder in (out, out / "report", out / "audit"):  # what a killed run left half-written
+        remove_stale_tmp(folder)
     # The run state first: from here on OUT is recognised as datafactory's, so a run
     # killed while it builds the scenes resumes instead of being refused.
     write_run_state(man, out)
@@ -72,10 +75,16 @@ def pending_shards(plan: RunPlan) -> list[int]:
     return [i for i in range(plan.manifest.run.shards) if not shard_is_complete(plan, i)]
 
 
-def finished_records(plan: RunPlan) -> list[dict]:
+def finished_records(plan: RunPlan, exclude: set[int] | frozenset[int] = frozenset()) -> list[dict]:
+    """The manifest records of this run's shards (``exclude``: ids not to list)."""
     recs = []
     for i in range(plan.manifest.run.shards):
-        rec = read_manifest(shard_paths(plan.shards_dir, i)[1])
+        if i in exclude:
+            continue
+        try:
+            rec = read_manifest(shard_paths(plan.shards_dir, i)[1])
+        except ShardError:  # garbled: not finished (a rerun makes it again)
+            continue
         if rec is not None and rec.get("manifest_hash") == plan.manifest_hash:
             recs.append(rec)
     return recs
@@ -100,6 +109,7 @@ def run_dataset(
 
     out = Path(out)
     check_out(out, force)  # before the lock, which would create OUT
+    check_scene_files(man, None if force else out)  # a bad scene file: refused before any write
     with RunLock(out):
         check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)
@@ -107,6 +117,10 @@ def run_dataset(
             plan = plan_run(man, out, force, scene_progress=prog.scene_done)
             todo = pending_shards(plan)
             skipped = man.run.shards - len(todo)
+            if todo and (out / "dataset.json").is_file():
+                # An index of an earlier run may list a shard about to be made again: while
+                # it is, the index lists only the shards that are complete.
+                write_dataset_index(plan, finished_records(plan, exclude=set(todo)))
             prog.start_shards(
                 total_samples=man.run.samples,
                 already=man.run.samples - sum(man.run.samples_in_shard(i) for i in todo),

@@ -209,7 +209,10 @@ def check_consistency(
 def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
     """All checks of one shard."""
     name = zpath.name
-    rec = read_manifest(mpath)
+    try:
+        rec = read_manifest(mpath)
+    except ShardError as exc:  # truncated or garbled: this shard is bad, the others still count
+        return ShardReport(name, [str(exc)])
     if rec is None:
         return ShardReport(name, [f"no shard manifest {mpath.name} (the shard is not complete)"])
     problems = checksum_problems(zpath, rec)

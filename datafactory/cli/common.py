@@ -25,6 +25,8 @@ WorkersOpt = Annotated[
         "--workers",
         help="Worker processes of a local Dask cluster (default: one per core); 0 = in-process.",
         show_default=False,
+        min=0,
+        max=1024,
     ),
 ]
 SchedulerOpt = Annotated[
@@ -58,6 +60,9 @@ def domain_errors(fn):  # noqa: ANN001, ANN201
             return fn(*args, **kwargs)
         except DatafactoryError as exc:
             _fail(str(exc))
+        except OSError as exc:  # the disk's say: read-only, full, no permission
+            where = f"{exc.filename}: " if exc.filename else ""
+            _fail(f"{where}{exc.strerror or exc}")
         except KeyboardInterrupt:
             typer.echo(
                 "interrupted: finished shards are kept; run the same command again to resume",

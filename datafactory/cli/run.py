@@ -19,11 +19,16 @@ from datafactory.cli.common import (
 
 @domain_errors
 def validate(manifest: ManifestArg) -> None:
-    """Check a manifest; print its hash and size. Writes nothing."""
+    """Check a manifest and load every scene file it names; print its hash and size.
+    Writes nothing."""
+    from datafactory.pipeline import check_scene_files
+
     man = load(manifest)
+    files = check_scene_files(man)
+    checked = f", {files} scene files load" if files else ""
     typer.echo(
         f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
-        f"{man.run.samples_per_shard} samples)"
+        f"{man.run.samples_per_shard} samples{checked})"
     )
 
 

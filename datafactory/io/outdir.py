@@ -92,6 +92,9 @@ def check_out(out: Path, force: bool = False) -> None:
         if p.exists() and not p.is_dir():
             what = "is a file" if p == out else f"is inside {p}, which is a file"
             raise OutDirError(f"--out {out}: {what}; give a folder")
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise OutDirError(f"--out {out}: {existing} is not writable by this user")
     if not out.exists() or is_ours(out):
         return
     try:

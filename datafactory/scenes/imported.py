@@ -47,9 +47,21 @@ def load_mesh_file(
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise SceneError(f"{path} holds no triangles")
     v = np.asarray(loaded.vertices, dtype=np.float64) * float(scale)
+    bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if bad.size:
+        raise SceneError(
+            f"{path}: {bad.size} vertices are not finite numbers (vertex {int(bad[0])} is "
+            f"{np.asarray(loaded.vertices)[bad[0]].tolist()})"
+        )
     if up_axis == "y":  # y-up (glTF, many OBJ exports) -> z-up, right-handed
         v = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
-    faces = np.asarray(loaded.faces, dtype=np.int32)
+    idx = np.asarray(loaded.faces, dtype=np.int64)
+    if idx.min() < 0 or idx.max() >= len(v):
+        raise SceneError(
+            f"{path}: a face refers to vertex {int(idx.max() if idx.max() >= len(v) else idx.min())}, "
+            f"but there are {len(v)} vertices"
+        )
+    faces = idx.astype(np.int32)
     fc = _face_colors(loaded)
     # One material per distinct colour (quantised to 4 bits a channel to bound the table).
     q = (fc >> 4).astype(np.int32)

@@ -87,28 +87,37 @@ class SceneMesh:
 
     def save(self, path: Path) -> None:
         """Write ``path`` (.npz, exact arrays) atomically, plus a viewable ``.ply`` beside it."""
+        from datafactory.io.atomic import tmp_name
+
         path = Path(path)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(
-            tmp,
-            vertices=self.vertices,
-            faces=self.faces,
-            face_material=self.face_material,
-            color_a=self.materials.color_a,
-            color_b=self.materials.color_b,
-            pattern=self.materials.pattern,
-            scale_m=self.materials.scale_m,
-            seed=self.materials.seed,
-            meta=np.array(json.dumps({"name": self.name, "kind": self.kind})),
-        )
+        tmp = tmp_name(path)
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(
+                fh,
+                vertices=self.vertices,
+                faces=self.faces,
+                face_material=self.face_material,
+                color_a=self.materials.color_a,
+                color_b=self.materials.color_b,
+                pattern=self.materials.pattern,
+                scale_m=self.materials.scale_m,
+                seed=self.materials.seed,
+                meta=np.array(json.dumps({"name": self.name, "kind": self.kind})),
+            )
         tmp.replace(path)
+        self.save_ply(path.with_suffix(".ply"))
+
+    def save_ply(self, path: Path) -> None:
+        """A viewable ``.ply`` of the scene, written atomically; a failure is not an error
+        (the .ply is a convenience; the .npz is the record)."""
+        from datafactory.io.atomic import tmp_name
+
+        tmp = tmp_name(Path(path))
         try:
-            ply = self.to_trimesh()
-            ply_tmp = path.with_suffix(".tmp.ply")
-            ply.export(ply_tmp)
-            ply_tmp.replace(path.with_suffix(".ply"))
-        except Exception:  # the .ply is a convenience; the .npz is the record
-            pass
+            self.to_trimesh().export(str(tmp), file_type="ply")
+            tmp.replace(path)
+        except Exception:  # noqa: BLE001
+            tmp.unlink(missing_ok=True)
 
     @classmethod
     def load(cls, path: Path) -> SceneMesh:
