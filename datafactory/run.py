@@ -46,6 +46,37 @@ def write_run_state(man: Manifest, out: Path) -> None:
     write_json(out / RUN_STATE, {"manifest_hash": man.hash(), "manifest": man.resolved()})
 
 
+WORKER_BASE_BYTES = 350 * 2**20
+"""A worker's memory before its shard's arrays: the libraries, a scene's BVH, the labels'
+ray batches (BENCHMARKS.md measured 410-419 MiB peak per worker with 12-sample shards)."""
+
+
+def estimate_memory(man: Manifest) -> int:
+    """Bytes one worker needs for one shard: its arrays held twice (in memory and while
+    they are encoded) on top of :data:`WORKER_BASE_BYTES`."""
+    c, lab = man.camera, man.labels
+    px = c.width * c.height
+    k = lab.grid[0] * lab.grid[1]
+    per_sample = 7 * px + 128 + 16 * k  # rgb, depth, pose; counts, centroids, validity
+    if lab.store_candidate_rgb:
+        per_sample += 3 * px * k
+    return WORKER_BASE_BYTES + 2 * man.run.samples_per_shard * per_sample
+
+
+def check_memory(man: Manifest, workers: int) -> None:
+    """Refuse a run whose shards cannot fit in this machine's available memory."""
+    import psutil
+
+    need, avail = estimate_memory(man) * max(1, workers), psutil.virtual_memory().available
+    if need > avail:
+        gib = 2.0**30
+        raise ManifestError(
+            f"[run].samples_per_shard = {man.run.samples_per_shard}: {max(1, workers)} worker(s) "
+            f"need about {need / gib:.1f} GiB ({estimate_memory(man) / gib:.2f} GiB each), "
+            f"more than the {avail / gib:.1f} GiB available; use smaller shards or fewer --workers"
+        )
+
+
 def plan_run(
     man: Manifest,
     out: Path,
@@ -110,6 +141,10 @@ def run_dataset(
     out = Path(out)
     check_out(out, force)  # before the lock, which would create OUT
     check_scene_files(man, None if force else out)  # a bad scene file: refused before any write
+    if scheduler is None:  # a cluster's workers are on other machines
+        from datafactory.executor.dask import default_workers
+
+        check_memory(man, default_workers() if workers is None else max(1, workers))
     with RunLock(out):
         check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)

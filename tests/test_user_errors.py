@@ -225,3 +225,14 @@ def test_a_read_only_filesystem_is_one_line(tmp_path, monkeypatch):
     assert res.exit_code == 2 and "Traceback" not in res.output
     errors = [ln for ln in res.stderr.splitlines() if ln.startswith("error: ")]
     assert len(errors) == 1 and "Read-only file system" in errors[0] and "run.json" in errors[0]
+
+
+def test_a_run_too_big_for_memory_is_refused_before_it_starts(tmp_path):
+    m = tmp_path / "m.toml"
+    m.write_text("[run]\nsamples_per_shard = 10000\n[camera]\nwidth = 2048\nheight = 2048\n")
+    out = tmp_path / "out"
+    line = one_line(cli("run", str(m), "--out", str(out), "--workers", "2"))
+    assert "[run].samples_per_shard = 10000" in line and "GiB" in line and "available" in line
+    assert not out.exists()
+    res = cli("validate", str(m))
+    assert res.exit_code == 0 and "GiB of memory per worker" in res.stdout

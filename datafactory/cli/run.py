@@ -22,13 +22,15 @@ def validate(manifest: ManifestArg) -> None:
     """Check a manifest and load every scene file it names; print its hash and size.
     Writes nothing."""
     from datafactory.pipeline import check_scene_files
+    from datafactory.run import estimate_memory
 
     man = load(manifest)
     files = check_scene_files(man)
     checked = f", {files} scene files load" if files else ""
     typer.echo(
         f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
-        f"{man.run.samples_per_shard} samples{checked})"
+        f"{man.run.samples_per_shard} samples{checked}; about "
+        f"{estimate_memory(man) / 2**30:.2f} GiB of memory per worker)"
     )
 
 
