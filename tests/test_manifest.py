@@ -90,3 +90,12 @@ def test_the_procedural_config_is_declared_once():
 
     assert procedural.ProceduralConfig is ProceduralConfig
     assert ScenesSection.model_fields["procedural"].annotation is ProceduralConfig
+
+
+def test_the_checked_in_manifests_keep_the_hash_of_the_first_release():
+    """An OUT made by 0.1 (commit 8599676) from an unchanged manifest resumes only while its
+    hash is unchanged; a setting added since enters the hash only away from its default."""
+    root = Path(__file__).resolve().parents[1]
+    assert load_manifest(root / "manifests/smoke.toml").hash().startswith("437ad5f8e169")
+    assert load_manifest(root / "manifests/paper-3d.toml").hash().startswith("388e125c5e90")
+    assert load_manifest(root / "manifests/paper-2d.toml").hash().startswith("eb20e00119fb")
