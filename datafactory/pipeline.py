@@ -7,6 +7,7 @@ so a shard is bit-identical whichever worker makes it, in whatever order.
 
 from __future__ import annotations
 
+import tempfile
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -18,6 +19,14 @@ import numpy as np
 from datafactory.camera import Intrinsics
 from datafactory.errors import SceneError, ShardError
 from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.location import (
+    Location,
+    as_location,
+    is_remote,
+    local_copy,
+    version_key,
+    write_bytes_atomic,
+)
 from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
 from datafactory.labels import LabelConfig
 from datafactory.manifest import Manifest
@@ -43,11 +52,11 @@ class RunPlan:
     render_threads: int = 0
 
     @property
-    def out_dir(self) -> Path:
-        return Path(self.out)
+    def out_dir(self) -> Location:
+        return as_location(self.out)
 
     @property
-    def shards_dir(self) -> Path:
+    def shards_dir(self) -> Location:
         return self.out_dir / "shards"
 
     @property
@@ -79,11 +88,13 @@ def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
     return generate_scene(sc.procedural, rng, name=f"scene-{scene_id:05d}", red_threshold=thr)
 
 
-def scene_path(out: Path, scene_id: int) -> Path:
+def scene_path(out: Location, scene_id: int) -> Location:
     return out / "scenes" / f"scene-{scene_id:05d}.npz"
 
 
-def prepare_scenes(man: Manifest, out: Path, progress: Progress | None = None) -> tuple[str, ...]:
+def prepare_scenes(
+    man: Manifest, out: Location, progress: Progress | None = None
+) -> tuple[str, ...]:
     """Write every scene the run uses under ``OUT/scenes/`` (skipping ones already there)."""
     (out / "scenes").mkdir(parents=True, exist_ok=True)
     remove_stale_tmp(out / "scenes")
@@ -97,16 +108,30 @@ def prepare_scenes(man: Manifest, out: Path, progress: Progress | None = None) -
     for sid in range(n):
         p = scene_path(out, sid)
         if not p.exists():
-            build_scene(man, sid).save(p)
+            save_scene(build_scene(man, sid), p)
         elif not p.with_suffix(".ply").exists():  # killed between the .npz and its .ply
-            SceneMesh.load(p).save_ply(p.with_suffix(".ply"))
-        paths.append(str(p.relative_to(out)))
+            save_scene(SceneMesh.load(local_copy(p)), p, ply_only=True)
+        paths.append(f"scenes/{p.name}")
         if progress:
             progress(1)
     return tuple(paths)
 
 
-def check_scene_files(man: Manifest, out: Path | None = None) -> int:
+def save_scene(scene: SceneMesh, path: Location, ply_only: bool = False) -> None:
+    """``scene.save(path)`` (the .npz and its .ply), locally or to a URL: a remote scene is
+    written locally, then uploaded, .npz first, each object in one atomic PUT."""
+    if not is_remote(path):
+        scene.save_ply(path.with_suffix(".ply")) if ply_only else scene.save(path)
+        return
+    with tempfile.TemporaryDirectory(prefix="datafactory-scene-") as tmp:
+        local = Path(tmp) / path.name
+        scene.save_ply(local.with_suffix(".ply")) if ply_only else scene.save(local)
+        for suffix in (() if ply_only else (".npz",)) + (".ply",):
+            if local.with_suffix(suffix).is_file():
+                write_bytes_atomic(path.with_suffix(suffix), local.with_suffix(suffix).read_bytes())
+
+
+def check_scene_files(man: Manifest, out: Location | None = None) -> int:
     """Load every imported scene file not yet built into ``OUT/scenes/``, so that a bad file
     (not a mesh, no triangles, NaN vertices, a bad face index) is refused, naming it,
     before anything is written. Returns how many files were checked."""
@@ -119,7 +144,7 @@ def check_scene_files(man: Manifest, out: Path | None = None) -> int:
 
 
 def make_plan(
-    man: Manifest, out: Path, scene_files: tuple[str, ...], render_threads: int = 0
+    man: Manifest, out: Location, scene_files: tuple[str, ...], render_threads: int = 0
 ) -> RunPlan:
     return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
 
@@ -138,12 +163,10 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
         raise SceneError(
             f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes"
         )
-    st = path.stat()  # a regenerated (--force) scene file must not hit a stale entry
     backend = plan.manifest.render.backend
     key = (
         str(path),
-        st.st_mtime_ns,
-        st.st_size,
+        version_key(path),  # a regenerated (--force) scene file must not hit a stale entry
         backend,
         plan.render_threads,
         lab.paint_tolerance_m,
@@ -153,7 +176,7 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
     if r is None:
         r = make_renderer(
             backend,
-            SceneMesh.load(path),
+            SceneMesh.load(local_copy(path)),
             threads=plan.render_threads,
             paint_tol_m=lab.paint_tolerance_m,
             paint_tol_rel=lab.paint_tolerance_rel,
@@ -301,7 +324,7 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     return write_shard(plan.shards_dir, shard_id, arrays, meta)
 
 
-def write_dataset_index(plan: RunPlan, records: list[dict]) -> Path:
+def write_dataset_index(plan: RunPlan, records: list[dict]) -> Location:
     """``OUT/dataset.json``: the resolved manifest, the scenes and the shards."""
     out = plan.out_dir
     index = {

@@ -14,12 +14,12 @@ from __future__ import annotations
 import base64
 import html
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from datafactory.camera import Pose
+from datafactory.io.location import Location, as_location, write_bytes_atomic
 from datafactory.io.run import FinishedRun
 from datafactory.render.base import PAINT_RGB
 from datafactory.stages.candidates import candidate_poses
@@ -192,7 +192,7 @@ def _f(x, fmt: str = ".3f") -> str:  # noqa: ANN001
     return "n/a" if x is None else format(x, fmt)
 
 
-def _audit_sections(root: Path) -> str:
+def _audit_sections(root: Location) -> str:
     parts = []
     dpath, vpath = root / "audit" / "density.json", root / "audit" / "visibility.json"
     if dpath.is_file():
@@ -290,9 +290,9 @@ def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarr
     return legend + "".join(f"<div>{r}</div>" for r in rows), cand_frames
 
 
-def write_report(root: Path | str) -> Path:
+def write_report(root: Location | str) -> Location:
     """Write ``DIR/report/index.html`` for a finished run; returns its path."""
-    root = Path(root)
+    root = as_location(root)
     ctx = FinishedRun(root)
     intr, man = ctx.intr, ctx.man
     names = set(ctx.ds.shards[0].array_keys())
@@ -399,9 +399,5 @@ th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
     out = root / "report"
     out.mkdir(parents=True, exist_ok=True)
     path = out / "index.html"
-    from datafactory.io.atomic import tmp_name
-
-    tmp = tmp_name(path)
-    tmp.write_text(page)
-    tmp.replace(path)
+    write_bytes_atomic(path, page.encode())
     return path

@@ -10,6 +10,7 @@ from datafactory.audits import AUDITS, AuditConfig
 from datafactory.errors import ManifestError, ShardError
 from datafactory.executor import Executor, Progress
 from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.location import Location, as_location, is_remote
 from datafactory.io.lock import RunLock
 from datafactory.io.outdir import RUN_STATE, check_out, wipe
 from datafactory.io.run import FinishedRun, open_run_cached
@@ -26,7 +27,7 @@ from datafactory.pipeline import (
 )
 
 
-def check_out_dir(man: Manifest, out: Path, force: bool) -> None:
+def check_out_dir(man: Manifest, out: Location, force: bool) -> None:
     """Refuse to mix two manifests in one OUT (unless --force, which starts over)."""
     state = out / RUN_STATE
     rec = read_manifest(state)
@@ -40,7 +41,7 @@ def check_out_dir(man: Manifest, out: Path, force: bool) -> None:
             )
 
 
-def write_run_state(man: Manifest, out: Path) -> None:
+def write_run_state(man: Manifest, out: Location) -> None:
     """``OUT/run.json``: what marks OUT as datafactory's, and which manifest it is for."""
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / RUN_STATE, {"manifest_hash": man.hash(), "manifest": man.resolved()})
@@ -79,7 +80,7 @@ def check_memory(man: Manifest, workers: int) -> None:
 
 def plan_run(
     man: Manifest,
-    out: Path,
+    out: Location,
     force: bool = False,
     render_threads: int = 0,
     scene_progress: Callable[[int], None] | None = None,
@@ -123,7 +124,7 @@ def finished_records(plan: RunPlan, exclude: set[int] | frozenset[int] = frozens
 
 def run_dataset(
     man: Manifest,
-    out: Path,
+    out: Location | str,
     workers: int | None = 0,
     force: bool = False,
     scheduler: str | None = None,
@@ -138,7 +139,7 @@ def run_dataset(
     from datafactory.executor import AUDIT_CHUNK, open_executor
     from datafactory.progress import RunProgress
 
-    out = Path(out)
+    out = as_location(out)
     check_out(out, force)  # before the lock, which would create OUT
     check_scene_files(man, None if force else out)  # a bad scene file: refused before any write
     if scheduler is None:  # a cluster's workers are on other machines
@@ -202,7 +203,7 @@ def audit_task(root: str, name: str, idx: tuple[int, ...], render_threads: int) 
 
 
 def run_audit(
-    root: Path | str, name: str, executor: Executor, progress: Progress | None = None
+    root: Location | str, name: str, executor: Executor, progress: Progress | None = None
 ) -> dict:
     """The ``name`` audit (a key of :data:`datafactory.audits.AUDITS`) of a finished run over
     its first ``[audit] density_samples`` samples; writes ``audit/NAME.{npz,json}`` and
@@ -212,7 +213,8 @@ def run_audit(
     idx = run.samples(run.man.audit.density_samples)
     per = max(1, executor.chunk(len(idx)))
     chunks = [tuple(idx[j : j + per]) for j in range(0, len(idx), per)]
-    where = str(run.root.resolve())  # workers elsewhere resolve a relative path on their own
+    # workers elsewhere resolve a relative path on their own
+    where = str(run.root if is_remote(run.root) else Path(str(run.root)).resolve())
     parts = executor.map(
         audit_task,
         [(where, name, c, executor.render_threads) for c in chunks],
@@ -227,7 +229,7 @@ def run_audit(
     return summary
 
 
-def run_audits(root: Path | str, executor: Executor, progress: Progress | None = None) -> dict:
+def run_audits(root: Location | str, executor: Executor, progress: Progress | None = None) -> dict:
     """Every audit of a finished run (what ``run`` does at its end); {} without labels."""
     if not FinishedRun(root).man.labels.enabled:
         return {}

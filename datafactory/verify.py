@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import zarr
 
 from datafactory.errors import ShardError
-from datafactory.io.shard import checksum_problems, read_array, read_manifest
+from datafactory.io.location import Location, as_location
+from datafactory.io.shard import checksum_problems, open_group, read_array, read_manifest
 
 GOTO_TOL_PX = 1e-4
 ROTATION_TOL = 1e-6
@@ -206,7 +205,7 @@ def check_consistency(
     return out
 
 
-def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
+def verify_shard(zpath: Location, mpath: Location, man: dict | None) -> ShardReport:
     """All checks of one shard."""
     name = zpath.name
     try:
@@ -217,7 +216,7 @@ def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
         return ShardReport(name, [f"no shard manifest {mpath.name} (the shard is not complete)"])
     problems = checksum_problems(zpath, rec)
     try:
-        group = zarr.open_group(str(zpath), mode="r")
+        group = open_group(zpath)
     except Exception:  # noqa: BLE001 - already reported by checksum_problems
         return ShardReport(name, problems)
     arrays: dict[str, np.ndarray] = {}
@@ -246,9 +245,9 @@ def verify_shard(zpath: Path, mpath: Path, man: dict | None) -> ShardReport:
     return ShardReport(name, problems)
 
 
-def verify_dataset(root: Path | str) -> list[ShardReport]:
+def verify_dataset(root: Location | str) -> list[ShardReport]:
     """Verify every shard under ``DIR/shards`` (complete or not); one report per shard."""
-    root = Path(root)
+    root = as_location(root)
     shards = root / "shards"
     if not shards.is_dir():
         raise ShardError(

@@ -10,14 +10,29 @@ from typing import Annotated
 import typer
 
 from datafactory.errors import DatafactoryError
+from datafactory.io.location import Location, as_location
 
 ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
+# Output folders are locations (datafactory.io.location): a local path or a URL such as
+# s3://bucket/run, parsed here so that a URL keeps its "//".
 DirArg = Annotated[
-    Path, typer.Argument(help="A finished run's output directory (has dataset.json).")
+    Path,
+    typer.Argument(
+        help="A finished run's output directory or URL (has dataset.json).", parser=as_location
+    ),
 ]
-RunDirArg = Annotated[Path, typer.Argument(help="A run's output directory (has run.json).")]
+RunDirArg = Annotated[
+    Path,
+    typer.Argument(help="A run's output directory or URL (has run.json).", parser=as_location),
+]
 OutOpt = Annotated[
-    Path | None, typer.Option("--out", "-o", help="Output directory (default: out/<run name>).")
+    Path | None,
+    typer.Option(
+        "--out",
+        "-o",
+        help="Output directory, or a URL such as s3://bucket/run (default: out/<run name>).",
+        parser=as_location,
+    ),
 ]
 WorkersOpt = Annotated[
     int | None,
@@ -79,6 +94,6 @@ def load(manifest: Path):  # noqa: ANN201
     return load_manifest(manifest)
 
 
-def out_dir(man, out: Path | None) -> Path:  # noqa: ANN001
+def out_dir(man, out: Location | None) -> Location:  # noqa: ANN001
     """``--out``, or ``out/<run name>``."""
     return out if out is not None else Path("out") / man.run.name

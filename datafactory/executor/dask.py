@@ -68,7 +68,8 @@ class DaskExecutor:
         if not shard_ids:
             return []
         # Workers elsewhere resolve a relative OUT against their own cwd.
-        plan = replace(plan, out=str(Path(plan.out).resolve()))
+        if "://" not in plan.out:
+            plan = replace(plan, out=str(Path(plan.out).resolve()))
         return _map_shards(self.client, plan, shard_ids, task, progress, self.retries)
 
     def map(

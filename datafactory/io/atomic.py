@@ -1,44 +1,44 @@
-"""Write-then-rename helpers: nothing half-written is ever visible under its final name."""
+"""Write-then-rename helpers: nothing half-written is ever visible under its final name.
+
+Paths may be local or remote locations (:mod:`datafactory.io.location`): on an object
+store a whole-object PUT is the atomic step instead of the rename.
+"""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
 import uuid
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
+from datafactory.io.location import Location, is_remote, remove_tree, write_bytes_atomic
 
-def tmp_name(final: Path) -> Path:
+P = TypeVar("P", bound=Path)
+
+
+def tmp_name(final: P) -> P:
     return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
 
 
-def write_json(path: Path, obj: object) -> None:
-    path = Path(path)
-    tmp = tmp_name(path)
-    with open(tmp, "w") as fh:
-        json.dump(obj, fh, indent=2, sort_keys=True)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def write_json(path: Location, obj: object) -> None:
+    text = json.dumps(obj, indent=2, sort_keys=True) + "\n"
+    write_bytes_atomic(path, text.encode())
 
 
-def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    """Write an .npz atomically (temporary name, then rename)."""
-    path = Path(path)
-    tmp = tmp_name(path)
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)  # type: ignore[arg-type]  # numpy stubs type **kwds as allow_pickle
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+def write_npz(path: Location, arrays: dict[str, np.ndarray]) -> None:
+    """Write an .npz atomically (temporary name, then rename; one PUT on an object store)."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)  # type: ignore[arg-type]  # numpy stubs type **kwds as allow_pickle
+    write_bytes_atomic(path, buf.getvalue())
 
 
 def replace_dir(tmp: Path, final: Path) -> None:
-    """Move a finished directory into place, removing a stale one first."""
+    """Move a finished local directory into place, removing a stale one first."""
     if final.exists():
         stale = tmp_name(final)
         os.replace(final, stale)
@@ -46,13 +46,13 @@ def replace_dir(tmp: Path, final: Path) -> None:
     os.replace(tmp, final)
 
 
-def remove_stale_tmp(folder: Path) -> int:
+def remove_stale_tmp(folder: Location) -> int:
     """Delete leftovers of interrupted writes (``.NAME.tmp-*``). Returns how many."""
     n = 0
     if folder.is_dir():
         for p in folder.glob(".*.tmp-*"):
-            if p.is_dir():
-                shutil.rmtree(p, ignore_errors=True)
+            if is_remote(p) or p.is_dir():
+                remove_tree(p) if p.is_dir() else p.unlink(missing_ok=True)
             else:
                 p.unlink(missing_ok=True)
             n += 1

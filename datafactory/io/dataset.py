@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
-from datafactory.io.shard import SHARD_LEVEL_ARRAYS, read_array
+from datafactory.io.location import Location, as_location
+from datafactory.io.shard import SHARD_LEVEL_ARRAYS, open_group, read_array
 
 
 class Dataset:
@@ -22,16 +22,14 @@ class Dataset:
     >>> depth = ds.array("depth")                # (N, H, W) over all shards  # doctest: +SKIP
     """
 
-    def __init__(self, root: Path) -> None:
-        self.root = Path(root)
+    def __init__(self, root: str | Location) -> None:
+        self.root = as_location(root)
         index_path = self.root / "dataset.json"
         if not index_path.is_file():
             raise ShardError(f"{self.root}: not a finished dataset (no dataset.json)")
         self.index = json.loads(index_path.read_text())
         self.manifest: dict = self.index["manifest"]
-        self._groups = [
-            zarr.open_group(str(self.root / s["path"]), mode="r") for s in self.index["shards"]
-        ]
+        self._groups = [open_group(self.root / s["path"]) for s in self.index["shards"]]
         self._sizes = [int(s["samples"]) for s in self.index["shards"]]
         self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(np.int64)
 
@@ -56,7 +54,7 @@ class Dataset:
         """An array stored once per shard (``intrinsics``, ``candidate_pixels``)."""
         return read_array(self._groups[shard], name)
 
-    def scene_path(self, scene_id: int) -> Path:
+    def scene_path(self, scene_id: int) -> Location:
         return self.root / self.index["scenes"][str(scene_id)]
 
     def _locate(self, i: int) -> tuple[int, int]:
@@ -83,5 +81,5 @@ class Dataset:
         return np.concatenate([read_array(g, name) for g in self._groups])
 
 
-def open_dataset(root: str | Path) -> Dataset:
-    return Dataset(Path(root))
+def open_dataset(root: str | Location) -> Dataset:
+    return Dataset(as_location(root))

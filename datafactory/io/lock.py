@@ -8,16 +8,25 @@ from pathlib import Path
 from typing import TextIO
 
 from datafactory.errors import RunLockedError
+from datafactory.io.location import Location, as_location, is_remote
 
 
 class RunLock:
-    """``fcntl.flock`` on ``OUT/.lock``: released by the kernel even when the process is killed."""
+    """``fcntl.flock`` on ``OUT/.lock``: released by the kernel even when the process is killed.
 
-    def __init__(self, out: Path) -> None:
-        self.path = Path(out) / ".lock"
+    An object store has no advisory locks: for an OUT there (a URL) this holds nothing,
+    and the README says not to start two runs on one URL at once.
+    """
+
+    def __init__(self, out: Location | str) -> None:
+        out = as_location(out)
+        self.remote = is_remote(out)
+        self.path = Path() if self.remote else Path(str(out)) / ".lock"
         self._fh: TextIO | None = None
 
     def __enter__(self) -> RunLock:
+        if self.remote:
+            return self
         self.path.parent.mkdir(parents=True, exist_ok=True)
         fh = open(self.path, "a+")
         try:

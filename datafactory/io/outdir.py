@@ -15,10 +15,10 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
 from pathlib import Path
 
 from datafactory.errors import OutDirError
+from datafactory.io.location import Location, is_remote, remove_tree
 
 RUN_STATE = "run.json"
 LOCK = ".lock"
@@ -45,10 +45,10 @@ def _owned(folder: str, name: str) -> bool:
     return any(re.fullmatch(p, name) for p in OWNED[folder])
 
 
-def is_ours(out: Path) -> bool:
+def is_ours(out: Location) -> bool:
     """True when ``OUT/run.json`` is a run state datafactory wrote."""
     try:
-        rec = json.loads((Path(out) / RUN_STATE).read_text(encoding="utf-8"))
+        rec = json.loads((out / RUN_STATE).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
     return isinstance(rec, dict) and isinstance(rec.get("manifest_hash"), str) and "manifest" in rec
@@ -73,7 +73,7 @@ def _dangerous(out: Path) -> str | None:
     return None
 
 
-def check_out(out: Path, force: bool = False) -> None:
+def check_out(out: Location, force: bool = False) -> None:
     """Refuse an OUT that datafactory must not write into. Writes nothing.
 
     Raises
@@ -82,6 +82,9 @@ def check_out(out: Path, force: bool = False) -> None:
         ``out`` is dangerous (see module doc), a file, inside a file, or an existing
         non-empty folder that datafactory did not make.
     """
+    if is_remote(out):  # an object store: no working directory, no files in the way
+        _check_ours_or_empty(out, force)
+        return
     out = Path(out)
     why = _dangerous(out)
     if why:
@@ -95,6 +98,10 @@ def check_out(out: Path, force: bool = False) -> None:
     existing = next(p for p in (out, *out.parents) if p.exists())
     if not os.access(existing, os.W_OK | os.X_OK):
         raise OutDirError(f"--out {out}: {existing} is not writable by this user")
+    _check_ours_or_empty(out, force)
+
+
+def _check_ours_or_empty(out: Location, force: bool) -> None:
     if not out.exists() or is_ours(out):
         return
     try:
@@ -109,33 +116,33 @@ def check_out(out: Path, force: bool = False) -> None:
         )
 
 
-def wipe(out: Path) -> list[Path]:
+def wipe(out: Location) -> list[Location]:
     """Remove what datafactory wrote into ``out`` (which must be ours); keep everything else.
 
     Returns the paths that were kept (not datafactory's), so the caller can say so.
     A folder is removed only when nothing is left in it.
     """
-    out = Path(out)
     if not is_ours(out):
         raise OutDirError(
             f"--out {out}: was not made by datafactory (no run.json); nothing removed"
         )
-    kept: list[Path] = []
+    kept: list[Location] = []
     for folder in OWNED:
         d = out / folder if folder else out
         if not d.is_dir():
             continue
-        for p in sorted(d.iterdir()):
+        entries: list[Location] = list(d.iterdir())
+        for p in sorted(entries, key=lambda q: q.name):
             if folder == "" and p.is_dir() and p.name in OWNED:
                 continue  # walked as its own folder
-            if not _owned(folder, p.name) or p.is_symlink():
+            if not _owned(folder, p.name) or (not is_remote(p) and p.is_symlink()):
                 kept.append(p)
             elif p.name in (RUN_STATE, LOCK):
                 continue  # overwritten by the new run (run.json), held by this process (.lock)
             elif p.is_dir():
-                shutil.rmtree(p)
+                remove_tree(p)
             else:
                 p.unlink()
-        if folder and not any(d.iterdir()):
+        if folder and not is_remote(d) and not any(d.iterdir()):
             d.rmdir()
     return kept

@@ -6,14 +6,13 @@ Used by the audits' driver, the QA report and the per-stage inspection commands.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
 from datafactory.errors import ShardError
 from datafactory.io.atomic import write_json, write_npz
 from datafactory.io.dataset import Dataset, open_dataset
+from datafactory.io.location import Location, as_location
 from datafactory.manifest import Manifest, parse_manifest
 from datafactory.render.base import Renderer
 from datafactory.types import F32
@@ -25,10 +24,10 @@ class FinishedRun:
     ``render_threads``: ray-cast threads of the renderers it makes (0 = all cores).
     """
 
-    def __init__(self, root: Path | str, render_threads: int = 0) -> None:
+    def __init__(self, root: Location | str, render_threads: int = 0) -> None:
         from datafactory.pipeline import make_plan
 
-        self.root = Path(root)
+        self.root = as_location(root)
         self.ds: Dataset = open_dataset(self.root)
         self.man: Manifest = parse_manifest(
             self.ds.manifest, f"{self.root / 'dataset.json'} [manifest]"
@@ -67,13 +66,15 @@ class FinishedRun:
         write_json(d / f"{name}.json", summary)
 
 
-_OPEN: dict[tuple[str, int, int], FinishedRun] = {}
+_OPEN: dict[tuple[str, str, int], FinishedRun] = {}
 
 
 def open_run_cached(root: str, render_threads: int) -> FinishedRun:
     """The run opened once per process (keyed by its index file's mtime, so a run made
     again under the same path is opened again)."""
-    key = (root, (Path(root) / "dataset.json").stat().st_mtime_ns, render_threads)
+    index = as_location(root) / "dataset.json"
+    # A run made again under the same path is opened again: its index is rewritten.
+    key = (root, index.read_text(), render_threads)
     run = _OPEN.get(key)
     if run is None:
         _OPEN.clear()

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 
 import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
 from datafactory.io.atomic import replace_dir, tmp_name, write_json
+from datafactory.io.location import Location, is_remote, remove_tree, zarr_store
 
 SHARD_FORMAT = 2
 """2: per-sample arrays are Zarr v3 *sharded* (one file per array per shard); 1 had a
@@ -31,7 +31,7 @@ def shard_name(shard_id: int) -> str:
     return f"shard-{shard_id:05d}"
 
 
-def shard_paths(shards_dir: Path, shard_id: int) -> tuple[Path, Path]:
+def shard_paths(shards_dir: Location, shard_id: int) -> tuple[Location, Location]:
     """(zarr group path, manifest json path)."""
     name = shard_name(shard_id)
     return shards_dir / f"{name}.zarr", shards_dir / f"{name}.manifest.json"
@@ -66,17 +66,25 @@ def _sharding(arr: np.ndarray, chunks: tuple[int, ...]) -> tuple[int, ...] | Non
     return None
 
 
-def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], meta: dict) -> dict:
+def write_shard(
+    shards_dir: Location, shard_id: int, arrays: dict[str, np.ndarray], meta: dict
+) -> dict:
     """Write a shard atomically and return its manifest.
 
-    The group is written under a temporary name and renamed; the manifest (with a
-    checksum per array) is written last, under a temporary name, then renamed.
+    The group is written under a temporary name and renamed (on an object store: in
+    place, see :mod:`datafactory.io.location`); the manifest (with a checksum per
+    array), the completion marker, is written last and atomically.
     """
     shards_dir.mkdir(parents=True, exist_ok=True)
     final, manifest_path = shard_paths(shards_dir, shard_id)
     manifest_path.unlink(missing_ok=True)  # from here on the shard is not complete
-    tmp = tmp_name(final)
-    group = zarr.open_group(str(tmp), mode="w", zarr_format=3)
+    tmp: Location
+    if is_remote(final):  # no rename of a prefix on an object store: written in place
+        remove_tree(final)
+        tmp = final
+    else:
+        tmp = tmp_name(final)
+    group = zarr.open_group(store=zarr_store(tmp, read_only=False), mode="w", zarr_format=3)
     entries = {}
     for name in sorted(arrays):
         arr = np.asarray(arrays[name])
@@ -87,7 +95,8 @@ def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], 
             "dtype": arr.dtype.str,
             "checksum": array_checksum(arr),
         }
-    replace_dir(tmp, final)
+    if not is_remote(final) and not is_remote(tmp):
+        replace_dir(tmp, final)
     record = {
         "format": SHARD_FORMAT,
         "shard_id": shard_id,
@@ -99,27 +108,32 @@ def write_shard(shards_dir: Path, shard_id: int, arrays: dict[str, np.ndarray], 
     return record
 
 
-def read_manifest(manifest_path: Path) -> dict | None:
+def read_manifest(manifest_path: Location) -> dict | None:
     try:
-        return json.loads(Path(manifest_path).read_text())
+        return json.loads(manifest_path.read_text())
     except FileNotFoundError:
         return None
     except (json.JSONDecodeError, OSError) as exc:
         raise ShardError(f"{manifest_path}: unreadable shard manifest: {exc}") from exc
 
 
-def open_shard(shards_dir: Path, shard_id: int) -> zarr.Group:
+def open_shard(shards_dir: Location, shard_id: int) -> zarr.Group:
     final, manifest_path = shard_paths(shards_dir, shard_id)
     if not manifest_path.exists():
         raise ShardError(f"{final}: shard is not complete (no {manifest_path.name})")
-    return zarr.open_group(str(final), mode="r")
+    return open_group(final)
 
 
-def checksum_problems(shard_path: Path, record: dict) -> list[str]:
+def open_group(path: Location) -> zarr.Group:
+    """A finished shard's Zarr group, read-only, local or remote."""
+    return zarr.open_group(store=zarr_store(path), mode="r")
+
+
+def checksum_problems(shard_path: Location, record: dict) -> list[str]:
     """Recompute each array's checksum; return one line per problem (empty = good)."""
     problems: list[str] = []
     try:
-        group = zarr.open_group(str(shard_path), mode="r")
+        group = open_group(shard_path)
     except Exception as exc:  # noqa: BLE001 - any failure to open is a bad shard
         return [f"cannot open group: {exc}"]
     present = set(group.array_keys())
