@@ -15,6 +15,7 @@ class Stage(IntEnum):
     CAPTURE = 3
     LABELS = 4
     AUDIT = 5
+    FLIGHTS = 6
 
 
 def seed_tuple(

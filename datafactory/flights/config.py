@@ -64,7 +64,11 @@ class FlightsSection(BaseModel):
 
     @model_validator(mode="after")
     def _unique(self) -> FlightsSection:
-        for key, items in (("policies", self.policies), ("modes", self.modes)):
+        named: tuple[tuple[str, list[str]], ...] = (
+            ("policies", list(self.policies)),
+            ("modes", [str(m) for m in self.modes]),
+        )
+        for key, items in named:
             dup = sorted({x for x in items if items.count(x) > 1})
             if dup:
                 raise ValueError(f"{key} lists {', '.join(dup)} more than once")

@@ -1,0 +1,106 @@
+"""`datafactory fly`: the paper's test flights (the exploration experiment)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from datafactory.cli.common import (
+    ForceOpt,
+    ManifestArg,
+    OutOpt,
+    SchedulerOpt,
+    WorkersOpt,
+    domain_errors,
+    load,
+    out_dir,
+)
+
+PolicyOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--policy",
+        help="A policy to fly (repeat for several): teacher, nbv, random, forward, "
+        "model:PATH or model-gt-depth:PATH. Default: \\[flights] policies.",
+        show_default=False,
+    ),
+]
+FlightsOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--flights", min=1, help="Flights per policy and mode (default: \\[flights] count)."
+    ),
+]
+
+
+@domain_errors
+def fly(
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    policy: PolicyOpt = None,
+    flights: FlightsOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    force: ForceOpt = False,
+) -> None:
+    """Test flights: every policy from the same random starts toward the same random
+    targets, in the \\[flights] modes (3D, 2D); writes OUT/flights.json, one .npz per
+    flight and the QA page OUT/report/index.html. Resumes after a kill."""
+    from pathlib import Path
+
+    from rich import progress as rp
+
+    from datafactory.errors import OutDirError
+    from datafactory.flights.driver import run_flights
+    from datafactory.io.location import is_url
+
+    man = load(manifest)
+    o = out_dir(man, out)
+    if is_url(str(o)):
+        raise OutDirError(f"--out {o}: flights are written to a local folder, not a URL")
+    o = Path(str(o))
+    with rp.Progress(
+        rp.TextColumn("{task.description}"),
+        rp.BarColumn(),
+        rp.MofNCompleteColumn(),
+        rp.TimeElapsedColumn(),
+        rp.TimeRemainingColumn(),
+        transient=False,
+    ) as bar:
+
+        def progress(total: int, already: int):  # noqa: ANN202
+            task = bar.add_task("flights", total=total, completed=already)
+            return lambda n: bar.advance(task, n)
+
+        res = run_flights(
+            man,
+            o,
+            policies=policy or None,
+            n_flights=flights,
+            workers=workers,
+            scheduler=scheduler,
+            force=force,
+            progress=progress,
+        )
+    for mode, rec in res["modes"].items():
+        for name, s in rec["policies"].items():
+            nv, sp = s["new_voxels_per_pose"], s["surface_seen_pct"]
+            typer.echo(
+                f"{mode} {name}: {s['flights']} flights, new voxels/pose "
+                f"{_f(nv['mean'], '.1f')}, surface seen {_f(sp['mean'], '.2f')}%, steps "
+                f"{_f(s['steps']['mean'], '.1f')}, collisions {s['collisions']}, step "
+                f"{_f(s['step_s']['median'], '.4f')} s"
+            )
+    typer.echo(
+        f"{res['made']} flights flown, {res['kept']} kept -> {o / 'flights.json'}; "
+        f"QA page: {res['report']}"
+    )
+
+
+def _f(x: float | None, fmt: str) -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(fly)

@@ -1,0 +1,115 @@
+"""Moves from Goto and Lookat pixels, and collisions by bounding box and by contact."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import trimesh
+from conftest import box_room, cam_pose, mesh_part, one_material, room_with_box
+
+from datafactory.flights.motion import (
+    Collider,
+    Command,
+    lookat_yaw,
+    next_pose,
+    object_boxes,
+    segment_crosses_boxes,
+)
+from datafactory.render import make_renderer
+from datafactory.scenes.mesh import SceneMesh
+
+
+def test_goto_centre_flies_along_the_principal_axis(tiny_intr):
+    pose = cam_pose([1.0, 2.0, 1.5], yaw=0.3, pitch=0.2)
+    c = Command.pixels(
+        np.array([tiny_intr.cx, tiny_intr.cy]), np.array([tiny_intr.cx, tiny_intr.cy])
+    )
+    nxt = next_pose(pose, c, tiny_intr, 1.0, 90.0, level=False)
+    np.testing.assert_allclose(nxt.t - pose.t, pose.R[:, 2], atol=1e-12)
+    np.testing.assert_allclose(nxt.R, pose.R, atol=1e-12)  # the centre Lookat: no turn
+
+
+def test_lookat_yaw_is_the_pixel_angle_and_is_clamped_to_the_fov(tiny_intr):
+    pose = cam_pose([1.0, 2.0, 1.5], yaw=0.5)
+    u = tiny_intr.cx + 10.0  # right of centre: turn right (negative yaw about +z)
+    got = lookat_yaw(pose, tiny_intr, np.array([u, tiny_intr.cy], np.float32), 90.0)
+    assert math.isclose(got, -math.atan(10.0 / tiny_intr.fx), abs_tol=1e-6)
+    far = lookat_yaw(
+        pose, tiny_intr, np.array([10 * tiny_intr.width, tiny_intr.cy], np.float32), 60.0
+    )
+    assert math.isclose(far, -math.radians(30.0))
+
+
+def test_2d_moves_keep_the_camera_level_at_its_height(tiny_intr):
+    rng = np.random.default_rng(5)
+    pose = cam_pose([1.0, 2.0, 1.5], yaw=1.0)
+    for _ in range(30):
+        g, look = rng.random((2, 2)) * [tiny_intr.width, tiny_intr.height]
+        pose2 = next_pose(pose, Command.pixels(g, look), tiny_intr, 1.0, 90.0, level=True)
+        assert math.isclose(pose2.t[2], 1.5, abs_tol=1e-12)
+        assert math.isclose(float(np.linalg.norm(pose2.t - pose.t)), 1.0, rel_tol=1e-12)
+        # level: the optical axis and image x stay horizontal, image y points down
+        assert abs(pose2.R[2, 2]) < 1e-12 and abs(pose2.R[2, 0]) < 1e-12
+        assert math.isclose(pose2.R[2, 1], -1.0, abs_tol=1e-12)
+        pose = pose2
+
+
+def test_3d_turns_keep_pitch_and_roll(tiny_intr):
+    pose = cam_pose([1.0, 2.0, 1.5], yaw=0.2, pitch=0.25, roll=0.05)
+    nxt = next_pose(pose, Command(None, None, 0.7), tiny_intr, 1.0, 90.0, level=False)
+    np.testing.assert_allclose(nxt.t, pose.t)
+    ref = cam_pose([1.0, 2.0, 1.5], yaw=0.9, pitch=0.25, roll=0.05)
+    np.testing.assert_allclose(nxt.R, ref.R, atol=1e-12)
+
+
+def test_segment_box_closed_forms():
+    boxes = np.array([[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]])
+    seg = segment_crosses_boxes
+    assert seg(np.array([-1.0, 0.5, 0.5]), np.array([0.5, 0.5, 0.5]), boxes)[0]  # enters
+    assert not seg(np.array([-1.0, 0.5, 0.5]), np.array([-0.01, 0.5, 0.5]), boxes)[0]  # stops short
+    assert seg(np.array([-1.0, 0.5, 0.5]), np.array([2.0, 0.5, 0.5]), boxes)[0]  # through
+    assert not seg(np.array([-1.0, 1.5, 0.5]), np.array([2.0, 1.5, 0.5]), boxes)[0]  # beside
+    assert seg(np.array([-1.0, 1.0, 0.5]), np.array([2.0, 1.0, 0.5]), boxes)[0]  # grazes a face
+    assert not seg(np.array([0.5, 2.0, 0.5]), np.array([2.0, 0.5, 0.5]), boxes)[0]  # past a corner
+    assert seg(np.array([0.5, 1.4, 0.5]), np.array([1.4, 0.5, 0.5]), boxes)[0]  # cuts the corner
+
+
+def _room_with_rotated_box() -> SceneMesh:
+    room = box_room((6.0, 4.0, 3.0))
+    T = trimesh.transformations.rotation_matrix(math.pi / 4, [0, 0, 1])
+    T[:3, 3] = [3.0, 2.0, 1.0]
+    box = mesh_part(
+        trimesh.creation.box(extents=(1.0, 1.0, 2.0), transform=T), material=one_material()
+    )
+    return SceneMesh.merge([room, box], "rotated", "procedural")
+
+
+def test_objects_are_connected_components_and_the_enclosure_is_left_out():
+    scene = room_with_box()
+    boxes = object_boxes(scene.vertices, scene.faces)
+    assert len(boxes) == 2
+    r = make_renderer("raycast", scene, threads=1)
+    col = Collider.for_start(r, boxes, np.array([1.0, 1.0, 1.0]), "bbox", 0.0)
+    assert len(col.boxes) == 1  # the room contains the start: an enclosure, not an obstacle
+    np.testing.assert_allclose(col.boxes[0], [[2.5, 1.5, 0.0], [3.5, 2.5, 2.0]])
+
+
+def test_bounding_box_is_stricter_than_contact():
+    scene = _room_with_rotated_box()
+    r = make_renderer("raycast", scene, threads=1)
+    boxes = object_boxes(scene.vertices, scene.faces)
+    h = math.sqrt(0.5)  # the rotated unit box spans +-0.707 m in x and y
+    start = np.array([3.0 - h - 0.5, 2.0 + h - 0.1, 1.0])
+    bbox_rule = Collider.for_start(r, boxes, start, "bbox", 0.0)
+    contact_rule = Collider.for_start(r, boxes, start, "contact", 0.0)
+    # Past the box's corner: inside its bounding box, clear of its faces.
+    p1 = start + np.array([0.6, 0.0, 0.0])
+    assert bbox_rule.check(start, p1) == (True, False)
+    assert bbox_rule.ends_flight(True, False) and not contact_rule.ends_flight(True, False)
+    # Straight into it: both.
+    assert bbox_rule.check(np.array([1.0, 2.0, 1.0]), np.array([2.9, 2.0, 1.0])) == (True, True)
+    # A margin grows the boxes.
+    wide = Collider.for_start(r, boxes, np.array([1.0, 1.0, 1.0]), "bbox", 0.5)
+    assert wide.check(np.array([1.0, 2.0, 1.0]), np.array([1.9, 2.0, 1.0]))[0]
+    assert not bbox_rule.check(np.array([1.0, 2.0, 1.0]), np.array([1.9, 2.0, 1.0]))[0]
