@@ -9,7 +9,7 @@ MANIFEST ?= manifests/smoke.toml
 OUT ?= out/smoke
 PYTEST_ARGS ?=
 
-.PHONY: setup system-deps run test lint bench clean
+.PHONY: setup system-deps run test lint bench fly clean
 
 setup: system-deps $(STAMP)
 
@@ -40,6 +40,9 @@ lint: setup
 
 bench: setup
 	$(BIN)/datafactory bench
+
+fly: setup
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke
 
 clean:
 	rm -rf out .pytest_cache
