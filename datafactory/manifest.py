@@ -122,11 +122,24 @@ class ScenesSection(_Strict):
     count: Annotated[int, Strict(), Field(ge=1, le=100_000)] = 4
     """Procedural scenes to generate (ignored when ``files`` is given)."""
     files: Annotated[list[Str], Field(max_length=100_000)] = Field(default_factory=list)
-    """Mesh files (OBJ, GLB, PLY, STL, ...) relative to the manifest."""
+    """Mesh files (OBJ, GLB, GLTF, PLY, STL, OFF), globs (``"scans/*/mesh.ply"``, ``**``
+    allowed) or directories (every mesh file under them), relative to the manifest; the
+    scene set is every file named, in this order, each glob's and directory's sorted."""
     allow_outside_paths: Bool = False
     """``files`` may name files outside the manifest's folder and the working directory."""
-    up_axis: Literal["z", "y"] = "z"
+    up_axis: Literal["auto", "z", "y"] = "auto"
+    """``auto``: glTF (.glb, .gltf) is y-up by its specification, any other file z-up."""
     scale: Annotated[float, Strict(), Field(gt=0, le=1000.0)] = 1.0
+    appearance: Literal["texture", "face"] = "texture"
+    """Imported scenes: ``texture`` keeps image textures (per pixel), vertex colours
+    (interpolated) and material colours; ``face`` is the first release's importer, one
+    colour per face (textures averaged)."""
+    max_triangles: Annotated[int, Strict(), Field(ge=1, le=100_000_000)] = 5_000_000
+    """An imported file with more triangles is refused before it is processed (a worker
+    needs about 130 MiB per million triangles; BENCHMARKS.md)."""
+    draw: Literal["cycle", "random"] = "cycle"
+    """Which scene a shard uses: ``cycle``, shard i takes scene i mod n; ``random``, a
+    uniform draw per shard from (run seed, shard), the same on every machine."""
     procedural: ProceduralConfig = Field(default_factory=ProceduralConfig)
 
 
@@ -208,10 +221,20 @@ never part of the manifest hash, so changing them never invalidates shards."""
 HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
     ("render", "backend"): "raycast",
     ("scenes", "allow_outside_paths"): False,
+    ("scenes", "max_triangles"): 5_000_000,
+    ("scenes", "draw"): "cycle",
 }
 """Settings added after the first release that make the same data at their default: they
 enter the manifest hash only when set to something else, so an OUT made by an earlier
 version from the same manifest keeps its hash and resumes."""
+
+IMPORT_FIRST_RELEASE: dict[str, object] = {"up_axis": "z", "appearance": "face"}
+"""``[scenes]`` settings of imported scenes whose default changed (``up_axis = "auto"``,
+``appearance = "texture"``), with the value that makes the first release's scenes. Without
+``files`` (procedural scenes) neither changes any data, so the hash sees them at that value
+(procedural manifests keep their hash); with ``files``, ``appearance`` enters the hash
+unless it is ``"face"``, so an OUT of imported scenes made by an earlier version is never
+resumed with data of the new importer (``--force`` remakes it)."""
 
 
 class Manifest(_Strict):
@@ -237,6 +260,13 @@ class Manifest(_Strict):
         for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
             if data[section].get(key, default) == default:
                 data[section].pop(key, None)
+        scenes = data["scenes"]
+        if not scenes.get("files"):
+            if scenes.get("up_axis") == "auto":
+                scenes["up_axis"] = IMPORT_FIRST_RELEASE["up_axis"]
+            scenes.pop("appearance", None)
+        elif scenes.get("appearance") == IMPORT_FIRST_RELEASE["appearance"]:
+            scenes.pop("appearance")
         blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
 
@@ -288,6 +318,36 @@ def parse_manifest(data: dict, source: str = "<manifest>") -> Manifest:
         raise ManifestError(f"{source}: " + "; ".join(_describe(e) for e in exc.errors())) from None
 
 
+MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".off", ".ply", ".stl")
+"""What a directory in ``[scenes] files`` contributes: files with these suffixes."""
+
+
+def _scene_paths(base: Path, entry: str, where: str) -> list[Path]:
+    """The resolved files of one ``[scenes] files`` entry: a file, a glob (sorted) or a
+    directory (its mesh files, recursively, sorted)."""
+    import glob
+
+    p = base / entry
+    if any(c in entry for c in "*?["):
+        hits = sorted(
+            Path(h).resolve() for h in glob.glob(str(p), recursive=True) if Path(h).is_file()
+        )
+        if not hits:
+            raise ManifestError(f"{where}: the glob matches no file (looked in {base.resolve()})")
+        return hits
+    if p.is_dir():
+        hits = sorted(
+            q.resolve() for q in p.rglob("*") if q.is_file() and q.suffix.lower() in MESH_SUFFIXES
+        )
+        if not hits:
+            raise ManifestError(
+                f"{where}: the directory {p.resolve()} holds no mesh file "
+                f"({', '.join(MESH_SUFFIXES)})"
+            )
+        return hits
+    return [p.resolve()]
+
+
 def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
     """Read and validate a manifest; scene file paths become absolute (relative to it)."""
     path = Path(path)
@@ -311,18 +371,20 @@ def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
         resolved = []
         roots = (path.parent.resolve(), Path.cwd().resolve())
         for i, f in enumerate(man.scenes.files):
-            p = (path.parent / f).resolve()
             where = f"{path}: [scenes].files[{i}] = {json.dumps(f)}"
-            if not man.scenes.allow_outside_paths and not any(p.is_relative_to(r) for r in roots):
-                raise ManifestError(
-                    f"{where}: resolves to {p}, outside the manifest's folder and the working "
-                    "directory; move the file, or set [scenes] allow_outside_paths = true"
-                )
-            if check_files and not p.is_file():
-                raise ManifestError(
-                    f"{where}: no such file (looked for {p}); paths are relative to the manifest"
-                )
-            resolved.append(str(p))
+            for p in _scene_paths(path.parent, f, where):
+                if not man.scenes.allow_outside_paths and not any(
+                    p.is_relative_to(r) for r in roots
+                ):
+                    raise ManifestError(
+                        f"{where}: resolves to {p}, outside the manifest's folder and the "
+                        "working directory; move the file, or set [scenes] allow_outside_paths = true"
+                    )
+                if check_files and not p.is_file():
+                    raise ManifestError(
+                        f"{where}: no such file (looked for {p}); paths are relative to the manifest"
+                    )
+                resolved.append(str(p))
         scenes = man.scenes.model_copy(update={"files": resolved})
         man = man.model_copy(update={"scenes": scenes})
     return man

@@ -65,7 +65,21 @@ class RunPlan:
         return Intrinsics.from_fov(c.width, c.height, c.fov_deg)
 
     def scene_for_shard(self, shard_id: int) -> int:
-        return shard_id % len(self.scene_files)
+        """The scene shard (or flight) ``shard_id`` uses (``[scenes] draw``)."""
+        return scene_for_shard(self.manifest, shard_id, len(self.scene_files))
+
+
+def scene_for_shard(man: Manifest, shard_id: int, n_scenes: int) -> int:
+    """``[scenes] draw``: ``cycle`` is shard i -> scene i mod n; ``random`` draws it from
+    ``rng_for(seed, Stage.SCENE, shard, 1)`` (the procedural scenes' own generators are
+    ``(Stage.SCENE, scene, 0)``), so any machine gets the same scene for a shard."""
+    if man.scenes.draw == "random":
+        return int(rng_for(man.run.seed, Stage.SCENE, shard_id, SCENE_DRAW).integers(n_scenes))
+    return shard_id % n_scenes
+
+
+SCENE_DRAW = 1
+"""The sample id of a shard's scene draw in its ``Stage.SCENE`` spawn key."""
 
 
 def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
@@ -81,6 +95,8 @@ def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
             sc.scale,
             red_threshold=thr,
             name=f"scene-{scene_id:05d}",
+            appearance=sc.appearance,
+            max_triangles=sc.max_triangles,
         )
     from datafactory.scenes.procedural import generate_scene
 
@@ -150,13 +166,17 @@ def make_plan(
 
 
 _SCENE_CACHE: OrderedDict[tuple, Renderer] = OrderedDict()
-SCENE_CACHE_SIZE = 4
-"""Renderers kept per process: Dask does not pin a worker to one scene, and a
-procedural scene's BVH is a few MB, so a small LRU avoids rebuilds on switches."""
+SCENE_CACHE_BYTES = 2 * 2**30
+"""Memory the renderers kept per process may hold (:attr:`Renderer.nbytes`): Dask does not
+pin a worker to one scene, so a cache avoids rebuilds on switches; the least recently
+used are dropped past this (the one in use is always kept, however big)."""
+SCENE_CACHE_SIZE = 16
+"""... and at most this many (procedural scenes are a few MB each)."""
 
 
 def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
-    """A renderer per (run, scene, backend, threads, tolerances), cached per process (LRU)."""
+    """A renderer per (run, scene, backend, threads, tolerances, camera), cached per process
+    (LRU, bounded by :data:`SCENE_CACHE_BYTES` and :data:`SCENE_CACHE_SIZE`)."""
     lab = plan.manifest.labels
     path = plan.out_dir / plan.scene_files[scene_id]
     if not path.is_file():
@@ -164,6 +184,7 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
             f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes"
         )
     backend = plan.manifest.render.backend
+    cone = texture_cone_rad(plan.intrinsics)
     key = (
         str(path),
         version_key(path),  # a regenerated (--force) scene file must not hit a stale entry
@@ -171,22 +192,49 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
         plan.render_threads,
         lab.paint_tolerance_m,
         lab.paint_tolerance_rel,
+        cone,
     )
     r = _SCENE_CACHE.get(key)
     if r is None:
+        scene = SceneMesh.load(local_copy(path))
+        _evict(keep_bytes=SCENE_CACHE_BYTES - estimate_renderer_bytes(scene))
         r = make_renderer(
             backend,
-            SceneMesh.load(local_copy(path)),
+            scene,
             threads=plan.render_threads,
             paint_tol_m=lab.paint_tolerance_m,
             paint_tol_rel=lab.paint_tolerance_rel,
+            texture_cone_rad=cone,
         )
         _SCENE_CACHE[key] = r
-        while len(_SCENE_CACHE) > SCENE_CACHE_SIZE:
-            _SCENE_CACHE.popitem(last=False)
+        _evict(keep_bytes=SCENE_CACHE_BYTES, keep_last=True)
     else:
         _SCENE_CACHE.move_to_end(key)
     return r
+
+
+def texture_cone_rad(intr: Intrinsics) -> float:
+    """The angle a pixel subtends at the image centre, radians (1 / fx, an exact division,
+    so the same on every machine): a renderer's texture filter."""
+    return 1.0 / float(intr.fx)
+
+
+def estimate_renderer_bytes(scene: SceneMesh) -> int:
+    """Bytes a renderer of ``scene`` will hold, before it is built (:data:`BVH_BYTES_PER_TRIANGLE`)."""
+    from datafactory.render.raycast import BVH_BYTES_PER_TRIANGLE
+
+    return scene.nbytes + BVH_BYTES_PER_TRIANGLE * len(scene.faces)
+
+
+def _evict(keep_bytes: int, keep_last: bool = False) -> None:
+    """Drop least recently used renderers until the rest hold at most ``keep_bytes`` and
+    number at most :data:`SCENE_CACHE_SIZE` (``keep_last``: never the newest)."""
+    floor = 1 if keep_last else 0
+    while len(_SCENE_CACHE) > floor and (
+        sum(r.nbytes for r in _SCENE_CACHE.values()) > keep_bytes
+        or len(_SCENE_CACHE) > SCENE_CACHE_SIZE
+    ):
+        _SCENE_CACHE.popitem(last=False)
 
 
 def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
@@ -207,6 +255,8 @@ def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[in
     keys = {"poses": list(seed_tuple(man.run.seed, Stage.POSES, shard_id, 0)[1:])}
     if not man.scenes.files:
         keys["scene"] = list(seed_tuple(man.run.seed, Stage.SCENE, scene_id, 0)[1:])
+    if man.scenes.draw == "random":
+        keys["scene_draw"] = list(seed_tuple(man.run.seed, Stage.SCENE, shard_id, SCENE_DRAW)[1:])
     return keys
 
 

@@ -27,12 +27,20 @@ def make_renderer(
     threads: int = 0,
     paint_tol_m: float = 0.02,
     paint_tol_rel: float = 0.01,
+    texture_cone_rad: float = 1.0 / 112.0,
 ) -> Renderer:
-    """A renderer of ``scene`` from the backend named ``backend`` (a key of :data:`BACKENDS`)."""
+    """A renderer of ``scene`` from the backend named ``backend`` (a key of :data:`BACKENDS`).
+
+    ``texture_cone_rad``: the angle one pixel subtends, for texture filtering (the run's
+    camera; the default is the paper's 224 px, 90 degree camera)."""
     module, name = BACKENDS[backend].split(":")
     cls = getattr(importlib.import_module(module), name)
     renderer: Renderer = cls(
-        scene, threads=threads, paint_tol_m=paint_tol_m, paint_tol_rel=paint_tol_rel
+        scene,
+        threads=threads,
+        paint_tol_m=paint_tol_m,
+        paint_tol_rel=paint_tol_rel,
+        texture_cone_rad=texture_cone_rad,
     )
     return renderer
 

@@ -30,11 +30,27 @@ class Hits:
     t_m : (N,) float32, metres along the (unit) ray, inf on a miss
     prim : (N,) int64, triangle index, -1 on a miss
     normal : (N, 3) float32, unit face normal of the hit triangle (as wound)
+    bary : (N, 2) float32, barycentric weights (b1, b2) of the triangle's vertices 1 and 2
+        at the hit (vertex 0 weighs 1 - b1 - b2); 0 on a miss
+    cos_in : (N,) float32, |cos| of the angle between the ray (as cast, float32) and
+        ``normal``; 0 on a miss
+
+    ``bary`` and ``cos_in`` are what texturing needs (the UV and vertex colour at the hit,
+    and the pixel footprint on the surface); they are computed from the same float32 ray by
+    every query, so :meth:`Renderer.shade` of a hit never depends on which query made it.
     """
 
     t_m: F32
     prim: I64
     normal: F32
+    bary: F32
+    cos_in: F32
+
+    def take(self, idx: np.ndarray) -> Hits:
+        """The hits at ``idx`` (an index array or mask)."""
+        return Hits(
+            self.t_m[idx], self.prim[idx], self.normal[idx], self.bary[idx], self.cos_in[idx]
+        )
 
 
 @dataclass(frozen=True)
@@ -101,6 +117,12 @@ class Renderer(Protocol):
     @property
     def paint_tol_rel(self) -> float: ...
 
+    @property
+    def nbytes(self) -> int:
+        """Bytes this renderer holds (its scene, acceleration structure and tables), as
+        estimated for a per-process cache bounded by memory."""
+        ...
+
     def cast(self, origins: F64, dirs: F64) -> Hits:
         """Closest hits of rays ``origins`` (broadcast) x ``dirs`` (..., 3), flattened."""
         ...
@@ -118,7 +140,9 @@ class Renderer(Protocol):
         ...
 
     def shade(self, points: F64, hits: Hits) -> F32:
-        """(N, 3) float32 sRGB in [0, 1] of hit points, as :meth:`render` shades them."""
+        """(N, 3) float32 sRGB in [0, 1] of hit points, as :meth:`render` shades them: a
+        pure function of ``points`` and ``hits``, row by row (a hit shades the same in any
+        batch), so a labeller may shade a subset of a view's rays."""
         ...
 
     def make_overlay(self, vertices: F64, faces: np.ndarray) -> PaintOverlay: ...
@@ -157,4 +181,4 @@ def unpainted_hits_reference(
     t = hits.t_m
     painted = paint_wins(t, overlay.cast_t(o, d), renderer.paint_tol_m, renderer.paint_tol_rel)
     idx = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
-    return idx, Hits(t[idx], hits.prim[idx], hits.normal[idx])
+    return idx, hits.take(idx)

@@ -29,6 +29,18 @@ The result equals :func:`~datafactory.render.base.unpainted_hits_reference` exce
 ray that grazes a triangle's edge so exactly that the scaled (occlusion) and unscaled
 (closest-hit) ray disagree on whether it touches that triangle; none occurred in the
 equality tests.
+
+**Shading** (one model for procedural and imported scenes): a pixel's sRGB colour is its
+albedo times ``s = AMBIENT + (1 - AMBIENT) * |n . L|``, ``n`` the hit triangle's normal and
+``L`` = :data:`LIGHT_DIR`, one distant light from above (mostly +z, a little from +x and
++y), two-sided (the absolute value), with no shadows. The albedo is the material's: a
+procedural pattern evaluated at the world hit point
+(:func:`~datafactory.scenes.materials.albedo`), or for an imported
+:attr:`~datafactory.scenes.mesh.Pattern.SURFACE` material ``color_a`` x the texel at the
+hit's interpolated UV (trilinear, :mod:`datafactory.scenes.textures`) x the hit's
+barycentrically interpolated vertex colour. The texture's level of detail comes from a ray
+cone of ``texture_cone_rad`` per pixel (the run's camera: 1 / fx). Paint is drawn over
+all of it, unlit, as exactly :data:`~datafactory.render.base.PAINT_RGB`.
 """
 
 from __future__ import annotations
@@ -39,11 +51,24 @@ import open3d as o3d
 from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.render.base import PAINT_RGB, Frame, Hits, PaintOverlay, paint_wins
 from datafactory.scenes.materials import albedo
-from datafactory.scenes.mesh import SceneMesh
+from datafactory.scenes.mesh import Pattern, SceneMesh, pack_textures
+from datafactory.scenes.textures import (
+    face_texel_density,
+    level_of_detail,
+    level_table,
+    sample_trilinear,
+)
 from datafactory.types import F32, F64, I64, Bool
 
 LIGHT_DIR = np.array([0.35, 0.45, 0.82]) / np.linalg.norm([0.35, 0.45, 0.82])
+"""The one light: distant, from above (unit vector towards it, world z up)."""
 AMBIENT = 0.35
+"""Shading of a surface facing away from (or edge-on to) the light."""
+BVH_BYTES_PER_TRIANGLE = 96
+"""Memory of the Embree BVH, its float32 copies and the face tables per triangle, measured
+(RSS) on 1.3M- and 5.2M-triangle meshes (92 B; BENCHMARKS.md); the scene's own arrays come on top."""
+DEFAULT_CONE_RAD = 1.0 / 112.0
+"""Texture footprint of a pixel when none is given: the paper's camera (224 px, 90 deg)."""
 
 REL_MARGIN = 1e-4
 ABS_MARGIN_M = 1e-5
@@ -57,10 +82,25 @@ def _copy(a: np.ndarray) -> o3d.core.Tensor:
     return o3d.core.Tensor(np.ascontiguousarray(a))  # type: ignore[call-overload]
 
 
-def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
+def _ray_array(origins: F64, dirs: F64) -> F32:
     origins = np.broadcast_to(np.asarray(origins, dtype=np.float32), np.shape(dirs))
-    r = np.concatenate([origins, np.asarray(dirs, dtype=np.float32)], axis=-1).reshape(-1, 6)
-    return _copy(r)
+    return np.concatenate([origins, np.asarray(dirs, dtype=np.float32)], axis=-1).reshape(-1, 6)
+
+
+def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
+    return _copy(_ray_array(origins, dirs))
+
+
+def _hits(t: F32, prim: I64, bary: F32, dirs32: F32, face_normals: F32) -> Hits:
+    """:class:`Hits` of closest-hit results: ``prim`` (-1 where ``t`` is inf) of the scene,
+    ``bary`` open3d's primitive_uvs, ``dirs32`` the float32 ray directions as cast."""
+    hit = prim >= 0
+    normal = np.zeros((len(t), 3), np.float32)
+    normal[hit] = face_normals[prim[hit]]
+    d = np.asarray(dirs32, np.float32)
+    cos_in = np.abs(normal[:, 0] * d[:, 0] + normal[:, 1] * d[:, 1] + normal[:, 2] * d[:, 2])
+    bary = np.where(hit[:, None], np.asarray(bary, np.float32), np.float32(0.0))
+    return Hits(t, prim, normal, bary.astype(np.float32), cos_in.astype(np.float32))
 
 
 def _tensor(a: np.ndarray) -> o3d.core.Tensor:
@@ -74,6 +114,16 @@ def _bvh(vertices: F64, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
         _copy(np.asarray(faces, dtype=np.uint32)),
     )
     return scene
+
+
+def _interpolate(w: np.ndarray, corner_values: np.ndarray) -> np.ndarray:
+    """(n, C) barycentric mix of (n, 3, C) corner values with (n, 3) weights, written out
+    (elementwise, so a row's result never depends on the batch it is computed in)."""
+    return (
+        w[:, 0, None] * corner_values[:, 0]
+        + w[:, 1, None] * corner_values[:, 1]
+        + w[:, 2, None] * corner_values[:, 2]
+    )
 
 
 class RaycastOverlay:
@@ -127,13 +177,15 @@ class RayCaster:
 
 
 class RaycastRenderer:
-    """Renders a :class:`SceneMesh` with procedural textures and Lambert shading.
+    """Renders a :class:`SceneMesh` with its materials and one light (module doc, Shading).
 
     Parameters
     ----------
     scene : the static scene.
     threads : ray-cast threads, 0 = all cores (1 inside a multi-worker cluster).
     paint_tol_m, paint_tol_rel : paint wins where t_paint <= t_scene + tol_m + tol_rel * t_scene.
+    texture_cone_rad : the angle one pixel subtends (radians), for texture filtering; every
+        view of this renderer (captures and candidates alike) is filtered with it.
     """
 
     def __init__(
@@ -142,11 +194,13 @@ class RaycastRenderer:
         threads: int = 0,
         paint_tol_m: float = 0.02,
         paint_tol_rel: float = 0.01,
+        texture_cone_rad: float = DEFAULT_CONE_RAD,
     ) -> None:
         self.scene = scene
         self.threads = threads
         self.paint_tol_m = paint_tol_m
         self.paint_tol_rel = paint_tol_rel
+        self.texture_cone_rad = float(texture_cone_rad)
         self._bvh = _bvh(scene.vertices, scene.faces)
         self._planes: np.ndarray | None = None
         tri = scene.vertices[scene.faces]
@@ -154,6 +208,26 @@ class RaycastRenderer:
         self._face_normals = (
             n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         ).astype(np.float32)
+        del tri, n
+        mats = scene.materials
+        self._surface = bool(np.any(mats.pattern == int(Pattern.SURFACE)))
+        self._face_tex = np.zeros(0, np.int32)
+        if self._surface and scene.textures and scene.vertex_uv is not None:
+            self._tex_pixels, _ = pack_textures(scene.textures)
+            self._tex_table, self._tex_levels = level_table(scene.textures)
+            tex = np.where(mats.pattern == int(Pattern.SURFACE), mats.texture_index, -1)[
+                scene.face_material
+            ]
+            self._face_tex = tex.astype(np.int32)
+            sizes = np.array([t.shape for t in scene.textures], np.int64)
+            hw = sizes[np.maximum(tex, 0)]
+            density = face_texel_density(scene.vertices, scene.faces, scene.vertex_uv, hw)
+            self._face_density = np.where(tex >= 0, density, 0.0).astype(np.float32)
+
+    @property
+    def nbytes(self) -> int:
+        """The scene's arrays plus :data:`BVH_BYTES_PER_TRIANGLE` per triangle."""
+        return self.scene.nbytes + BVH_BYTES_PER_TRIANGLE * len(self.scene.faces)
 
     # -- queries -----------------------------------------------------------------
     def face_planes(self) -> I64:
@@ -179,14 +253,11 @@ class RaycastRenderer:
         return RayCaster(_bvh(self.scene.vertices, self.scene.faces[idx]), idx, self.threads)
 
     def cast(self, origins: F64, dirs: F64) -> Hits:
-        out = self._bvh.cast_rays(_rays(origins, dirs), nthreads=self.threads)
+        rays = _ray_array(origins, dirs)
+        out = self._bvh.cast_rays(_copy(rays), nthreads=self.threads)
         t = out["t_hit"].numpy()
-        prim = out["primitive_ids"].numpy().astype(np.int64)
-        hit = np.isfinite(t)
-        prim = np.where(hit, prim, -1)
-        normal = np.zeros((len(t), 3), np.float32)
-        normal[hit] = self._face_normals[prim[hit]]
-        return Hits(t, prim, normal)
+        prim = np.where(np.isfinite(t), out["primitive_ids"].numpy().astype(np.int64), -1)
+        return _hits(t, prim, out["primitive_uvs"].numpy(), rays[:, 3:], self._face_normals)
 
     def distance(self, points: F64) -> F64:
         q = _copy(np.asarray(points, dtype=np.float32).reshape(-1, 3))
@@ -233,7 +304,8 @@ class RaycastRenderer:
         painted = paint_wins(t, tp[idx], tol_m, tol_rel)  # render's compositing, same float32 rays
         keep = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
         prim = out["primitive_ids"].numpy()[keep].astype(np.int64)
-        return idx[keep], Hits(t[keep], prim, self._face_normals[prim])
+        bary = out["primitive_uvs"].numpy()[keep]
+        return idx[keep], _hits(t[keep], prim, bary, rays[idx[keep], 3:], self._face_normals)
 
     # -- images ------------------------------------------------------------------
     def shade(self, points: F64, hits: Hits) -> F32:
@@ -242,12 +314,61 @@ class RaycastRenderer:
         rgb = np.zeros((len(hits.prim), 3), np.float32)
         if hit.any():
             n = hits.normal[hit]
-            a = albedo(
-                self.scene.materials, self.scene.face_material[hits.prim[hit]], points[hit], n
-            )
+            mid = self.scene.face_material[hits.prim[hit]]
+            if self._surface:
+                a = self._albedo_mixed(points[hit], hits.take(hit), mid)
+            else:
+                a = albedo(self.scene.materials, mid, points[hit], n)
             s = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIR.astype(np.float32))
             rgb[hit] = a * s[:, None]
         return rgb
+
+    def _albedo_mixed(self, points: F64, hits: Hits, mid: np.ndarray) -> F32:
+        """(N, 3) float32 sRGB albedo of hits (all hit something) on procedural-pattern and
+        :attr:`Pattern.SURFACE` materials."""
+        mats, scene = self.scene.materials, self.scene
+        surf = mats.pattern[mid] == int(Pattern.SURFACE)
+        a = np.empty((len(mid), 3), np.float32)
+        rest = np.flatnonzero(~surf)
+        if rest.size:
+            a[rest] = albedo(mats, mid[rest], points[rest], hits.normal[rest])
+        idx = np.flatnonzero(surf)
+        if idx.size == 0:
+            return a
+        prim = hits.prim[idx]
+        b = hits.bary[idx]
+        w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1).astype(np.float32)
+        corners = scene.faces[prim]
+        c = mats.color_a[mid[idx]].astype(np.float32) * np.float32(1.0 / 255.0)
+        if scene.vertex_color is not None:
+            c *= _interpolate(w, scene.vertex_color[corners].astype(np.float32)) * np.float32(
+                1.0 / 255.0
+            )
+        if self._face_tex.size:
+            tex = self._face_tex[prim]
+            sel = np.flatnonzero(tex >= 0)
+            if sel.size:
+                assert scene.vertex_uv is not None  # a textured face has UVs
+                uv = _interpolate(
+                    w[sel].astype(np.float64), scene.vertex_uv[corners[sel]].astype(np.float64)
+                )
+                lod = level_of_detail(
+                    self._face_density[prim[sel]],
+                    hits.t_m[idx[sel]],
+                    hits.cos_in[idx[sel]],
+                    self.texture_cone_rad,
+                )
+                c[sel] *= sample_trilinear(
+                    self._tex_pixels,
+                    self._tex_table,
+                    self._tex_levels,
+                    tex[sel],
+                    uv[:, 0],
+                    uv[:, 1],
+                    lod,
+                )
+        a[idx] = c
+        return a
 
     def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
         """(H, W) float32 metres along the pixel ray, 0 = no hit: one ray cast, no shading."""

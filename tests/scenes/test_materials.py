@@ -8,7 +8,7 @@ from skimage.color import rgb2lab
 
 from datafactory.errors import SceneError
 from datafactory.scenes.materials import KINDS, SHADES, albedo, min_delta_e_to_red, random_material
-from datafactory.scenes.mesh import Materials, Pattern
+from datafactory.scenes.mesh import PROCEDURAL_PATTERNS, Materials, Pattern
 
 
 def _lab(rgb_u8: np.ndarray) -> np.ndarray:
@@ -67,7 +67,7 @@ def test_random_material_is_deterministic_and_checks_kind():
 
 def _all_patterns(rng: np.random.Generator) -> Materials:
     base = random_material(rng, "furniture")
-    n = len(Pattern)
+    n = len(PROCEDURAL_PATTERNS)  # SURFACE (imported textures) is not evaluated from points
     return Materials(
         np.repeat(base.color_a, n, 0),
         np.repeat(base.color_b, n, 0),
