@@ -16,11 +16,12 @@ from datafactory.scenes.textures import prepare_texture
 QUAD_FACES = np.array([[0, 1, 2], [0, 2, 3]], np.int32)  # counter-clockwise seen from +z
 
 
-def cool_texture(h: int, w: int, seed: int = 0) -> np.ndarray:
-    """(h, w, 3) uint8 smooth greens and blues, far from the paint red."""
+def cool_texture(h: int, w: int, seed: int = 0, cell: int = 4) -> np.ndarray:
+    """(h, w, 3) uint8 smooth greens and blues (features ``cell`` texels wide), far from
+    the paint red."""
     rng = np.random.default_rng(seed)
-    coarse = rng.random((h // 4 + 2, w // 4 + 2, 3))
-    yy, xx = np.mgrid[0:h, 0:w] / 4.0
+    coarse = rng.random((h // cell + 2, w // cell + 2, 3))
+    yy, xx = np.mgrid[0:h, 0:w] / float(cell)
     img = np.stack([map_coordinates(coarse[..., c], [yy, xx], order=1) for c in range(3)], -1)
     lo, hi = np.array([20, 70, 70]), np.array([110, 230, 230])
     return np.rint(lo + img * (hi - lo)).astype(np.uint8)
@@ -91,3 +92,122 @@ def bilinear_wrap(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray
 def floor_shading() -> float:
     """The renderer's documented shading of an upward-facing surface."""
     return AMBIENT + (1.0 - AMBIENT) * abs(float(LIGHT_DIR[2]))
+
+
+# -- a textured interior, written as a GLB (y-up) and as an OBJ + MTL + PNGs (z-up) ------
+ROOM = (4.0, 3.0, 2.5)
+BOX = ((1.5, 1.0), (2.5, 2.0), 0.8)  # (x0, y0), (x1, y1), height
+
+
+def interior_surfaces() -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(origin, edge 1, edge 2) of every quad, world z-up metres; the normal e1 x e2 points
+    into free space and UV = (metres along e1, metres along e2): one repeat a metre."""
+    X, Y, H = ROOM
+    (x0, y0), (x1, y1), h = BOX
+    dx, dy = x1 - x0, y1 - y0
+    q = [
+        ((0, 0, 0), (X, 0, 0), (0, Y, 0)),  # floor
+        ((0, 0, H), (0, Y, 0), (X, 0, 0)),  # ceiling
+        ((0, 0, 0), (0, Y, 0), (0, 0, H)),  # walls
+        ((X, 0, 0), (0, 0, H), (0, Y, 0)),
+        ((0, 0, 0), (0, 0, H), (X, 0, 0)),
+        ((0, Y, 0), (X, 0, 0), (0, 0, H)),
+        ((x0, y0, h), (dx, 0, 0), (0, dy, 0)),  # the box: top and four sides
+        ((x0, y0, 0), (0, 0, h), (0, dy, 0)),
+        ((x1, y0, 0), (0, dy, 0), (0, 0, h)),
+        ((x0, y0, 0), (dx, 0, 0), (0, 0, h)),
+        ((x0, y1, 0), (0, 0, h), (dx, 0, 0)),
+    ]
+    return [tuple(np.array(a, np.float64) for a in quad) for quad in q]  # type: ignore[misc]
+
+
+def _quad(o: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.stack([o, o + e1, o + e1 + e2, o + e2])
+    l1, l2 = np.linalg.norm(e1), np.linalg.norm(e2)
+    return v, np.array([[0, 0], [l1, 0], [l1, l2], [0, l2]], np.float64)
+
+
+def interior_textures() -> list[np.ndarray]:
+    return [cool_texture(64, 64, seed=10 + k, cell=8) for k in range(len(interior_surfaces()))]
+
+
+def write_interior_glb(path) -> None:  # noqa: ANN001
+    """The interior as a glTF binary: one node per surface, y-up (glTF's axes), PNGs inside."""
+    import trimesh
+    from PIL import Image
+
+    to_yup = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # z-up (x, y, z) -> (x, z, -y)
+    scene = trimesh.Scene()
+    for k, ((o, e1, e2), img) in enumerate(
+        zip(interior_surfaces(), interior_textures(), strict=True)
+    ):
+        v, uv = _quad(o, e1, e2)
+        mat = trimesh.visual.material.PBRMaterial(
+            baseColorTexture=Image.fromarray(img), name=f"m{k}"
+        )
+        mesh = trimesh.Trimesh(
+            v @ to_yup.T,
+            QUAD_FACES,
+            visual=trimesh.visual.TextureVisuals(uv=uv, material=mat),
+            process=False,
+        )
+        scene.add_geometry(mesh, node_name=f"surface{k:02d}")
+    scene.export(path)
+
+
+def write_interior_obj(folder) -> object:  # noqa: ANN001
+    """The interior as room.obj + room.mtl + one PNG per surface (z-up, Kd 1 1 1)."""
+    from PIL import Image
+
+    obj, mtl, n = ["mtllib room.mtl"], [], 0
+    for k, ((o, e1, e2), img) in enumerate(
+        zip(interior_surfaces(), interior_textures(), strict=True)
+    ):
+        v, uv = _quad(o, e1, e2)
+        Image.fromarray(img).save(folder / f"s{k}.png")
+        mtl += [f"newmtl m{k}", "Kd 1 1 1", f"map_Kd s{k}.png"]
+        obj.append(f"usemtl m{k}")
+        obj += [f"v {a} {b} {c}" for a, b, c in v] + [f"vt {a} {b}" for a, b in uv]
+        obj += [
+            f"f {n + 1}/{n + 1} {n + 2}/{n + 2} {n + 3}/{n + 3}",
+            f"f {n + 1}/{n + 1} {n + 3}/{n + 3} {n + 4}/{n + 4}",
+        ]
+        n += 4
+    (folder / "room.mtl").write_text("\n".join(mtl) + "\n")
+    (folder / "room.obj").write_text("\n".join(obj) + "\n")
+    return folder / "room.obj"
+
+
+def _lum(rgb: np.ndarray) -> np.ndarray:
+    rgb = np.asarray(rgb, np.float64)
+    return 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+
+
+def surface_correlations(rgb, depth_m, pose, intr, min_pixels: int = 30) -> list[float]:  # noqa: ANN001
+    """Pearson correlation, per interior surface seen by >= ``min_pixels`` pixels, of a
+    capture's luminance with its texture's level-0 luminance at each pixel's UV (from the
+    back-projected point, the surface's plane and its UV axes: no renderer involved)."""
+    d = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+    depth = np.asarray(depth_m, np.float64).reshape(-1)
+    p = pose.t + d * depth[:, None]
+    lum = _lum(np.asarray(rgb).reshape(-1, 3))
+    out = []
+    for (o, e1, e2), img in zip(interior_surfaces(), interior_textures(), strict=True):
+        n = np.cross(e1, e2)
+        n /= np.linalg.norm(n)
+        a = (p - o) @ (e1 / np.linalg.norm(e1))
+        b = (p - o) @ (e2 / np.linalg.norm(e2))
+        on = (depth > 0) & (np.abs((p - o) @ n) < 2e-3)
+        on &= (
+            (a > 0.01)
+            & (a < np.linalg.norm(e1) - 0.01)
+            & (b > 0.01)
+            & (b < np.linalg.norm(e2) - 0.01)
+        )
+        if on.sum() < min_pixels:
+            continue
+        tex = _lum(bilinear_wrap(img, a[on], b[on]))
+        if tex.std() < 1e-3:
+            continue
+        out.append(float(np.corrcoef(lum[on], tex)[0, 1]))
+    return out

@@ -359,7 +359,7 @@ def _packed_base(chunks: list[U8], total: int) -> U8 | None:
     if not chunks:
         return None
     base = chunks[0].base
-    while base is not None and base.base is not None:
+    while isinstance(base, np.ndarray) and isinstance(base.base, np.ndarray):
         base = base.base
     if not isinstance(base, np.ndarray) or base.ndim != 1 or base.dtype != np.uint8:
         return None

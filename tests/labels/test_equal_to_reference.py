@@ -171,3 +171,28 @@ def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN00
         for f in ("t_m", "prim", "normal"):
             np.testing.assert_array_equal(getattr(hits, f), getattr(ref_hits, f))
         assert 0 < idx.size < len(origins) * len(dirs)
+
+
+def test_fast_paint_labels_equal_the_reference_in_a_textured_scene(tmp_path):
+    """Image textures (trilinear, per pixel) shade the same in the fast labeller's subsets
+    of rays as in the reference's full candidate renders."""
+    from textured_scenes import write_interior_glb
+
+    from datafactory.scenes.imported import load_mesh_file
+
+    write_interior_glb(tmp_path / "room.glb")
+    scene = load_mesh_file(tmp_path / "room.glb")
+    assert scene.info["textured_faces"] == 1.0
+    intr = Intrinsics.from_fov(96, 72, 90.0)
+    renderer = RaycastRenderer(scene, threads=1, texture_cone_rad=1.0 / intr.fx)
+    rng = np.random.default_rng(np.random.SeedSequence(2026))
+    cfg = _config("paint")
+    cap = capture(
+        renderer, intr, sample_poses(renderer, scene.bounds, parse_manifest({}).poses, 4, rng).poses
+    )
+    unseen = 0
+    for i in range(len(cap.pose)):
+        ref = label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], cfg, reference=True)
+        assert_same_labels(ref, label_sample(renderer, intr, cap.depth_m[i], cap.pose[i], cfg))
+        unseen += int(ref.unseen_count.sum())
+    assert unseen > 0
