@@ -265,8 +265,8 @@ def resolve_policy(name: str, where: str = "--policy") -> str:
         return name
     path, depth = spec
     p = Path(path).expanduser()
-    if not p.is_file():
-        raise PolicyError(f"{where} {name!r}: no checkpoint file {str(p)!r}")
+    if not p.exists():  # a checkpoint file, or a train OUT folder that holds model.pt
+        raise PolicyError(f"{where} {name!r}: no checkpoint file or folder {str(p)!r}")
     _model_class(name)
     prefix = next(k for k, v in MODEL_PREFIXES.items() if v == depth)
     return f"{prefix}{p.resolve()}"
