@@ -1,0 +1,141 @@
+"""``datafactory train``: fit GoToNet to a finished run (needs the ``train`` extra)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import typer
+
+from datafactory.cli.common import DirArg, domain_errors
+
+
+def train_config(
+    run_dir: Path,
+    config: Path | None,
+    epochs: int | None = None,
+    size: str | None = None,
+    stages: str | None = None,
+):  # noqa: ANN201
+    """The resolved ``[train]``: ``--config``'s (else the run's own manifest's), then the
+    command-line overrides, validated as a manifest's section is."""
+    import json
+
+    from datafactory.errors import ShardError
+    from datafactory.manifest import load_manifest, parse_manifest
+
+    if config is not None:
+        section = load_manifest(config, check_files=False).train.model_dump(mode="json")
+        source = str(config)
+    else:
+        index = run_dir / "dataset.json"
+        if not index.is_file():
+            raise ShardError(
+                f"{run_dir}: not a finished run (no dataset.json); make it with `datafactory run`"
+            )
+        section = json.loads(index.read_text())["manifest"].get("train", {})
+        source = f"{index} [manifest]"
+    overrides = {"epochs": epochs, "size": size, "stages": stages}
+    section.update({k: v for k, v in overrides.items() if v is not None})
+    return parse_manifest({"train": section}, source).train
+
+
+def _require_torch() -> None:
+    import importlib.util
+
+    from datafactory.errors import DatafactoryError
+
+    if importlib.util.find_spec("torch") is None:
+        raise DatafactoryError(
+            "datafactory train needs PyTorch, which is not installed: "
+            "pip install -e '.[train]' (torch==2.13.0, the CPU wheel)"
+        )
+
+
+@domain_errors
+def train(
+    run_dir: DirArg,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Training output folder.")],
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="A manifest whose \\[train] section to use (default: the run's own manifest's).",
+        ),
+    ] = None,
+    epochs: Annotated[int | None, typer.Option(help="Override \\[train] epochs.")] = None,
+    size: Annotated[
+        Literal["paper", "lite"] | None, typer.Option(help="Override \\[train] size.")
+    ] = None,
+    stages: Annotated[
+        Literal["depth", "pixel", "both"] | None, typer.Option(help="Override \\[train] stages.")
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume/--no-resume", help="Continue the run in --out from its last checkpoint."
+        ),
+    ] = False,
+) -> None:
+    """Train GoToNet (depth net, pixel net, or both) on RUN_DIR; writes OUT/metrics.json,
+    OUT/model.pt, OUT/checkpoints/last.pt and OUT/qa/index.html."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    cfg = train_config(run_dir, config, epochs, size, stages)
+    _require_torch()
+    from datafactory.train.trainer import StepInfo
+    from datafactory.train.trainer import train as run_training
+
+    console = Console(stderr=True)
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[loss]}"),
+        console=console,
+    )
+    tasks: dict[int, object] = {}
+
+    def progress(s: StepInfo) -> None:
+        if s.epoch not in tasks:
+            tasks[s.epoch] = bar.add_task(f"epoch {s.epoch}/{s.epochs}", total=s.steps, loss="")
+        loss = " ".join(
+            f"{k} {v:.4f}"
+            for k, v in (("depth", s.depth_loss), ("pixel", s.pixel_loss))
+            if v is not None
+        )
+        bar.update(tasks[s.epoch], completed=s.step, loss=loss)  # type: ignore[arg-type]
+
+    with bar:
+        metrics = run_training(
+            run_dir, out, cfg, resume=resume, progress=progress, log=bar.console.print
+        )
+    f = metrics["final"]
+    for src in ("gt", "pred"):
+        if f"rmse_px_{src}_depth" in f:
+            typer.echo(
+                f"validation RMSE ({'ground-truth' if src == 'gt' else 'predicted'} depth): "
+                f"Goto {f[f'goto_rmse_px_{src}_depth']:.2f} px, Lookat "
+                f"{f[f'lookat_rmse_px_{src}_depth']:.2f} px, all {f[f'rmse_px_{src}_depth']:.2f} px "
+                "(paper: 29.23 px on 224 x 224)"
+            )
+    if f.get("depth_abs_rel") is not None:
+        typer.echo(
+            f"depth: abs rel {f['depth_abs_rel']:.3f}, RMSE {f['depth_rmse_m']:.3f} m, "
+            f"delta<1.25 {f['depth_delta1']:.3f}"
+        )
+    typer.echo(f"wrote {out / 'metrics.json'}, {out / 'model.pt'}, {out / 'qa' / 'index.html'}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command()(train)

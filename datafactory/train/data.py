@@ -1,0 +1,195 @@
+"""The loader: a ``torch.utils.data.Dataset`` over a finished run's Zarr shards.
+
+>>> from datafactory.train.data import RunSamples, split_by_scene   # doctest: +SKIP
+>>> train_idx, val_idx = split_by_scene("out/train-lite", val_fraction=0.15, seed=0)
+>>> ds = RunSamples("out/train-lite", train_idx, input_wh=(112, 112), augment=True)
+
+Random access, safe with ``num_workers > 0``: a :class:`RunSamples` holds paths and
+offsets only; each process opens the shards itself on first use (open Zarr handles are
+never pickled). Every random draw (the crop, the flip) comes from a generator seeded by
+(seed, epoch, sample index), so an item is the same in any worker, in any order.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import zarr
+from torch.utils.data import Dataset
+
+from datafactory.errors import ShardError
+from datafactory.io.shard import read_array
+from datafactory.train.transforms import NetSample, make_net_sample, random_crop_box
+
+SPLIT_KEY = 1
+"""Spawn-key prefixes of this module's generators (apart from everything else's)."""
+AUGMENT_KEY = 2
+IMAGE_ARRAYS = ("rgb", "depth")
+"""Read one sample at a time (one chunk of the shard's file)."""
+SMALL_ARRAYS = ("goto", "lookat", "scene_id")
+"""Read whole, once per shard and process."""
+
+
+def read_index(run_dir: str | Path) -> dict:
+    """``RUN_DIR/dataset.json``, or a one-line error when the run is not finished."""
+    path = Path(run_dir) / "dataset.json"
+    if not path.is_file():
+        raise ShardError(
+            f"{run_dir}: not a finished run (no dataset.json); make it with `datafactory run`"
+        )
+    return json.loads(path.read_text())
+
+
+def _shard_offsets(index: dict) -> np.ndarray:
+    sizes = [int(s["samples"]) for s in index["shards"]]
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+
+
+def scene_ids(run_dir: str | Path) -> np.ndarray:
+    """(N,) int32 scene id of every sample, in dataset order."""
+    root = Path(run_dir)
+    index = read_index(root)
+    parts = [
+        read_array(zarr.open_group(str(root / s["path"]), mode="r"), "scene_id")
+        for s in index["shards"]
+    ]
+    return np.concatenate(parts).astype(np.int32) if parts else np.zeros(0, np.int32)
+
+
+def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """(train scene ids, validation scene ids), both sorted: round(val_fraction x n) of the
+    n distinct scenes (at least 1, at most n - 1) drawn from a generator of ``seed``."""
+    uniq = np.unique(np.asarray(scenes))
+    if len(uniq) < 2:
+        raise ShardError(
+            f"the run has {len(uniq)} scene(s): a split by scene needs at least 2 "
+            "(set [scenes] count >= 2; 20 or more gives a meaningful validation set)"
+        )
+    n_val = min(len(uniq) - 1, max(1, int(round(val_fraction * len(uniq)))))
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SPLIT_KEY,)))
+    perm = rng.permutation(uniq)
+    val = sorted(int(s) for s in perm[:n_val])
+    train = sorted(int(s) for s in perm[n_val:])
+    return train, val
+
+
+def split_by_scene(
+    run_dir: str | Path, val_fraction: float = 0.15, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """(train sample indices, validation sample indices), int64 in dataset order: every
+    sample of a scene lies on the same side (:func:`split_scenes`)."""
+    sid = scene_ids(run_dir)
+    _, val = split_scenes(sid, val_fraction, seed)
+    is_val = np.isin(sid, np.asarray(val))
+    return np.flatnonzero(~is_val).astype(np.int64), np.flatnonzero(is_val).astype(np.int64)
+
+
+def augment_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
+    return np.random.default_rng(
+        np.random.SeedSequence(seed, spawn_key=(AUGMENT_KEY, int(epoch), int(index)))
+    )
+
+
+class RunSamples(Dataset):
+    """Samples ``indices`` (dataset order) of a finished run, ready for the networks.
+
+    An item is a dict of tensors: ``rgb`` (3, H', W') float32 in [0, 1]; ``depth``
+    (1, H', W') float32 metres along the ray, 0 = no hit; ``target`` (4,) float32
+    (goto, lookat) in [-1, 1] of the input (:func:`~datafactory.train.transforms.to_unit`);
+    ``index`` int64, the sample's index in the run. (W', H') = ``input_wh``.
+
+    With ``augment``, each item is cropped (a side fraction in [crop_min, 1]) and, with
+    probability 1/2 when ``flip``, mirrored, from :func:`augment_rng` (seed, epoch, index);
+    call :meth:`set_epoch` before each epoch.
+    """
+
+    def __init__(
+        self,
+        run_dir: str | Path,
+        indices: np.ndarray | list[int],
+        input_wh: tuple[int, int],
+        augment: bool = False,
+        crop_min: float = 0.9,
+        flip: bool = True,
+        seed: int = 0,
+    ) -> None:
+        self.root = Path(run_dir)
+        index = read_index(self.root)
+        self._paths = [str(self.root / s["path"]) for s in index["shards"]]
+        self._offsets = _shard_offsets(index)
+        self.indices = np.asarray(indices, np.int64)
+        n = int(self._offsets[-1])
+        if self.indices.size and (self.indices.min() < 0 or self.indices.max() >= n):
+            raise ShardError(f"{run_dir}: sample indices must lie in 0..{n - 1}")
+        self.input_wh = (int(input_wh[0]), int(input_wh[1]))
+        self.augment, self.crop_min, self.flip, self.seed = augment, crop_min, flip, seed
+        self.epoch = 0
+        self._arrays: list[dict[str, zarr.Array]] | None = None
+        self._small: dict[int, dict[str, np.ndarray]] = {}
+        self._pid = -1
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        # each worker opens the shards itself: no open Zarr handle crosses a process
+        state["_arrays"], state["_small"], state["_pid"] = None, {}, -1
+        return state
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return int(self.indices.size)
+
+    def _shard(self, shard: int) -> tuple[dict[str, zarr.Array], dict[str, np.ndarray]]:
+        """The shard's image arrays (opened once per process) and its small per-sample
+        arrays (read whole, once)."""
+        if self._arrays is None or self._pid != os.getpid():
+            self._arrays = [{} for _ in self._paths]
+            self._small, self._pid = {}, os.getpid()
+        arrays = self._arrays[shard]
+        if not arrays:
+            g = zarr.open_group(self._paths[shard], mode="r")
+            for name in IMAGE_ARRAYS:
+                a = g[name]
+                if not isinstance(a, zarr.Array):
+                    raise ShardError(f"{self._paths[shard]}: {name!r} is not an array")
+                arrays[name] = a
+            self._small[shard] = {name: read_array(g, name) for name in SMALL_ARRAYS}
+        return arrays, self._small[shard]
+
+    def raw(self, k: int) -> dict[str, np.ndarray]:
+        """Item ``k``'s arrays exactly as its shard holds them (rgb, depth, goto, lookat,
+        scene_id)."""
+        i = int(self.indices[k])
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        j = i - int(self._offsets[s])
+        arrays, small = self._shard(s)
+        out = {name: np.asarray(arrays[name][j]) for name in IMAGE_ARRAYS}
+        out.update({name: small[name][j] for name in SMALL_ARRAYS})
+        return out
+
+    def net_sample(self, k: int) -> NetSample:
+        """Item ``k`` cropped, rescaled and mirrored as this epoch draws it (numpy)."""
+        a = self.raw(k)
+        h, w = a["depth"].shape
+        box, flip = None, False
+        if self.augment:
+            rng = augment_rng(self.seed, self.epoch, int(self.indices[k]))
+            box = random_crop_box(w, h, self.crop_min, rng)
+            flip = bool(self.flip and rng.random() < 0.5)
+        return make_net_sample(
+            a["rgb"], a["depth"], a["goto"], a["lookat"], self.input_wh, box=box, flip=flip
+        )
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        s = self.net_sample(k)
+        return {
+            "rgb": torch.from_numpy(s.rgb).permute(2, 0, 1).float().div_(255.0),
+            "depth": torch.from_numpy(s.depth_m)[None],
+            "target": torch.from_numpy(s.target),
+            "index": torch.tensor(int(self.indices[k]), dtype=torch.int64),
+        }

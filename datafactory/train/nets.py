@@ -1,0 +1,349 @@
+"""GoToNet's two networks, in two sizes from the same code (the "Navigation model"
+section of the paper).
+
+1. :class:`DepthNet`: DenseDepth (Alhashim and Wonka 2018), a DenseNet encoder and a
+   decoder of four upsampling blocks with skip connections; RGB in, DenseDepth's
+   normalised depth 1000 / depth[cm] out at half the input resolution.
+2. :func:`sobel_gradients`: the Sobel-Feldman x and y gradient maps of a depth image.
+3. :class:`PixelNet`: the gradients-to-pixels network, 7 CBR layers (convolution, batch
+   norm, ReLU): 5 shaped like VGG16's conv1_1 to conv3_1 (with 2 input channels), 2 new,
+   then a fully convolutional head (a convolution over the whole last map, as FCNs turn
+   a fully connected layer into one) to (goto_u, goto_v, lookat_u, lookat_v) in [-1, 1].
+
+Sizes (:data:`SIZES`): ``paper`` is 224 x 224 input, VGG16 widths and a DenseNet-161
+encoder; ``lite`` is 112 x 112 with half of VGG's widths and a small DenseNet (growth
+16, blocks 2-4-6-4), to train in minutes per epoch on two CPU cores. No pretrained weights are downloaded
+(none can be here): the networks start from a seeded initialisation, or from a local
+file (``[train] depth_weights`` / ``pixel_weights``).
+
+Depth conventions: a ray that hits nothing (depth 0) is treated as ``depth_max_m``
+(1000 / depth clipped to DenseDepth's [1, 100] makes infinity the far limit anyway);
+every depth is clipped to [depth_min_m, depth_max_m].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F  # noqa: N812 - the usual name
+from torch import Tensor, nn
+
+
+@dataclass(frozen=True)
+class NetSize:
+    """One size of both networks.
+
+    input_wh : (W, H) pixels of the network input (the capture is rescaled to it).
+    vgg_widths : output channels of the five VGG16-shaped CBR layers (conv1_1, conv1_2,
+        conv2_1, conv2_2, conv3_1); new_widths : channels of the two new CBR layers (the
+        second narrower: the head's fan-in g x g x n2 sets how large an SGD step it takes).
+    head_grid : the last map is average-pooled to head_grid x head_grid before the head.
+    densenet : (initial features, growth rate, layers per dense block).
+    """
+
+    name: str
+    input_wh: tuple[int, int]
+    vgg_widths: tuple[int, int, int, int, int]
+    new_widths: tuple[int, int]
+    head_grid: int
+    dense_init: int
+    dense_growth: int
+    dense_blocks: tuple[int, int, int, int]
+    decoder_width: float = 0.5
+
+
+SIZES: dict[str, NetSize] = {
+    "paper": NetSize(
+        "paper", (224, 224), (64, 64, 128, 128, 256), (256, 64), 7, 96, 48, (6, 12, 36, 24)
+    ),  # VGG16's first five conv layers; DenseNet-161, as DenseDepth
+    "lite": NetSize(
+        "lite", (112, 112), (32, 32, 64, 64, 128), (128, 32), 7, 48, 16, (2, 4, 6, 4)
+    ),  # half VGG16's widths at half the resolution; a small DenseNet
+}
+
+
+def as_input(x: Tensor, device: torch.device | str) -> Tensor:
+    """A (B, C, H, W) batch on ``device`` in channels-last memory, the layout the models
+    are kept in (:meth:`GoToNet.channels_last`): 4x faster convolutions on a CPU in a
+    probe (oneDNN), and the layout tensor cores prefer."""
+    return x.to(device).contiguous(memory_format=torch.channels_last)
+
+
+# ---------------------------------------------------------------------------- depth
+
+
+def depth_to_norm(depth_m: Tensor, depth_min_m: float, depth_max_m: float) -> Tensor:
+    """DenseDepth's target 1000 / depth[cm], in [1000 / (100 max), 1000 / (100 min)]
+    ([1, 100] for 0.1-10 m); depth 0 (no hit) counts as ``depth_max_m``."""
+    d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, depth_max_m))
+    return 10.0 / d.clamp(depth_min_m, depth_max_m)
+
+
+def norm_to_depth(norm: Tensor, depth_min_m: float, depth_max_m: float) -> Tensor:
+    """The inverse of :func:`depth_to_norm`: metres, clipped to [min, max]."""
+    lo, hi = 10.0 / depth_max_m, 10.0 / depth_min_m
+    return 10.0 / norm.clamp(lo, hi)
+
+
+def _gaussian_window(size: int, sigma: float, device: torch.device) -> Tensor:
+    x = torch.arange(size, dtype=torch.float32, device=device) - (size - 1) / 2.0
+    g = torch.exp(-(x**2) / (2 * sigma**2))
+    g = g / g.sum()
+    return (g[:, None] @ g[None, :])[None, None]
+
+
+def ssim(a: Tensor, b: Tensor, val_range: float, window: int = 11, sigma: float = 1.5) -> Tensor:
+    """Mean SSIM of (B, 1, H, W) images over the valid (unpadded) windows, as DenseDepth
+    computes it (Gaussian window 11, sigma 1.5, C1 = (0.01 L)^2, C2 = (0.03 L)^2)."""
+    win = min(window, a.shape[-1], a.shape[-2])
+    w = _gaussian_window(win, sigma, a.device)
+    c1, c2 = (0.01 * val_range) ** 2, (0.03 * val_range) ** 2
+    mu_a, mu_b = F.conv2d(a, w), F.conv2d(b, w)
+    saa = F.conv2d(a * a, w) - mu_a**2
+    sbb = F.conv2d(b * b, w) - mu_b**2
+    sab = F.conv2d(a * b, w) - mu_a * mu_b
+    s = ((2 * mu_a * mu_b + c1) * (2 * sab + c2)) / ((mu_a**2 + mu_b**2 + c1) * (saa + sbb + c2))
+    return s.mean()
+
+
+def depth_loss(
+    pred_norm: Tensor,
+    depth_m: Tensor,
+    depth_min_m: float,
+    depth_max_m: float,
+    ssim_weight: float = 1.0,
+    l1_weight: float = 0.1,
+) -> Tensor:
+    """DenseDepth's loss: ssim_weight clamp((1 - SSIM) / 2, 0, 1) + l1_weight L1, both on
+    1000 / depth[cm]; the ground truth (B, 1, H, W) metres is area-averaged (in 1 / depth)
+    to the prediction's (half) resolution."""
+    target = depth_to_norm(depth_m, depth_min_m, depth_max_m)
+    if target.shape[-2:] != pred_norm.shape[-2:]:
+        target = F.interpolate(target, size=pred_norm.shape[-2:], mode="area")
+    l1 = (pred_norm - target).abs().mean()
+    val_range = 10.0 / depth_min_m - 10.0 / depth_max_m
+    l_ssim = ((1.0 - ssim(pred_norm, target, val_range)) * 0.5).clamp(0.0, 1.0)
+    return ssim_weight * l_ssim + l1_weight * l1
+
+
+class _DenseLayer(nn.Module):
+    def __init__(self, c_in: int, growth: int, bn_size: int = 4) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.BatchNorm2d(c_in),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c_in, bn_size * growth, 1, bias=False),
+            nn.BatchNorm2d(bn_size * growth),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(bn_size * growth, growth, 3, padding=1, bias=False),
+        )
+
+    def forward(self, x: Tensor) -> Tensor:
+        return torch.cat([x, self.body(x)], dim=1)
+
+
+def _transition(c_in: int, c_out: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.BatchNorm2d(c_in),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(c_in, c_out, 1, bias=False),
+        nn.AvgPool2d(2),
+    )
+
+
+class DenseNetEncoder(nn.Module):
+    """A DenseNet (Huang et al.) returning DenseDepth's five skip features: after the
+    stem's ReLU (1/2), its pool (1/4), transitions 1 and 2 (1/8, 1/16) and the last
+    block (1/32)."""
+
+    def __init__(self, init: int, growth: int, blocks: tuple[int, ...]) -> None:
+        super().__init__()
+        self.stem = nn.Sequential(
+            nn.Conv2d(3, init, 7, stride=2, padding=3, bias=False),
+            nn.BatchNorm2d(init),
+            nn.ReLU(inplace=True),
+        )
+        self.pool0 = nn.MaxPool2d(3, stride=2, padding=1)
+        stages: list[nn.Module] = []
+        c = init
+        self.channels = [init, init]
+        for i, n in enumerate(blocks):
+            layers: list[nn.Module] = []
+            for _ in range(n):
+                layers.append(_DenseLayer(c, growth))
+                c += growth
+            if i < len(blocks) - 1:
+                layers.append(_transition(c, c // 2))
+                c //= 2
+                self.channels.append(c)
+            stages.append(nn.Sequential(*layers))
+        self.stages = nn.ModuleList(stages)
+        self.final_norm = nn.BatchNorm2d(c)
+        self.out_channels = c
+
+    def forward(self, x: Tensor) -> list[Tensor]:
+        x0 = self.stem(x)
+        x1 = self.pool0(x0)
+        feats = [x0, x1]
+        h = x1
+        for i, stage in enumerate(self.stages):
+            h = stage(h)
+            if i < 2:
+                feats.append(h)
+        feats.append(F.relu(self.final_norm(h)))
+        return feats
+
+
+class _UpBlock(nn.Module):
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.conv_a = nn.Conv2d(c_in, c_out, 3, padding=1)
+        self.conv_b = nn.Conv2d(c_out, c_out, 3, padding=1)
+
+    def forward(self, x: Tensor, skip: Tensor) -> Tensor:
+        up = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
+        h = F.leaky_relu(self.conv_a(torch.cat([up, skip], dim=1)), 0.2)
+        return F.leaky_relu(self.conv_b(h), 0.2)
+
+
+class DepthNet(nn.Module):
+    """RGB (B, 3, H, W) in [0, 1] -> (B, 1, H/2, W/2) 1000 / depth[cm] (DenseDepth)."""
+
+    def __init__(self, size: NetSize) -> None:
+        super().__init__()
+        self.encoder = DenseNetEncoder(size.dense_init, size.dense_growth, size.dense_blocks)
+        c_enc = self.encoder.out_channels
+        f = int(c_enc * size.decoder_width)
+        skips = self.encoder.channels  # [stem, pool0, transition1, transition2]
+        self.conv2 = nn.Conv2d(c_enc, f, 1)
+        self.up1 = _UpBlock(f + skips[3], f // 2)
+        self.up2 = _UpBlock(f // 2 + skips[2], f // 4)
+        self.up3 = _UpBlock(f // 4 + skips[1], f // 8)
+        self.up4 = _UpBlock(f // 8 + skips[0], f // 16)
+        self.conv3 = nn.Conv2d(f // 16, 1, 3, padding=1)
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        x0, x1, x2, x3, x4 = self.encoder(rgb)
+        h = self.conv2(x4)
+        h = self.up1(h, x3)
+        h = self.up2(h, x2)
+        h = self.up3(h, x1)
+        h = self.up4(h, x0)
+        return self.conv3(h)
+
+
+# ---------------------------------------------------------------------------- gradients
+
+SOBEL_X = ((-1.0, 0.0, 1.0), (-2.0, 0.0, 2.0), (-1.0, 0.0, 1.0))
+"""The Sobel-Feldman kernel for d/dx (x right); its transpose is d/dy (y down)."""
+
+
+def sobel_gradients(
+    depth_m: Tensor, depth_min_m: float, depth_max_m: float, out_hw: tuple[int, int] | None = None
+) -> Tensor:
+    """The Sobel-Feldman gradient maps of a depth image, the pixel net's input.
+
+    Parameters
+    ----------
+    depth_m : (B, 1, H, W) metres along the ray, 0 = no hit (taken as ``depth_max_m``),
+        clipped to [depth_min_m, depth_max_m].
+    out_hw : resample the depth (bilinear) to this size first (a half-resolution
+        prediction to the input size).
+
+    Returns
+    -------
+    (B, 2, H, W) float32: d depth / dx and d depth / dy in metres per pixel (the
+    kernel divided by 8, so a ramp of a metres per pixel gives a), replicate-padded.
+    """
+    d = torch.where(depth_m > 0, depth_m, torch.full_like(depth_m, depth_max_m))
+    d = d.clamp(depth_min_m, depth_max_m)
+    if out_hw is not None and tuple(d.shape[-2:]) != tuple(out_hw):
+        d = F.interpolate(d, size=out_hw, mode="bilinear", align_corners=False)
+    kx = torch.tensor(SOBEL_X, dtype=d.dtype, device=d.device) / 8.0
+    k = torch.stack([kx, kx.T])[:, None]
+    return F.conv2d(F.pad(d, (1, 1, 1, 1), mode="replicate"), k)
+
+
+# ---------------------------------------------------------------------------- pixels
+
+
+def cbr(c_in: int, c_out: int) -> nn.Sequential:
+    """A CBR layer: 3 x 3 convolution (VGG's shape), batch normalisation, ReLU."""
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, 3, padding=1, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    )
+
+
+class PixelNet(nn.Module):
+    """Gradient maps (B, 2, H, W) -> (B, 4) (goto_u, goto_v, lookat_u, lookat_v) in
+    [-1, 1] of the input (:func:`datafactory.train.transforms.to_unit`).
+
+    Layers: CBR 2->w1, CBR w1->w1, pool, CBR w1->w2, CBR w2->w2, pool, CBR w2->w3 (VGG16's
+    conv1_1..conv3_1 with their widths at ``paper`` size), pool, CBR w3->n1, pool,
+    CBR n1->n2 (the two new ones), average-pool to g x g, then a g x g convolution to 4.
+    """
+
+    def __init__(self, size: NetSize) -> None:
+        super().__init__()
+        w1, w1b, w2, w2b, w3 = size.vgg_widths
+        (n1, n2), g = size.new_widths, size.head_grid
+        pool = nn.MaxPool2d(2)
+        self.features = nn.Sequential(
+            cbr(2, w1),
+            cbr(w1, w1b),
+            pool,
+            cbr(w1b, w2),
+            cbr(w2, w2b),
+            pool,
+            cbr(w2b, w3),
+            pool,
+            cbr(w3, n1),
+            pool,
+            cbr(n1, n2),
+            nn.AdaptiveAvgPool2d(g),
+        )
+        self.head = nn.Conv2d(n2, 4, g, bias=True)
+        # start at the image centre (0, 0): a default-initialised head over g x g x n
+        # features starts tens of units off and the first SGD steps overshoot
+        with torch.no_grad():
+            self.head.weight.zero_()
+            self.head.bias.zero_()  # type: ignore[union-attr]  # bias=True
+
+    def forward(self, grads: Tensor) -> Tensor:
+        return self.head(self.features(grads)).flatten(1)
+
+
+class GoToNet(nn.Module):
+    """The whole model: RGB (or a depth image) -> Goto and Lookat in [-1, 1].
+
+    ``forward(rgb)`` predicts depth, takes its gradients and regresses the pixels;
+    ``forward(rgb, depth_m)`` uses the given (ground-truth) depth instead.
+    """
+
+    def __init__(self, size: NetSize, depth_min_m: float = 0.1, depth_max_m: float = 10.0) -> None:
+        super().__init__()
+        self.size = size
+        self.depth_min_m, self.depth_max_m = depth_min_m, depth_max_m
+        self.depth_net = DepthNet(size)
+        self.pixel_net = PixelNet(size)
+
+    def channels_last(self) -> GoToNet:
+        """Keep the weights channels-last (see :func:`as_input`); returns self."""
+        return self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+
+    def predict_depth_m(self, rgb: Tensor) -> Tensor:
+        """(B, 1, H/2, W/2) metres from (B, 3, H, W) RGB in [0, 1]."""
+        return norm_to_depth(self.depth_net(rgb), self.depth_min_m, self.depth_max_m)
+
+    def pixels_from_depth(self, depth_m: Tensor) -> Tensor:
+        w, h = self.size.input_wh
+        grads = sobel_gradients(depth_m, self.depth_min_m, self.depth_max_m, out_hw=(h, w))
+        return self.pixel_net(grads)
+
+    def forward(self, rgb: Tensor, depth_m: Tensor | None = None) -> Tensor:
+        if depth_m is None:
+            depth_m = self.predict_depth_m(rgb)
+        return self.pixels_from_depth(depth_m)

@@ -1,0 +1,115 @@
+"""A trained GoToNet as a flight policy (``datafactory fly --policy model:PATH``).
+
+:class:`ModelPolicy` implements ``datafactory.flights.policies.Policy``: an observation
+in, the Goto and Lookat pixels out, in the observation's own pixel frame. The flights
+registry imports this module only for a ``model:`` or ``model-gt-depth:`` policy, so the
+factory flies its other policies without torch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+import torch
+
+from datafactory.errors import ShardError
+from datafactory.train.checkpoint import load_file
+from datafactory.train.nets import SIZES, GoToNet, as_input
+from datafactory.train.transforms import CropBox, crop_resize, from_unit
+
+
+class _Intr(Protocol):
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+
+
+class _Obs(Protocol):
+    """What :meth:`ModelPolicy.act` reads of a ``datafactory.flights`` observation."""
+
+    @property
+    def rgb(self) -> np.ndarray: ...
+    @property
+    def depth_m(self) -> np.ndarray: ...
+    @property
+    def intr(self) -> _Intr: ...
+
+
+def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[GoToNet, dict]:
+    """GoToNet from ``OUT/model.pt``, a train OUT folder, or a ``checkpoints/last.pt``, in
+    eval mode; and the file's record (size, input size, which nets it holds)."""
+    rec = load_file(path)
+    train = rec.get("train") or {}
+    size = rec.get("size", train.get("size"))
+    if size not in SIZES:
+        raise ShardError(f"{path}: unknown model size {size!r}; known: {', '.join(SIZES)}")
+    lo = float(rec.get("depth_min_m", train.get("depth_min_m", 0.1)))
+    hi = float(rec.get("depth_max_m", train.get("depth_max_m", 10.0)))
+    model = GoToNet(SIZES[size], lo, hi)
+    if "model" in rec:  # a full checkpoint: both nets, as trained so far
+        model.load_state_dict(rec["model"])
+        stages = train.get("stages", "both")
+        has = {
+            "depth_net": stages != "pixel" or train.get("depth_weights") is not None,
+            "pixel_net": stages != "depth" or train.get("pixel_weights") is not None,
+        }
+    else:
+        has = {}
+        for key, net in (("depth_net", model.depth_net), ("pixel_net", model.pixel_net)):
+            has[key] = rec.get(key) is not None
+            if has[key]:
+                net.load_state_dict(rec[key])
+    model.to(device).channels_last().eval()
+    return model, {"size": size, "has": has, "epoch": rec.get("epoch")}
+
+
+class ModelPolicy:
+    """Goto and Lookat from a trained GoToNet.
+
+    Parameters
+    ----------
+    path : ``OUT/model.pt`` of ``datafactory train`` (or its OUT folder, or a checkpoint).
+    depth : ``"predicted"``: RGB -> depth net -> gradients -> pixels (the paper's
+        inference, RGB only); ``"gt"``: the observation's depth (a depth camera) feeds the
+        gradients instead.
+    """
+
+    def __init__(self, path: str | Path, depth: str = "predicted") -> None:
+        if depth not in ("predicted", "gt"):
+            raise ShardError(f"ModelPolicy depth = {depth!r}: accepted: predicted, gt")
+        self.device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        self.model, info = load_model(path, self.device)
+        if not info["has"]["pixel_net"]:
+            raise ShardError(f"{path}: has no trained pixel net (trained with stages = depth)")
+        if depth == "predicted" and not info["has"]["depth_net"]:
+            raise ShardError(
+                f"{path}: has no trained depth net (trained with stages = pixel); fly it with "
+                "model-gt-depth:PATH"
+            )
+        self.depth = depth
+        self.input_wh = self.model.size.input_wh
+
+    def act(self, obs: _Obs) -> tuple[np.ndarray, np.ndarray]:
+        """Goto and Lookat, each (2,) float32 pixels (x right, y down) of ``obs``'s image.
+
+        The observation is rescaled to the model's input size as in training (the whole
+        image, :func:`~datafactory.train.transforms.crop_resize`); the prediction, in
+        [-1, 1] of the image, is mapped back to ``obs.intr``'s width and height.
+        """
+        w, h = int(obs.intr.width), int(obs.intr.height)
+        box = CropBox.whole(w, h)
+        with torch.no_grad():
+            if self.depth == "gt":
+                d = crop_resize(np.asarray(obs.depth_m, np.float32), box, self.input_wh, True)
+                out = self.model.pixels_from_depth(
+                    as_input(torch.from_numpy(np.ascontiguousarray(d))[None, None], self.device)
+                )
+            else:
+                rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
+                x = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None]
+                out = self.model(as_input(x, self.device))
+        p = from_unit(out.cpu().numpy().reshape(2, 2), w, h)
+        return p[0].astype(np.float32), p[1].astype(np.float32)

@@ -1,0 +1,184 @@
+"""``OUT/qa/``: the training run's QA page (loss curves and validation samples).
+
+``qa/loss_curves.png`` (also embedded in ``qa/index.html``): per epoch, the depth loss
+(train and validation), the pixel loss (train MSE in [-1, 1] units) and the validation
+RMSE in camera pixels beside the paper's 29.23 px and the image-blind baselines. Drawn
+with OpenCV as the run report is (no plotting library).
+"""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from datafactory.report import crosshairs, depth_bgr, png_uri
+from datafactory.train.config import TrainSection
+from datafactory.train.data import RunSamples
+from datafactory.train.nets import GoToNet, as_input, norm_to_depth
+from datafactory.train.transforms import from_unit
+
+FONT = cv2.FONT_HERSHEY_SIMPLEX
+COLOURS = [(180, 110, 30), (40, 40, 220), (40, 160, 40), (150, 60, 160), (0, 140, 220)]
+QA_SAMPLES = 4
+
+
+def line_chart(
+    series: dict[str, list[float | None]],
+    title: str,
+    hlines: dict[str, float] | None = None,
+    w: int = 460,
+    h: int = 260,
+) -> np.ndarray:
+    """(h, w, 3) uint8 BGR: each series against epoch 1..n (None = missing point), with
+    labelled horizontal reference lines."""
+    img = np.full((h, w, 3), 255, np.uint8)
+    x0, y0, x1, y1 = 60, 30, w - 16, h - 60
+    cv2.putText(img, title, (x0, 18), FONT, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
+    cv2.line(img, (x0, y1), (x1, y1), (60, 60, 60), 1)
+    cv2.line(img, (x0, y0), (x0, y1), (60, 60, 60), 1)
+    vals = [v for s in series.values() for v in s if v is not None and np.isfinite(v)]
+    vals += list((hlines or {}).values())
+    n = max((len(s) for s in series.values()), default=1)
+    if not vals:
+        return img
+    lo, hi = min(0.0, min(vals)), max(vals) * 1.05 or 1.0
+
+    def pt(i: int, v: float) -> tuple[int, int]:
+        x = x0 + (x1 - x0) * (i / max(n - 1, 1) if n > 1 else 0.5)
+        y = y1 - (y1 - y0) * (v - lo) / (hi - lo)
+        return int(round(x)), int(round(y))
+
+    for k, (name, v) in enumerate((hlines or {}).items()):
+        y = pt(0, v)[1]
+        cv2.line(img, (x0, y), (x1, y), (150, 150, 150), 1, cv2.LINE_AA)
+        cv2.putText(img, f"{name} {v:.3g}", (x0 + 4 + 150 * k, y - 3), FONT, 0.33, (90, 90, 90), 1)
+    for k, (name, s) in enumerate(series.items()):
+        col = COLOURS[k % len(COLOURS)]
+        pts = [pt(i, v) for i, v in enumerate(s) if v is not None and np.isfinite(v)]
+        for a, b in zip(pts, pts[1:], strict=False):
+            cv2.line(img, a, b, col, 2, cv2.LINE_AA)
+        for p in pts:
+            cv2.circle(img, p, 3, col, -1, cv2.LINE_AA)
+        cv2.putText(img, name, (x0 + 150 * (k % 3), h - 26 + 14 * (k // 3)), FONT, 0.38, col, 1)
+    cv2.putText(img, f"{hi:.3g}", (4, y0 + 8), FONT, 0.36, (70, 70, 70), 1)
+    cv2.putText(img, f"{lo:.3g}", (4, y1), FONT, 0.36, (70, 70, 70), 1)
+    cv2.putText(img, "epoch 1", (x0 - 10, y1 + 14), FONT, 0.36, (70, 70, 70), 1)
+    cv2.putText(img, str(n), (x1 - 12, y1 + 14), FONT, 0.36, (70, 70, 70), 1)
+    return img
+
+
+def loss_curves(metrics: dict) -> np.ndarray:
+    """The three charts side by side (BGR uint8)."""
+    hist = metrics["history"]
+
+    def col(key: str) -> list[float | None]:
+        return [r.get(key) for r in hist]
+
+    charts = [
+        line_chart(
+            {"train depth loss": col("train_depth_loss"), "val depth loss": col("val_depth_loss")},
+            "depth net: SSIM + 0.1 L1 on 1000/depth",
+        ),
+        line_chart({"train pixel MSE": col("train_pixel_loss")}, "pixel net: MSE, [-1, 1] units"),
+        line_chart(
+            {
+                "val RMSE, gt depth": col("val_rmse_px_gt_depth"),
+                "val RMSE, predicted depth": col("val_rmse_px_pred_depth"),
+            },
+            "validation RMSE (px, Goto and Lookat)",
+            hlines={
+                "paper": float(metrics["paper_rmse_px"]),
+                "mean label": float(metrics["baselines"]["mean_label_rmse_px"]),
+            },
+        ),
+    ]
+    return np.concatenate(charts, axis=1)
+
+
+def _samples(
+    model: GoToNet, ds: RunSamples, cfg: TrainSection, cam_wh: tuple[int, int], dev: torch.device
+) -> str:
+    """Validation samples: the labels (crosshairs, left), the prediction from predicted
+    depth (middle), the predicted depth (right)."""
+    if len(ds) == 0:
+        return ""
+    model.eval()
+    rows = []
+    picks = np.linspace(0, len(ds) - 1, min(QA_SAMPLES, len(ds))).round().astype(int)
+    with torch.no_grad():
+        for k in picks:
+            raw, item = ds.raw(int(k)), ds[int(k)]
+            rgb = as_input(item["rgb"][None], dev)
+            cells = [crosshairs(raw["rgb"], raw["goto"], raw["lookat"])]
+            tags = ["labels"]
+            if cfg.stages != "depth":
+                src = as_input(item["depth"][None], dev)
+                tag = "prediction (gt depth)"
+                if cfg.stages != "pixel" or cfg.depth_weights is not None:
+                    src, tag = model.predict_depth_m(rgb), "prediction (predicted depth)"
+                out = model.pixels_from_depth(src).cpu().numpy().reshape(2, 2)
+                p = from_unit(np.clip(np.nan_to_num(out), -3.0, 3.0), *cam_wh)  # drawable
+                cells.append(crosshairs(raw["rgb"], p[0], p[1]))
+                tags.append(tag)
+            if cfg.stages != "pixel" or cfg.depth_weights is not None:
+                norm = model.depth_net(rgb)
+                d = norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m)[0, 0].cpu().numpy()
+                big = cv2.resize(d, cells[0].shape[1::-1], interpolation=cv2.INTER_LINEAR)
+                cells.append(depth_bgr(big))
+                tags.append("predicted depth")
+            imgs = "".join(
+                f'<figure><img src="{png_uri(c)}" alt="{html.escape(t)}"><figcaption>'
+                f"{html.escape(t)}</figcaption></figure>"
+                for c, t in zip(cells, tags, strict=True)
+            )
+            rows.append(f'<div class="row">sample {int(ds.indices[k])}{imgs}</div>')
+    return "".join(rows)
+
+
+def _fmt(v: object) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
+
+
+def write_qa(
+    out: Path,
+    metrics: dict,
+    model: GoToNet,
+    val_ds: RunSamples,
+    cfg: TrainSection,
+    cam_wh: tuple[int, int],
+    device: torch.device,
+) -> Path:
+    """Write ``OUT/qa/loss_curves.png`` and ``OUT/qa/index.html``; returns the page."""
+    qa = Path(out) / "qa"
+    qa.mkdir(parents=True, exist_ok=True)
+    curves = loss_curves(metrics)
+    ok, buf = cv2.imencode(".png", curves)
+    assert ok
+    tmp = qa / ".loss_curves.png.tmp"
+    tmp.write_bytes(buf.tobytes())
+    tmp.replace(qa / "loss_curves.png")
+    rows = "".join(
+        f"<tr><td>{html.escape(k)}</td><td>{_fmt(v)}</td></tr>"
+        for k, v in {**metrics["final"], **metrics["baselines"]}.items()
+    )
+    page = f"""<!doctype html><html><head><meta charset="utf-8">
+<title>datafactory train: {html.escape(str(out))}</title>
+<style>body{{font-family:sans-serif;margin:1.5em}} td{{padding:2px 10px}}
+.row{{display:flex;gap:8px;align-items:center}} figure{{margin:4px}}</style></head><body>
+<h1>Training GoToNet ({html.escape(cfg.size)}, stages {html.escape(cfg.stages)})</h1>
+<p>{metrics["epochs_done"]} epochs on {metrics["info"]["train_samples"]} samples of scenes
+{metrics["info"]["train_scenes"]}; validation: {metrics["info"]["val_samples"]} samples of
+held-out scenes {metrics["info"]["val_scenes"]}. The paper: 29.23 px RMSE on 224 x 224.</p>
+<h2>Loss curves</h2><img src="{png_uri(curves)}" alt="loss curves">
+<h2>Validation (last epoch)</h2><table>{rows}</table>
+<h2>Validation samples</h2>{_samples(model, val_ds, cfg, cam_wh, device)}
+</body></html>"""
+    path = qa / "index.html"
+    tmp = qa / ".index.html.tmp"
+    tmp.write_text(page)
+    tmp.replace(path)
+    return path

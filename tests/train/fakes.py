@@ -1,0 +1,71 @@
+"""A fake finished run for the training tests: shards written by the real shard writer,
+with an index like ``datafactory run``'s, and labels the networks can learn (Goto on a
+depth step edge), so the tests need neither the renderer nor the labeller."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from datafactory.io.atomic import write_json
+from datafactory.io.shard import write_shard
+from datafactory.manifest import parse_manifest
+
+CAM_WH = (64, 48)
+
+
+def fake_sample(rng: np.random.Generator, w: int = 64, h: int = 48) -> dict[str, np.ndarray]:
+    """A capture of a wall at ``near`` with a deeper opening right of column ``c``: Goto on
+    the edge at mid-height, Lookat inside the opening; the RGB shades the depth."""
+    c = int(rng.integers(8, w - 8))
+    near, far = float(rng.uniform(1.0, 2.0)), float(rng.uniform(4.0, 8.0))
+    depth = np.full((h, w), near, np.float32)
+    depth[:, c:] = far
+    depth[: h // 8, :] = 0.0  # a band of no-hit rays (0), as a ray into nothing reads
+    shade = (255 * (1 - depth / 8.0)).clip(0, 255).astype(np.uint8)
+    rgb = np.stack([shade, shade // 2, 255 - shade], axis=-1)
+    rgb = (rgb + rng.integers(0, 8, rgb.shape)).clip(0, 255).astype(np.uint8)
+    goto = np.array([c, (h - 1) / 2.0], np.float32)
+    lookat = np.array([(c + w - 1) / 2.0, (h - 1) / 2.0 + 4.0], np.float32)
+    return {"rgb": rgb, "depth": depth, "goto": goto, "lookat": lookat}
+
+
+def make_fake_run(
+    out: Path, scenes: int = 6, per_scene: int = 8, seed: int = 0, wh: tuple[int, int] = CAM_WH
+) -> Path:
+    """``out`` as a finished run: one shard per scene, ``per_scene`` samples each."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed))
+    man = parse_manifest(
+        {
+            "run": {"name": "fake", "seed": seed, "shards": scenes, "samples_per_shard": per_scene},
+            "scenes": {"count": scenes},
+            "camera": {"width": wh[0], "height": wh[1]},
+        }
+    )
+    records = []
+    for sid in range(scenes):
+        samples = [fake_sample(rng, *wh) for _ in range(per_scene)]
+        arrays = {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+        arrays["scene_id"] = np.full(per_scene, sid, np.int32)
+        arrays["non_exposing"] = np.zeros(per_scene, bool)
+        records.append(write_shard(out / "shards", sid, arrays, {"samples": per_scene}))
+    index = {
+        "name": "fake",
+        "manifest": man.resolved(),
+        "manifest_hash": man.hash(),
+        "code_version": "test",
+        "scenes": {str(i): f"scenes/scene-{i:05d}.npz" for i in range(scenes)},
+        "shards": [
+            {
+                "shard_id": r["shard_id"],
+                "path": f"shards/{r['path']}",
+                "manifest": f"shards/{Path(r['path']).stem}.manifest.json",
+                "samples": r["samples"],
+            }
+            for r in records
+        ],
+        "samples": scenes * per_scene,
+    }
+    write_json(out / "dataset.json", index)
+    return out

@@ -1,0 +1,95 @@
+"""``datafactory train``: its settings, its one-line errors, and a run end to end."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+from fakes import make_fake_run
+from typer.testing import CliRunner
+
+from datafactory.cli import app
+from datafactory.cli.train import train_config
+from datafactory.manifest import parse_manifest
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def fake_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_fake_run(tmp_path_factory.mktemp("fake-run"), scenes=3, per_scene=4)
+
+
+def write_config(path: Path, body: str) -> Path:
+    path.write_text(body)
+    return path
+
+
+def test_train_settings_never_change_the_dataset_hash():
+    plain = parse_manifest({})
+    trained = parse_manifest({"train": {"epochs": 3, "size": "lite", "lr": 0.01}})
+    assert trained.train.epochs == 3 and plain.train.lr == 0.0005  # the paper's SGD
+    assert (plain.train.momentum, plain.train.weight_decay) == (0.9, 0.0005)
+    assert trained.hash() == plain.hash()
+
+
+def test_config_then_command_line_overrides(fake_run, tmp_path):
+    conf = write_config(tmp_path / "c.toml", '[train]\nsize = "lite"\nepochs = 7\nbatch_size = 4\n')
+    c = train_config(fake_run, conf, epochs=2, stages="pixel")
+    assert (c.size, c.epochs, c.stages, c.batch_size) == ("lite", 2, "pixel", 4)
+    assert train_config(fake_run, None).size == "paper"  # the run's manifest has no [train]
+
+
+@pytest.mark.parametrize(
+    "body,message",
+    [
+        ("[train]\nepoch = 3\n", "[train].epoch: unknown key"),
+        ('[train]\nepochs = "3"\n', "[train].epochs"),
+        ("[train]\ndepth_min_m = 5.0\ndepth_max_m = 1.0\n", "must be below depth_max_m"),
+    ],
+)
+def test_a_bad_train_section_is_one_line_and_exit_2(fake_run, tmp_path, body, message):
+    conf = write_config(tmp_path / "bad.toml", body)
+    r = runner.invoke(
+        app, ["train", str(fake_run), "--out", str(tmp_path / "o"), "--config", str(conf)]
+    )
+    assert r.exit_code == 2, r.output
+    assert message in r.output and "Traceback" not in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_an_unfinished_run_is_one_line_and_exit_2(tmp_path):
+    r = runner.invoke(app, ["train", str(tmp_path), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no dataset.json" in r.output
+
+
+def test_without_torch_train_says_how_to_install_it(fake_run, tmp_path, monkeypatch):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "torch" else real(name, *a)
+    )
+    r = runner.invoke(app, ["train", str(fake_run), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "needs PyTorch" in r.output and "[train]" in r.output
+
+
+def test_train_end_to_end_on_a_run(fake_run, tmp_path):
+    pytest.importorskip("torch")
+    conf = write_config(
+        tmp_path / "c.toml",
+        '[train]\nsize = "lite"\nbatch_size = 4\nsamples_per_epoch = 4\nval_fraction = 0.34\n'
+        'threads = 2\ndevice = "cpu"\n',
+    )
+    out = tmp_path / "o"
+    args = ["train", str(fake_run), "--out", str(out), "--config", str(conf), "--epochs", "1"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "validation RMSE (ground-truth depth)" in r.output and "paper: 29.23 px" in r.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["epochs_done"] == 1 and m["info"]["val_samples"] == 4
+    r = runner.invoke(app, args)  # again without --resume: refused, nothing lost
+    assert r.exit_code == 2 and "--resume" in r.output
+    r = runner.invoke(app, [*args[:-1], "2", "--resume"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "metrics.json").read_text())["epochs_done"] == 2

@@ -1,0 +1,85 @@
+"""The loader returns what the shards hold; the split keeps every scene on one side."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from fakes import make_fake_run  # noqa: E402
+
+from datafactory import open_dataset  # noqa: E402
+from datafactory.errors import ShardError  # noqa: E402
+from datafactory.train.data import RunSamples, split_by_scene, split_scenes  # noqa: E402
+from datafactory.train.transforms import from_unit  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def fake_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_fake_run(tmp_path_factory.mktemp("fake-run"), scenes=4, per_scene=5)
+
+
+def test_split_is_by_scene_deterministic_and_85_15():
+    scenes = np.repeat(np.arange(20), 7)
+    train, val = split_scenes(scenes, 0.15, seed=3)
+    assert len(val) == 3 and len(train) == 17
+    assert not set(train) & set(val) and set(train) | set(val) == set(range(20))
+    assert split_scenes(scenes, 0.15, seed=3) == (train, val)
+    assert split_scenes(scenes, 0.15, seed=4) != (train, val)
+    with pytest.raises(ShardError, match="at least 2"):
+        split_scenes(np.zeros(9, np.int32), 0.15, 0)
+
+
+def test_split_by_scene_of_a_run(fake_run):
+    tr, va = split_by_scene(fake_run, 0.25, seed=0)
+    ds = open_dataset(fake_run)
+    sid = ds.array("scene_id")
+    assert len(tr) + len(va) == len(ds) and not set(tr) & set(va)
+    assert not set(sid[tr]) & set(sid[va]) and len(set(sid[va])) == 1
+
+
+def test_loader_returns_exactly_what_the_shard_holds(fake_run):
+    ds = open_dataset(fake_run)
+    idx = np.array([0, 7, 19])
+    loader = RunSamples(fake_run, idx, input_wh=(64, 48))  # the camera's size: no resampling
+    assert len(loader) == 3
+    for k, i in enumerate(idx):
+        want = ds[int(i)]
+        raw = loader.raw(k)
+        for name in ("rgb", "depth", "goto", "lookat", "scene_id"):
+            np.testing.assert_array_equal(raw[name], want[name])
+            assert raw[name].dtype == want[name].dtype
+        item = loader[k]
+        assert item["rgb"].shape == (3, 48, 64) and item["rgb"].dtype == torch.float32
+        assert item["depth"].shape == (1, 48, 64) and item["depth"].dtype == torch.float32
+        np.testing.assert_array_equal(
+            (item["rgb"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8), want["rgb"]
+        )
+        np.testing.assert_array_equal(item["depth"][0].numpy(), want["depth"])
+        px = from_unit(item["target"].numpy().reshape(2, 2), 64, 48)
+        np.testing.assert_allclose(px, np.stack([want["goto"], want["lookat"]]), atol=1e-4)
+        assert int(item["index"]) == i
+
+
+def test_augmented_items_are_the_same_in_worker_processes(fake_run):
+    """Each worker opens the shards itself; an item's crop and flip depend only on
+    (seed, epoch, index), never on the worker or the order."""
+    ds = RunSamples(fake_run, np.arange(12), (112, 112), augment=True, seed=5)
+    ds.set_epoch(2)
+    here = [ds[k] for k in range(12)]
+    loader = torch.utils.data.DataLoader(ds, batch_size=4, num_workers=2)
+    there = [b for b in loader]
+    for k in range(12):
+        b, j = there[k // 4], k % 4
+        for name in ("rgb", "depth", "target"):
+            assert torch.equal(b[name][j], here[k][name])
+    ds.set_epoch(3)
+    assert any(not torch.equal(ds[k]["target"], here[k]["target"]) for k in range(12))
+
+
+def test_a_run_that_is_not_finished_is_one_clear_error(tmp_path):
+    with pytest.raises(ShardError, match="no dataset.json"):
+        RunSamples(tmp_path, [0], (64, 48))

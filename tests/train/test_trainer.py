@@ -1,0 +1,141 @@
+"""A tiny training run lowers the loss, writes what it promises, resumes bit-identically;
+its model flies as a policy."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from fakes import make_fake_run  # noqa: E402
+
+from datafactory.camera import Intrinsics  # noqa: E402
+from datafactory.errors import DatafactoryError  # noqa: E402
+from datafactory.train.config import TrainSection  # noqa: E402
+from datafactory.train.policy import ModelPolicy  # noqa: E402
+from datafactory.train.trainer import train  # noqa: E402
+
+TINY = {
+    "size": "lite",
+    "batch_size": 6,
+    "threads": 2,
+    "val_fraction": 0.25,
+    "device": "cpu",
+}
+
+
+@pytest.fixture(scope="module")
+def fake_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return make_fake_run(tmp_path_factory.mktemp("fake-run"), scenes=4, per_scene=6)
+
+
+def cfg(**kw: object) -> TrainSection:
+    return TrainSection.model_validate({**TINY, **kw})
+
+
+@pytest.fixture(scope="module")
+def trained(fake_run: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("train") / "out"
+    metrics = train(fake_run, out, cfg(epochs=4, crop_min=1.0, flip=False))
+    return out, metrics
+
+
+def test_a_tiny_training_run_lowers_both_losses(trained):
+    out, m = trained
+    h = m["history"]
+    assert len(h) == 4 and m["epochs_done"] == 4
+    # the paper's SGD (lr 0.0005, momentum 0.9, weight decay 0.0005), 4 epochs of 18
+    assert h[-1]["train_pixel_loss"] < 0.7 * h[0]["train_pixel_loss"]
+    assert h[-1]["train_depth_loss"] < 0.99 * h[0]["train_depth_loss"]
+
+
+def test_the_run_writes_metrics_checkpoints_model_and_qa(trained, fake_run):
+    out, m = trained
+    disk = json.loads((out / "metrics.json").read_text())
+    assert disk["final"] == m["final"]
+    for key in ("goto_rmse_px_gt_depth", "lookat_rmse_px_gt_depth", "rmse_px_pred_depth"):
+        assert np.isfinite(disk["final"][key]) and disk["final"][key] >= 0
+    assert 0 <= disk["final"]["depth_abs_rel"] and 0 <= disk["final"]["depth_delta1"] <= 1
+    info = json.loads((out / "train.json").read_text())
+    assert len(info["val_scenes"]) == 1 and info["val_samples"] == 6
+    assert not set(info["val_scenes"]) & set(info["train_scenes"])
+    assert (out / "checkpoints" / "last.pt").is_file() and (out / "model.pt").is_file()
+    png = (out / "qa" / "loss_curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "loss curves" in (out / "qa" / "index.html").read_text()
+    assert not list(out.rglob(".*.tmp*"))  # atomic writes leave no temporaries
+
+
+def test_an_out_with_a_run_needs_resume(trained, fake_run):
+    out, _ = trained
+    with pytest.raises(DatafactoryError, match="--resume"):
+        train(fake_run, out, cfg(epochs=5, crop_min=1.0, flip=False))
+    with pytest.raises(DatafactoryError, match="lr"):
+        train(fake_run, out, cfg(epochs=5, lr=0.02, crop_min=1.0, flip=False), resume=True)
+
+
+def test_resume_continues_bit_identically(fake_run, tmp_path):
+    """Two epochs straight, or one then a resume for the second: the same weights, the
+    same optimiser momentum, the same losses (augmentations and both stages on)."""
+    c = cfg(epochs=2, samples_per_epoch=6, val_samples=2)
+    train(fake_run, tmp_path / "straight", c)
+    train(fake_run, tmp_path / "split", cfg(epochs=1, samples_per_epoch=6, val_samples=2))
+    train(fake_run, tmp_path / "split", c, resume=True)
+    a = torch.load(tmp_path / "straight" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=True)
+    assert a["epoch"] == b["epoch"] == 2
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    for opt in ("opt_depth", "opt_pixel"):
+        for pid, st in a[opt]["state"].items():
+            assert torch.equal(st["momentum_buffer"], b[opt]["state"][pid]["momentum_buffer"])
+    drop = ("train_s", "val_s")
+    strip = [{k: v for k, v in h.items() if k not in drop} for h in a["history"]]
+    assert strip == [{k: v for k, v in h.items() if k not in drop} for h in b["history"]]
+
+
+@dataclass(frozen=True)
+class Obs:
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    pose: np.ndarray
+    intr: Intrinsics
+    step: int = 0
+
+
+@pytest.mark.parametrize("depth", ["predicted", "gt"])
+def test_the_model_acts_as_a_policy_in_the_observations_frame(trained, fake_run, depth):
+    out, _ = trained
+    pol = ModelPolicy(out / "model.pt", depth=depth)
+    from datafactory import open_dataset
+
+    s = open_dataset(fake_run)[0]
+    for w, h in ((64, 48), (128, 96)):  # the training camera, and a camera twice as big
+        rgb = np.repeat(np.repeat(s["rgb"], w // 64, 0), w // 64, 1)
+        dep = np.repeat(np.repeat(s["depth"], w // 64, 0), w // 64, 1)
+        goto, lookat = pol.act(Obs(rgb, dep, np.eye(4), Intrinsics.from_fov(w, h, 90.0)))
+        for p in (goto, lookat):
+            assert p.shape == (2,) and p.dtype == np.float32 and np.isfinite(p).all()
+        if w == 64:
+            small = goto
+    # the same picture at twice the size: the same spot, (x + 0.5) 2 - 0.5 (to a pixel:
+    # the 112 x 112 input is resampled from a different source size)
+    assert np.abs(goto - ((small + 0.5) * 2 - 0.5)).max() < 6.0  # a frame mix-up: ~30 px
+    assert ModelPolicy(out, depth=depth).act(  # an OUT folder means its model.pt
+        Obs(s["rgb"], s["depth"], np.eye(4), Intrinsics.from_fov(64, 48, 90.0))
+    )[0].shape == (2,)
+
+
+def test_a_depth_only_model_cannot_fly(fake_run, tmp_path):
+    train(
+        fake_run, tmp_path / "d", cfg(epochs=1, stages="depth", samples_per_epoch=6, val_samples=2)
+    )
+    m = json.loads((tmp_path / "d" / "metrics.json").read_text())
+    assert "rmse_px_gt_depth" not in m["final"] and m["final"]["depth_abs_rel"] is not None
+    with pytest.raises(DatafactoryError, match="no trained pixel net"):
+        ModelPolicy(tmp_path / "d" / "model.pt")
