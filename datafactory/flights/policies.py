@@ -267,9 +267,10 @@ def resolve_policy(name: str, where: str = "--policy") -> str:
     p = Path(path).expanduser()
     if not p.exists():  # a checkpoint file, or a train OUT folder that holds model.pt
         raise PolicyError(f"{where} {name!r}: no checkpoint file or folder {str(p)!r}")
-    _model_class(name)
     prefix = next(k for k, v in MODEL_PREFIXES.items() if v == depth)
-    return f"{prefix}{p.resolve()}"
+    resolved = f"{prefix}{p.resolve()}"
+    load_model(resolved)  # a bad checkpoint is one line now, not a failure in every flight
+    return resolved
 
 
 def _model_class(name: str) -> Callable[..., Policy]:
@@ -284,6 +285,38 @@ def _model_class(name: str) -> Callable[..., Policy]:
     return cls
 
 
+_MODELS: dict[tuple[str, str, int, int], Policy] = {}
+"""Models loaded in this process, by (path, depth, size, mtime): loaded once, not per flight
+(a GoToNet's inference keeps no state between calls)."""
+
+
+def load_model(name: str) -> Policy:
+    """The :class:`Policy` of a ``model:`` / ``model-gt-depth:`` name, loaded once per process.
+
+    Raises
+    ------
+    PolicyError
+        The training extra is missing, or the checkpoint cannot be loaded.
+    """
+    spec = model_spec(name)
+    assert spec is not None, name
+    path, depth = spec
+    st = Path(path).stat()
+    key = (path, depth, st.st_size, st.st_mtime_ns)
+    if key not in _MODELS:
+        cls = _model_class(name)
+        try:
+            _MODELS[key] = cls(path, depth=depth)
+        except DatafactoryError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - any failure to load is the checkpoint's
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            raise PolicyError(
+                f"policy {name!r}: cannot load the model: {type(exc).__name__}: {first}"
+            ) from None
+    return _MODELS[key]
+
+
 def make_policy(
     name: str, man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str = "3d"
 ) -> Pilot:
@@ -291,10 +324,8 @@ def make_policy(
 
     ``rng`` is the flight's own generator for this policy; ``mode`` is ``"3d"`` or ``"2d"``.
     """
-    spec = model_spec(name)
-    if spec is not None:
-        path, depth = spec
-        return PixelPilot(_model_class(name)(path, depth=depth))
+    if model_spec(name) is not None:
+        return PixelPilot(load_model(name))
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode)

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +121,39 @@ def test_model_policies_need_a_checkpoint_and_the_train_extra(tmp_path, monkeypa
         pol.resolve_policy("teachr")
     assert pol.model_spec(f"model-gt-depth:{ckpt}") == (str(ckpt), "gt")
     assert pol.model_spec(f"model:{ckpt}") == (str(ckpt), "predicted")
+
+
+def test_a_model_policy_flies_through_the_seam(plan_of, tmp_path, monkeypatch):
+    """``model-gt-depth:PATH`` builds ``datafactory.train.policy.ModelPolicy(path, depth="gt")``
+    once per process and flies its pixels; a checkpoint that fails to load is one line."""
+    calls = []
+
+    class ModelPolicy:
+        def __init__(self, path: str, depth: str = "predicted") -> None:
+            if Path(path).name == "broken.pt":
+                raise RuntimeError("size mismatch for head.weight\n(a long torch message)")
+            calls.append((path, depth))
+
+        def act(self, obs: pol.Observation) -> tuple[np.ndarray, np.ndarray]:
+            c = np.array([obs.intr.cx, obs.intr.cy], np.float32)
+            return c, c
+
+    module = types.ModuleType("datafactory.train.policy")
+    module.ModelPolicy = ModelPolicy  # type: ignore[attr-defined]
+    monkeypatch.setitem(sys.modules, "datafactory.train.policy", module)
+    ckpt = tmp_path / "gotonet.pt"
+    ckpt.write_bytes(b"weights")
+    name = pol.resolve_policy(f"model-gt-depth:{ckpt}")
+    f = fly_one(plan_of(max_steps=3), "3d", name, 0)
+    assert calls == [(str(ckpt.resolve()), "gt")]
+    centre = np.broadcast_to(np.array([31.5, 23.5], np.float32), f.goto.shape)
+    np.testing.assert_array_equal(f.goto, centre)
+    (tmp_path / "broken.pt").write_bytes(b"x")
+    with pytest.raises(
+        pol.PolicyError,
+        match=r"cannot load the model: RuntimeError: size mismatch for head.weight$",
+    ):
+        pol.resolve_policy(f"model:{tmp_path / 'broken.pt'}")
 
 
 def _manifest(folder: Path, **flights: object) -> Path:
