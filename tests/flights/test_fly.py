@@ -215,8 +215,10 @@ def test_identical_trajectories_in_process_and_on_two_workers_and_resume(tmp_pat
     # Resume: a lost flight is flown again, the others are kept; the result is the same.
     lost = flight_path(tmp_path / "a", "2d", "random", 1)
     lost.unlink()
+    stale = lost.with_name(f".{lost.name}.tmp-123-deadbeef")  # a write a kill interrupted
+    stale.write_bytes(b"half")
     c = run_flights(man, tmp_path / "a", workers=0)
-    assert (c["made"], c["kept"]) == (1, 15)
+    assert (c["made"], c["kept"]) == (1, 15) and not stale.exists()
     with np.load(lost) as z:
         np.testing.assert_array_equal(z["poses"], fa[("2d", "random", 1)]["poses"])
     # Another [flights] setting a flight depends on: every flight again.
