@@ -10,19 +10,11 @@ import io
 import json
 import os
 import shutil
-import uuid
 from pathlib import Path
-from typing import TypeVar
 
 import numpy as np
 
-from datafactory.io.location import Location, is_remote, remove_tree, write_bytes_atomic
-
-P = TypeVar("P", bound=Path)
-
-
-def tmp_name(final: P) -> P:
-    return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+from datafactory.io.location import Location, is_remote, remove_tree, tmp_name, write_bytes_atomic
 
 
 def write_json(path: Location, obj: object) -> None:

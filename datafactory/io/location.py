@@ -23,8 +23,9 @@ from __future__ import annotations
 import io
 import os
 import shutil
+import uuid
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeAlias
+from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
 from typing_extensions import TypeIs
 
@@ -68,10 +69,16 @@ def is_remote(loc: Location) -> TypeIs[UPath]:
     return not isinstance(loc, Path) and is_url(str(loc))
 
 
+P = TypeVar("P", bound=Path)
+
+
+def tmp_name(final: P) -> P:
+    """Where ``final`` is written before it is renamed into place (``.NAME.tmp-PID-RANDOM``)."""
+    return final.with_name(f".{final.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
+
+
 def write_bytes_atomic(path: Location, data: bytes) -> None:
     """``path`` holds ``data`` completely or not at all, whatever kills the writer."""
-    from datafactory.io.atomic import tmp_name
-
     if is_remote(path):
         path.write_bytes(data)
         return
