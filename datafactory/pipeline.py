@@ -159,6 +159,50 @@ def check_scene_files(man: Manifest, out: Location | None = None) -> int:
     return n
 
 
+CHECK_POINTS = 512
+"""Uniform positions a scene check tests for free space (its pose acceptance rate)."""
+CHECK_SAMPLE = 2
+"""The sample id of a scene check's draws in its ``Stage.SCENE`` spawn key."""
+
+
+def check_scene(man: Manifest, scene_id: int, threads: int = 0) -> dict:
+    """What ``datafactory scenes --check`` prints of one scene: source, triangles, bounds,
+    the up axis and units assumed, textured-face share, remapped colours, warnings, and the
+    pose acceptance rate: the share of :data:`CHECK_POINTS` uniform positions in the scene's
+    bounds (less the clearance) that are free camera positions, as the pose sampler tests
+    them (clear of every surface, enclosed, facing front faces). Bounded time, whatever the
+    scene; 0 means no pose would be found."""
+    from datafactory.stages.poses import free_space_mask
+
+    scene = build_scene(man, scene_id)
+    info = scene.info
+    r = make_renderer(man.render.backend, scene, threads=threads)
+    rng = rng_for(man.run.seed, Stage.SCENE, scene_id, CHECK_SAMPLE)
+    c = man.poses.clearance_m
+    lo, hi = scene.bounds[0] + c, scene.bounds[1] - c
+    accepted = 0.0
+    if np.all(hi > lo):
+        pts = lo + rng.random((CHECK_POINTS, 3)) * (hi - lo)
+        accepted = float(free_space_mask(r, pts, c)[1].mean())
+    textured = scene.textured_faces()
+    return {
+        "scene": scene_id,
+        "source": info.get("source", "procedural") if scene.kind == "imported" else "procedural",
+        "triangles": int(len(scene.faces)),
+        "bounds_m": (scene.bounds.round(3) + 0.0).tolist(),  # no -0.0
+        "up_axis": info.get("up_axis", "z"),
+        "up_axis_why": info.get("up_axis_why", "procedural scenes are built z-up"),
+        "units": info.get("units", "metres"),
+        "textured_faces": float(textured.mean()),
+        "textures": info.get("textures", []),
+        "remapped_texels": int(info.get("remapped_texels", 0)),
+        "remapped_vertex_colors": int(info.get("remapped_vertex_colors", 0)),
+        "remapped_materials": int(info.get("remapped_materials", 0)),
+        "warnings": list(info.get("warnings", [])),
+        "pose_acceptance": accepted,
+    }
+
+
 def make_plan(
     man: Manifest, out: Location, scene_files: tuple[str, ...], render_threads: int = 0
 ) -> RunPlan:

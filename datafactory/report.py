@@ -379,6 +379,7 @@ def write_report(root: Location | str) -> Location:
             ],
         ),
     ]
+    body += [_scene_thumbnails(ctx)]
     body += [_audit_sections(root)]
     page = f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>loading</title>
@@ -401,3 +402,57 @@ th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
     path = out / "index.html"
     write_bytes_atomic(path, page.encode())
     return path
+
+
+THUMB_SCENES = 12
+"""Scenes shown as plan thumbnails (the first ones of a big scene set)."""
+THUMB_PX = 220
+THUMB_CUT = 0.6
+"""The plan is cut at this fraction of the scene's height (below ceilings, above furniture)."""
+
+
+def _scene_thumbnails(ctx: FinishedRun) -> str:
+    """A cut-away plan of each scene: orthographic rays straight down from
+    :data:`THUMB_CUT` of its height, shaded by its renderer (textures and all), with what
+    the importer assumed (source, triangles, up axis, textured share, remapped colours)."""
+    scenes = ctx.ds.index["scenes"]
+    items = []
+    for sid in sorted((int(k) for k in scenes), key=int)[:THUMB_SCENES]:
+        r = ctx.renderer(sid)
+        lo, hi = r.scene.bounds
+        ext = np.maximum(hi[:2] - lo[:2], 1e-6)
+        w = THUMB_PX if ext[0] >= ext[1] else max(8, int(THUMB_PX * ext[0] / ext[1]))
+        h = THUMB_PX if ext[1] > ext[0] else max(8, int(THUMB_PX * ext[1] / ext[0]))
+        xs = lo[0] + (np.arange(w) + 0.5) / w * ext[0]
+        ys = hi[1] - (np.arange(h) + 0.5) / h * ext[1]  # image up = +y (north)
+        gx, gy = np.meshgrid(xs, ys)
+        z = lo[2] + THUMB_CUT * (hi[2] - lo[2])
+        origins = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)
+        dirs = np.broadcast_to(np.array([0.0, 0.0, -1.0]), origins.shape)
+        hits = r.cast(origins, dirs)
+        t = np.where(np.isfinite(hits.t_m), hits.t_m, 0.0).astype(np.float64)
+        rgb = np.clip(np.rint(r.shade(origins + dirs * t[:, None], hits) * 255), 0, 255)
+        rgb[hits.prim < 0] = 255
+        img = _scale(np.ascontiguousarray(rgb.astype(np.uint8).reshape(h, w, 3)[..., ::-1]))
+        info = r.scene.info
+        src = str(info.get("source", "")).replace("\\", "/").rsplit("/", 1)[-1] or "procedural"
+        tex = 100 * float(r.scene.textured_faces().mean())
+        remap = int(info.get("remapped_texels", 0)) + int(info.get("remapped_vertex_colors", 0))
+        cap = (
+            f"scene {sid}: {src}, {len(r.scene.faces):,} triangles, "
+            f"{hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} x {hi[2] - lo[2]:.1f} m, "
+            f"up {info.get('up_axis', 'z')}, textured {tex:.0f}%"
+            + (f", {remap:,} red colours remapped" if remap else "")
+        )
+        items.append(
+            f'<figure style="display:inline-block;margin:4px">{_img(img, cap)}'
+            f"<figcaption><small>{html.escape(cap)}</small></figcaption></figure>"
+        )
+    more = len(scenes) - len(items)
+    return (
+        "<h2>Scenes</h2><p>Each scene cut away at "
+        f"{int(100 * THUMB_CUT)}% of its height and seen from above (north up), as the "
+        "renderer shades it.</p>"
+        + "".join(items)
+        + (f"<p>... and {more} more scenes.</p>" if more > 0 else "")
+    )

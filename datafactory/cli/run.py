@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
 from datafactory.cli.common import (
@@ -35,7 +37,19 @@ def validate(manifest: ManifestArg) -> None:
 
 
 @domain_errors
-def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
+def scenes(
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    check: Annotated[
+        bool,
+        typer.Option(
+            "--check",
+            help="Print each scene's triangles, bounds, up axis and units, textured share, "
+            "remapped colours and pose acceptance rate; write nothing. Exit 1 if a scene "
+            "has no free camera position.",
+        ),
+    ] = False,
+) -> None:
     """Stage 1a: build (or import) every scene of the run into OUT/scenes/."""
     from datafactory.io.lock import RunLock
     from datafactory.io.outdir import check_out
@@ -43,11 +57,44 @@ def scenes(manifest: ManifestArg, out: OutOpt = None) -> None:
     from datafactory.run import plan_run
 
     man = load(manifest)
+    if check:
+        _check_scenes(man)
+        return
     o = out_dir(man, out)
     check_out(o)
     with RunLock(o), RunProgress(man) as prog:
         plan = plan_run(man, o, scene_progress=prog.scene_done)
     typer.echo(f"{len(plan.scene_files)} scenes in {o / 'scenes'}")
+
+
+def _check_scenes(man) -> None:  # noqa: ANN001 - a Manifest
+    from datafactory.pipeline import check_scene
+
+    n = len(man.scenes.files) if man.scenes.files else man.scenes.count
+    bad = 0
+    for sid in range(n):
+        c = check_scene(man, sid)
+        lo, hi = c["bounds_m"]
+        size = "x".join(f"{b - a:.2f}" for a, b in zip(lo, hi, strict=True))
+        remapped = c["remapped_texels"] + c["remapped_vertex_colors"]
+        typer.echo(
+            f"scene {sid}: {c['source']}\n"
+            f"  triangles {c['triangles']:,}; bounds {lo} .. {hi} m ({size} m)\n"
+            f"  up axis {c['up_axis']} ({c['up_axis_why']}); units: {c['units']}\n"
+            f"  textured faces {100 * c['textured_faces']:.1f}% ({len(c['textures'])} "
+            f"textures); remapped from paint red: {c['remapped_texels']:,} texels, "
+            f"{c['remapped_vertex_colors']:,} vertex colours, {c['remapped_materials']} "
+            f"materials{' (' + str(remapped) + ' in all)' if remapped else ''}\n"
+            f"  pose acceptance {100 * c['pose_acceptance']:.1f}% of uniform positions"
+        )
+        for w in c["warnings"]:
+            typer.echo(f"  warning: {w}")
+        if c["pose_acceptance"] == 0:
+            typer.echo("  no free camera position: is the scene closed, are its units right?")
+            bad += 1
+    typer.echo(f"{n} scenes checked, {bad} without free camera positions")
+    if bad:
+        raise typer.Exit(1)
 
 
 @domain_errors

@@ -17,9 +17,12 @@ default) reads ``.glb``/``.gltf`` as y-up and everything else as z-up; ``up_axis
 per face (textures averaged by trimesh's ``to_color``).
 
 Colours that would read as paint (within the ΔE threshold of red under some shading) are
-replaced by grey: per face colour, per vertex colour and per texel. Bad input is one
-:class:`~datafactory.errors.SceneError` naming the file; a missing texture image is a
-warning naming it (the material's colour is used instead).
+changed: a face or material colour becomes grey (as in the first release), a vertex colour
+or a texel is desaturated towards its own grey until it is far enough from red
+(:func:`~datafactory.scenes.textures.remap_too_red`), so textures keep their structure.
+
+Bad input is one :class:`~datafactory.errors.SceneError` naming the file; a missing texture
+image is a warning naming it (the material's colour is used instead).
 """
 
 from __future__ import annotations
@@ -406,7 +409,7 @@ def load_mesh_file(
     """
     import trimesh
 
-    from datafactory.scenes.textures import REMAP_RGB, prepare_texture, too_red
+    from datafactory.scenes.textures import prepare_texture, remap_too_red
 
     path = Path(path)
     name = name or path.stem
@@ -509,8 +512,7 @@ def load_mesh_file(
                 for p in parts
             ]
         ).astype(np.uint8)
-        bad = too_red(vcol, red_threshold)
-        vcol[bad] = REMAP_RGB
+        vcol, bad = remap_too_red(vcol, red_threshold)
         remapped_vertices = int(bad.sum())
 
     surf = materials.pattern[face_material] == int(Pattern.SURFACE)

@@ -10,8 +10,9 @@ At import (:func:`prepare_texture`) an image becomes a :class:`~datafactory.scen
    (:func:`mip_levels`), down to 1x1;
 4. in every level, each texel that would read as paint -- within the ΔE threshold (+
    :data:`~datafactory.scenes.materials.RED_MARGIN`) of red under any shading the renderer
-   applies -- is replaced by :data:`REMAP_RGB` (:func:`remap_red`). Bilinear mixes of two
-   neighbouring texels are not checked (the procedural materials check their mixes).
+   applies -- is desaturated towards its own grey until it does not (:func:`remap_red`), so
+   a red mug stays a mug, in greys. Bilinear mixes of two neighbouring texels are not
+   checked (the procedural materials check their mixes).
 
 At render time (:func:`sample_trilinear`) a hit's texel is the trilinear sample at its
 interpolated UV (bilinear within a level, texture coordinates repeat outside [0, 1]; v
@@ -32,9 +33,17 @@ from datafactory.types import F32, F64, I64, U8, Bool
 MAX_TEXTURE_PX = 4096
 """Longest side of a stored texture level 0; larger images are area-reduced to it."""
 REMAP_RGB = (150, 150, 150)
-"""What a too-red texel or vertex colour becomes (the colour the importer has always used)."""
+"""What a too-red colour becomes when no desaturation clears it (the first release's grey)."""
+DESATURATE_STEPS = (0.25, 0.5, 0.75, 1.0)
+"""How far towards its own grey a too-red texel or vertex colour is moved, tried in order."""
 MIN_COS = 1e-3
 """Grazing hits: the cosine in the level of detail is clamped to this."""
+LOD_BIAS = -1.0
+"""Added to the level of detail: read the level whose texels are half a pixel's footprint.
+Against the exact box-filtered pixel (100 supersamples of level 0 per pixel, photo
+textures, 224 px captures) captured luminance correlates 0.97 with it at -1, 0.94 at -0.5
+and 0.88 at 0 (median over 98 surface views; README, imported scenes), while a 1-texel
+checker still reads as its flat mean."""
 
 _RED_LAB = rgb2lab(np.array([1.0, 0.0, 0.0]))
 _UNIQUE_CHUNK = 16384
@@ -96,16 +105,41 @@ def too_red(rgb_u8: U8, threshold: float) -> Bool:
     return bad[inverse.reshape(-1)]
 
 
-def remap_red(levels: tuple[U8, ...], threshold: float) -> tuple[tuple[U8, ...], int]:
-    """Every level with its too-red texels (:func:`too_red`) replaced by :data:`REMAP_RGB`.
+def remap_too_red(rgb_u8: U8, threshold: float) -> tuple[U8, Bool]:
+    """(N, 3) uint8 colours with each too-red one (:func:`too_red`) desaturated: moved
+    towards the grey of its own luminance (Rec. 709 weights on the sRGB values) by the
+    first of :data:`DESATURATE_STEPS` that takes it far enough from red, so a texture
+    keeps its light and dark (a grey is at least 104 ΔE from red); :data:`REMAP_RGB` if
+    none does (thresholds near 100). Returns the colours and the (N,) mask of those
+    changed."""
+    c = np.asarray(rgb_u8, np.uint8).reshape(-1, 3)
+    bad = too_red(c, threshold)
+    if not bad.any():
+        return c, bad
+    out = c.copy()
+    src = c[bad].astype(np.float32)
+    grey = src @ np.array([0.2126, 0.7152, 0.0722], np.float32)
+    fixed = np.tile(np.array(REMAP_RGB, np.uint8), (len(src), 1))
+    todo = np.ones(len(src), bool)
+    for k in DESATURATE_STEPS:
+        cand = np.clip(np.rint(grey[:, None] + (src - grey[:, None]) * (1.0 - k)), 0, 255)
+        cand = cand.astype(np.uint8)
+        ok = todo & ~too_red(cand, threshold)
+        fixed[ok] = cand[ok]
+        todo &= ~ok
+    out[bad] = fixed
+    return out, bad
 
-    Returns the levels and how many level-0 texels were replaced."""
+
+def remap_red(levels: tuple[U8, ...], threshold: float) -> tuple[tuple[U8, ...], int]:
+    """Every level with its too-red texels desaturated (:func:`remap_too_red`).
+
+    Returns the levels and how many level-0 texels were changed."""
     out, count = [], 0
     for k, lv in enumerate(levels):
-        bad = too_red(lv.reshape(-1, 3), threshold)
+        flat, bad = remap_too_red(lv.reshape(-1, 3), threshold)
         if bad.any():
-            lv = lv.copy()
-            lv.reshape(-1, 3)[bad] = REMAP_RGB
+            lv = flat.reshape(lv.shape)
         if k == 0:
             count = int(bad.sum())
         out.append(lv)
@@ -199,14 +233,14 @@ def level_of_detail(density: F32, t_m: F32, cos_in: F32, cone_rad: float) -> F32
     A pixel is a cone of ``cone_rad`` radians; at distance ``t_m`` it covers
     ``t * cone`` metres across, stretched by 1 / cos on a slanted surface; the geometric
     mean of the two axes, ``t * cone / sqrt(cos)``, times the triangle's texels per metre
-    (``density``, :func:`face_texel_density`) is the footprint in texels. (A footprint
-    under one texel gives a negative level: magnification, level 0.)
+    (``density``, :func:`face_texel_density`) is the footprint in texels; its log2 plus
+    :data:`LOD_BIAS` is the level. (A negative level is magnification: level 0.)
     """
     c = np.maximum(np.asarray(cos_in, np.float32), np.float32(MIN_COS))
     texels = np.asarray(density, np.float32) * np.asarray(t_m, np.float32)
     texels *= np.float32(cone_rad)
     texels /= np.sqrt(c)
-    return log2_approx(texels)
+    return log2_approx(texels) + np.float32(LOD_BIAS)
 
 
 def face_texel_density(vertices: F64, faces: np.ndarray, uv: F32, texture_hw: I64) -> F32:

@@ -141,17 +141,20 @@ def test_log2_approx_is_exact_at_powers_of_two_and_close_between():
     assert np.abs(log2_approx(y) - np.log2(y)).max() < 0.09
 
 
-def test_red_texels_are_remapped_one_by_one_and_counted():
+def test_red_texels_are_desaturated_one_by_one_and_counted():
     img = cool_texture(8, 8)
     img[2, 3] = (250, 10, 10)
     img[5, 1] = (200, 30, 40)
     tex, n = prepare_texture(img, np.ones(3), 65.0, "t")
     assert n == 2
     lv0 = tex.levels[0]
-    assert tuple(lv0[2, 3]) == (150, 150, 150) and tuple(lv0[5, 1]) == (150, 150, 150)
     keep = np.ones((8, 8), bool)
     keep[2, 3] = keep[5, 1] = False
     np.testing.assert_array_equal(lv0[keep], img[keep])
+    luma = np.array([0.2126, 0.7152, 0.0722])
+    for y, x in ((2, 3), (5, 1)):  # greyer, the same luminance (to rounding)
+        new, old = lv0[y, x].astype(float), img[y, x].astype(float)
+        assert np.ptp(new) < np.ptp(old) and abs(new @ luma - old @ luma) <= 1.0
     for lv in tex.levels:  # no level keeps a colour that reads as paint
         assert not too_red(lv.reshape(-1, 3), 65.0).any()
     again, n2 = remap_red(tex.levels, 65.0)

@@ -23,7 +23,7 @@ from datafactory.errors import SceneError
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.imported import load_mesh_file
 from datafactory.scenes.mesh import Pattern, SceneMesh
-from datafactory.scenes.textures import linear_to_srgb, srgb_to_linear
+from datafactory.scenes.textures import linear_to_srgb, remap_too_red, srgb_to_linear
 
 S = 2.0  # quad side, metres
 UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
@@ -163,7 +163,8 @@ def test_vertex_colours_of_a_ply_are_interpolated_across_each_triangle(tmp_path,
     scene = load_mesh_file(tmp_path / "vc.ply")
     assert scene.info["remapped_vertex_colors"] == 1  # the red corner reads as paint
     kept = cols.astype(np.float64)
-    kept[3] = 150
+    kept[3] = remap_too_red(cols[3:], 65.0)[0][0]  # desaturated, not flat grey
+    assert np.ptp(kept[3]) < np.ptp(cols[3].astype(float))
     frame, inside, xy = _render_floor(scene, tiny_intr)
     x, y = xy[..., 0] / S, xy[..., 1] / S
     # barycentrics in the two triangles (0, 1, 2) for x >= y and (0, 2, 3) above
