@@ -136,7 +136,7 @@ class ScenesSection(_Strict):
     colour per face (textures averaged)."""
     max_triangles: Annotated[int, Strict(), Field(ge=1, le=100_000_000)] = 5_000_000
     """An imported file with more triangles is refused before it is processed (a worker
-    needs about 130 MiB per million triangles; BENCHMARKS.md)."""
+    needs about 240 MiB per million triangles while it builds the BVH; BENCHMARKS.md)."""
     draw: Literal["cycle", "random"] = "cycle"
     """Which scene a shard uses: ``cycle``, shard i takes scene i mod n; ``random``, a
     uniform draw per shard from (run seed, shard), the same on every machine."""

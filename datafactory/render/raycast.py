@@ -66,7 +66,8 @@ AMBIENT = 0.35
 """Shading of a surface facing away from (or edge-on to) the light."""
 BVH_BYTES_PER_TRIANGLE = 96
 """Memory of the Embree BVH, its float32 copies and the face tables per triangle, measured
-(RSS) on 1.3M- and 5.2M-triangle meshes (92 B; BENCHMARKS.md); the scene's own arrays come on top."""
+(RSS held after the build) on 2M- and 5M-triangle meshes (BENCHMARKS.md, "Big meshes");
+the scene's own arrays come on top. The build itself peaks at about twice that."""
 DEFAULT_CONE_RAD = 1.0 / 112.0
 """Texture footprint of a pixel when none is given: the paper's camera (224 px, 90 deg)."""
 

@@ -47,9 +47,10 @@ DEFAULT_GREY = 160
 """Faces of a file without any usable colour (the first release's fallback)."""
 MAX_TRIANGLES = 5_000_000
 """Default ``[scenes] max_triangles``."""
-MIB_PER_MILLION_TRIANGLES = 130
-"""A worker's memory per million scene triangles: the scene's arrays (~30 MiB) and the ray
-caster's BVH (~92 MiB), measured (BENCHMARKS.md, big meshes)."""
+MIB_PER_MILLION_TRIANGLES = 240
+"""A worker's peak memory per million scene triangles, while it builds the BVH (it holds
+about half that afterwards: the scene's arrays and the BVH), measured on 2M and 5M
+triangles (BENCHMARKS.md, "Big meshes")."""
 
 
 # -- the first release's importer (appearance = "face") ----------------------------
@@ -115,8 +116,8 @@ def _check_size(path: Path, n_faces: int, max_triangles: int) -> None:
     if n_faces > max_triangles:
         raise SceneError(
             f"{path}: {n_faces:,} triangles, more than [scenes] max_triangles = {max_triangles:,}; "
-            f"raise it if the workers have the memory (about {MIB_PER_MILLION_TRIANGLES} MiB "
-            "per million triangles each) or decimate the mesh"
+            f"raise it if the workers have the memory (a worker needs about "
+            f"{MIB_PER_MILLION_TRIANGLES} MiB per million triangles) or decimate the mesh"
         )
 
 

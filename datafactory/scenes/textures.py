@@ -42,7 +42,7 @@ LOD_BIAS = -1.0
 """Added to the level of detail: read the level whose texels are half a pixel's footprint.
 Against the exact box-filtered pixel (100 supersamples of level 0 per pixel, photo
 textures, 224 px captures) captured luminance correlates 0.97 with it at -1, 0.94 at -0.5
-and 0.88 at 0 (median over 98 surface views; README, imported scenes), while a 1-texel
+and 0.88 at 0 (median over 98 surface views; README, "Imported scenes"), while a 1-texel
 checker still reads as its flat mean."""
 
 _RED_LAB = rgb2lab(np.array([1.0, 0.0, 0.0]))
