@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
@@ -97,9 +98,36 @@ class ProceduralConfig(_Strict):
         Annotated[int, Strict(), Field(ge=0, le=200)], Annotated[int, Strict(), Field(ge=0, le=200)]
     ] = (2, 6)
 
+    # -- added after the first release: opt-in, at their defaults the scenes are the
+    # first release's byte for byte (and the manifest hash omits them)
+    storeys: tuple[
+        Annotated[int, Strict(), Field(ge=1, le=8)], Annotated[int, Strict(), Field(ge=1, le=8)]
+    ] = (1, 1)
+    """Storeys per building, drawn per scene: the floor plan repeated, each storey with its
+    own materials and furniture, joined by a U-shaped stair (two flights and a landing)
+    under an opening in the slab above."""
+    stair_width_m: Annotated[float, Strict(), Field(ge=0.5, le=3.0)] = 0.8
+    """Width of one stair flight (a stair is two flights side by side)."""
+    atrium_probability: Fraction = 0.0
+    """Chance that a room (not a stair room) is double height: no slab between it and the
+    room above, which is left empty (a gallery of the upper storey's doors over it)."""
+    furniture_set: Literal["basic", "home"] = "basic"
+    """``basic``: boxes, tables, shelves, columns, cylinders. ``home`` adds chairs, sofas,
+    beds, lamps and plants (each a seeded composite of primitives) and fills shelves."""
+    photo_texture_probability: Fraction = 0.0
+    """Chance that a wall, floor or ceiling material is a photograph from
+    ``skimage.data`` (brick, gravel, grass) tinted by the material's two colours and
+    scaled in metres, instead of a procedural pattern; still far from the paint red."""
+
     @model_validator(mode="after")
     def _consistent(self) -> ProceduralConfig:
-        for key in ("room_size_m", "height_m", "furniture_per_room", "clutter_per_room"):
+        for key in (
+            "room_size_m",
+            "height_m",
+            "furniture_per_room",
+            "clutter_per_room",
+            "storeys",
+        ):
             lo, hi = getattr(self, key)
             if lo > hi:
                 raise ValueError(f"{key} = [{lo}, {hi}]: the minimum must not exceed the maximum")
@@ -110,6 +138,20 @@ class ProceduralConfig(_Strict):
                 f"{self.door_width_m} and wall_thickness_m = {self.wall_thickness_m}: "
                 f"need at least {need:g}"
             )
+        if self.storeys[1] > 1:
+            # a U-shaped stair of 19 cm risers and goings of at least 16 cm, two flights
+            # wide, must fit the smallest room at the tallest storey (scenes/procedural.py)
+            steps = math.ceil((self.height_m[1] + 0.1) / 2 / 0.19)
+            inner = self.wall_thickness_m + 0.04
+            across = 2 * self.stair_width_m + 0.05 + inner
+            along = steps * 0.16 + self.stair_width_m + 0.05 + inner
+            need = max(across, along)
+            if self.room_size_m[0] < need:
+                raise ValueError(
+                    f"room_size_m minimum {self.room_size_m[0]} is too small for a stair "
+                    f"(stair_width_m = {self.stair_width_m}, height_m up to {self.height_m[1]}): "
+                    f"need at least {need:.2f}"
+                )
         if self.corridor_width_m <= self.wall_thickness_m:
             raise ValueError(
                 f"corridor_width_m = {self.corridor_width_m} must exceed wall_thickness_m = "
@@ -223,10 +265,17 @@ HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
     ("scenes", "allow_outside_paths"): False,
     ("scenes", "max_triangles"): 5_000_000,
     ("scenes", "draw"): "cycle",
+    ("scenes.procedural", "storeys"): [1, 1],
+    ("scenes.procedural", "stair_width_m"): 0.8,
+    ("scenes.procedural", "atrium_probability"): 0.0,
+    ("scenes.procedural", "furniture_set"): "basic",
+    ("scenes.procedural", "photo_texture_probability"): 0.0,
 }
 """Settings added after the first release that make the same data at their default: they
 enter the manifest hash only when set to something else, so an OUT made by an earlier
-version from the same manifest keeps its hash and resumes."""
+version from the same manifest keeps its hash and resumes. A section may be a dotted path
+to a nested table (``scenes.procedural``); values are compared as resolved JSON (a tuple
+is a list)."""
 
 IMPORT_FIRST_RELEASE: dict[str, object] = {"up_axis": "z", "appearance": "face"}
 """``[scenes]`` settings of imported scenes whose default changed (``up_axis = "auto"``,
@@ -258,8 +307,11 @@ class Manifest(_Strict):
         for section in HASH_EXCLUDED_SECTIONS:
             data.pop(section, None)
         for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
-            if data[section].get(key, default) == default:
-                data[section].pop(key, None)
+            table = data
+            for part in section.split("."):  # "scenes.procedural": a nested table
+                table = table[part]
+            if table.get(key, default) == default:
+                table.pop(key, None)
         scenes = data["scenes"]
         if not scenes.get("files"):
             if scenes.get("up_axis") == "auto":

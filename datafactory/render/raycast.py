@@ -50,12 +50,13 @@ import open3d as o3d
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.render.base import PAINT_RGB, Frame, Hits, PaintOverlay, paint_wins
-from datafactory.scenes.materials import albedo
-from datafactory.scenes.mesh import Pattern, SceneMesh, pack_textures
+from datafactory.scenes.materials import albedo, tri_planar_uv
+from datafactory.scenes.mesh import PHOTO_PATTERNS, Pattern, SceneMesh, pack_textures
 from datafactory.scenes.textures import (
     face_texel_density,
     level_of_detail,
     level_table,
+    photo_texture,
     sample_trilinear,
 )
 from datafactory.types import F32, F64, I64, Bool
@@ -211,7 +212,21 @@ class RaycastRenderer:
         ).astype(np.float32)
         del tri, n
         mats = scene.materials
-        self._surface = bool(np.any(mats.pattern == int(Pattern.SURFACE)))
+        photo = np.isin(mats.pattern, [int(p) for p in PHOTO_PATTERNS])
+        self._surface = bool(np.any(mats.pattern == int(Pattern.SURFACE)) or photo.any())
+        self._photos: tuple | None = None
+        if photo.any():  # photographic procedural materials: their pyramids, one buffer
+            codes = [int(p) for p in PHOTO_PATTERNS]
+            photos = tuple(photo_texture(c) for c in codes)
+            pixels, _ = pack_textures(photos)
+            table, levels = level_table(photos)
+            index = np.full(len(mats), -1, np.int32)
+            for k, c in enumerate(codes):
+                index[mats.pattern == c] = k
+            width = np.array([t.shape[1] for t in photos], np.float32)
+            inv = (1.0 / np.maximum(mats.scale_m.astype(np.float64), 1e-4)).astype(np.float32)
+            density = np.where(index >= 0, width[np.maximum(index, 0)] * inv, 0.0)
+            self._photos = (pixels, table, levels, index, inv, density.astype(np.float32))
         self._face_tex = np.zeros(0, np.int32)
         if self._surface and scene.textures and scene.vertex_uv is not None:
             self._tex_pixels, _ = pack_textures(scene.textures)
@@ -329,10 +344,14 @@ class RaycastRenderer:
         :attr:`Pattern.SURFACE` materials."""
         mats, scene = self.scene.materials, self.scene
         surf = mats.pattern[mid] == int(Pattern.SURFACE)
+        photo = self._photos[3][mid] >= 0 if self._photos is not None else np.zeros_like(surf)
         a = np.empty((len(mid), 3), np.float32)
-        rest = np.flatnonzero(~surf)
+        rest = np.flatnonzero(~surf & ~photo)
         if rest.size:
             a[rest] = albedo(mats, mid[rest], points[rest], hits.normal[rest])
+        if self._photos is not None and photo.any():
+            k = np.flatnonzero(photo)
+            a[k] = self._photo_albedo(points[k], hits.take(k), mid[k])
         idx = np.flatnonzero(surf)
         if idx.size == 0:
             return a
@@ -370,6 +389,21 @@ class RaycastRenderer:
                 )
         a[idx] = c
         return a
+
+    def _photo_albedo(self, points: F64, hits: Hits, mid: np.ndarray) -> F32:
+        """(N, 3) float32 sRGB of hits on photographic materials: ``color_a`` mixed towards
+        ``color_b`` by the photo's value at the tri-planar UV, filtered by the footprint."""
+        assert self._photos is not None
+        pixels, table, levels, index, inv, density = self._photos
+        mats = self.scene.materials
+        u, v = tri_planar_uv(points, hits.normal, inv[mid])
+        lod = level_of_detail(density[mid], hits.t_m, hits.cos_in, self.texture_cone_rad)
+        t = sample_trilinear(
+            pixels, table, levels, index[mid], u.astype(np.float64), v.astype(np.float64), lod
+        )[:, :1]
+        ca = mats.color_a[mid].astype(np.float32) * np.float32(1.0 / 255.0)
+        cb = mats.color_b[mid].astype(np.float32) * np.float32(1.0 / 255.0)
+        return ca + (cb - ca) * t
 
     def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
         """(H, W) float32 metres along the pixel ray, 0 = no hit: one ray cast, no shading."""

@@ -17,7 +17,7 @@ from datafactory.errors import SceneError
 from datafactory.scenes.mesh import Materials, Pattern
 from datafactory.types import F32, I32, U8
 
-KINDS = ("floor", "wall", "ceiling", "furniture", "wood", "metal")
+KINDS = ("floor", "wall", "ceiling", "furniture", "wood", "metal", "plant")
 
 SHADES = np.linspace(0.25, 1.0, 16)
 MIXES = np.linspace(0.0, 1.0, 5)
@@ -199,6 +199,22 @@ def albedo(materials: Materials, material_id: I32, points: np.ndarray, normals: 
     return out
 
 
+def tri_planar_uv(points: np.ndarray, normals: np.ndarray, inv_scale: F32) -> tuple[F32, F32]:
+    """(u, v) float32 texture coordinates of world points as :func:`albedo` takes them: the
+    two world axes orthogonal to the dominant axis of ``|normal|``, times ``inv_scale``
+    ((N,) float32, 1 / pattern period)."""
+    p = np.asarray(points)
+    nrm = np.asarray(normals)
+    ax, ay, az = np.abs(nrm[:, 0]), np.abs(nrm[:, 1]), np.abs(nrm[:, 2])
+    dom_x = (ax >= ay) & (ax >= az)
+    dom_z = (az >= ay) & ~dom_x
+    u = np.where(dom_x, p[:, 1].astype(np.float32), p[:, 0].astype(np.float32))
+    u *= inv_scale
+    v = np.where(dom_z, p[:, 1].astype(np.float32), p[:, 2].astype(np.float32))
+    v *= inv_scale
+    return u, v
+
+
 def _pattern_value(
     p: np.ndarray,
     nrm: np.ndarray,
@@ -368,6 +384,12 @@ def _draw(rng: np.random.Generator, kind: str) -> tuple[Pattern, float, np.ndarr
             Pattern.GRAIN: (0.05, 0.2),
         }[pattern]
         return pattern, _u(rng, *scale), a, b
+    if kind == "plant":  # leaves: greens, mottled
+        h = _u(rng, 75, 150)
+        v = _u(rng, 0.25, 0.6)
+        a = _hsv_u8(h, _u(rng, 0.35, 0.75), v)
+        b = _hsv_u8(h + _u(rng, -15, 15), _u(rng, 0.3, 0.7), v * _u(rng, 0.55, 0.8))
+        return Pattern.NOISE, _u(rng, 0.03, 0.1), a, b
     if kind == "_cool":  # fallback far from red: blues, greens, greys
         h = _u(rng, 100, 260)
         v = _u(rng, 0.3, 0.8)
@@ -375,6 +397,32 @@ def _draw(rng: np.random.Generator, kind: str) -> tuple[Pattern, float, np.ndarr
         b = _hsv_u8(h + _u(rng, -20, 20), _u(rng, 0.0, 0.6), v + (0.2 if v < 0.55 else -0.2))
         return Pattern.NOISE, _u(rng, 0.1, 0.6), a, b
     raise SceneError(f"unknown material kind {kind!r}; expected one of {', '.join(KINDS)}")
+
+
+PHOTO_KINDS = ("floor", "wall", "ceiling")
+"""The material kinds that may be photographic (``photo_texture_probability``)."""
+_PHOTO_CHOICES: dict[str, tuple[tuple[Pattern, float, float], ...]] = {
+    # (pattern, scale_m range): one photograph spans scale_m metres
+    "wall": ((Pattern.PHOTO_BRICK, 1.2, 2.4),),
+    "floor": ((Pattern.PHOTO_GRAVEL, 0.8, 1.6), (Pattern.PHOTO_GRASS, 0.8, 1.6)),
+    "ceiling": ((Pattern.PHOTO_GRAVEL, 1.5, 3.0),),
+}
+
+
+def photo_material(rng: np.random.Generator, kind: str, base: Materials) -> Materials:
+    """``base`` (one material from :func:`random_material`, its colours red-checked over
+    every mix) with its pattern replaced by a photograph of ``skimage.data`` for ``kind``
+    (wall: brick; floor: gravel or grass; ceiling: gravel), tinted by mixing ``color_a``
+    and ``color_b`` by the photo's luminance, one photo every ``scale_m`` metres."""
+    choices = _PHOTO_CHOICES[kind]
+    pattern, lo, hi = choices[int(rng.integers(len(choices)))]
+    return Materials(
+        base.color_a,
+        base.color_b,
+        np.array([int(pattern)], np.int32),
+        np.array([_u(rng, lo, hi)], np.float32),
+        base.seed,
+    )
 
 
 def random_material(rng: np.random.Generator, kind: str, red_threshold: float = 65.0) -> Materials:

@@ -33,9 +33,15 @@ class Pattern(IntEnum):
     BRICK = 4
     GRAIN = 5
     SURFACE = 6  # imported appearance: color_a x texel at the hit's UV x vertex colour
+    PHOTO_BRICK = 7  # a photograph (skimage.data) mixing color_a and color_b, tri-planar
+    PHOTO_GRASS = 8
+    PHOTO_GRAVEL = 9
 
 
-PROCEDURAL_PATTERNS = tuple(p for p in Pattern if p != Pattern.SURFACE)
+PHOTO_PATTERNS = (Pattern.PHOTO_BRICK, Pattern.PHOTO_GRASS, Pattern.PHOTO_GRAVEL)
+"""Photographic patterns: sampled like image textures (filtered by the pixel footprint),
+so the renderer, not :func:`~datafactory.scenes.materials.albedo`, evaluates them."""
+PROCEDURAL_PATTERNS = tuple(p for p in Pattern if p != Pattern.SURFACE and p not in PHOTO_PATTERNS)
 """The patterns :func:`~datafactory.scenes.materials.albedo` evaluates from world points."""
 
 

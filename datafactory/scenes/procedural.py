@@ -9,14 +9,14 @@ outer shell, a base slab and a roof slab close the building.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import trimesh
 
 from datafactory.errors import SceneError
 from datafactory.manifest import ProceduralConfig
-from datafactory.scenes.materials import random_material
+from datafactory.scenes.materials import PHOTO_KINDS, photo_material, random_material
 from datafactory.scenes.mesh import Materials, SceneMesh
 
 CYLINDER_SECTIONS = 16
@@ -207,18 +207,36 @@ def generate_layout(cfg: ProceduralConfig, rng: np.random.Generator) -> Layout:
 class _Builder:
     """Collects trimesh parts per material, so a material is shared by many parts."""
 
-    def __init__(self, rng: np.random.Generator, red_threshold: float) -> None:
+    def __init__(
+        self, rng: np.random.Generator, red_threshold: float, photo_probability: float = 0.0
+    ) -> None:
         self.rng = rng
         self.red_threshold = red_threshold
+        self.photo_probability = photo_probability
         self.materials: list[Materials] = []
         self.parts: list[list[trimesh.Trimesh]] = []
         self.kinds: list[str] = []
 
     def material(self, kind: str) -> int:
-        self.materials.append(random_material(self.rng, kind, self.red_threshold))
+        mat = random_material(self.rng, kind, self.red_threshold)
+        if self.photo_probability > 0 and kind in PHOTO_KINDS:
+            # drawn only when photos are on, so the default draws what it always drew
+            if self.rng.random() < self.photo_probability:
+                mat = photo_material(self.rng, kind, mat)
+        self.materials.append(mat)
         self.parts.append([])
         self.kinds.append(kind)
         return len(self.materials) - 1
+
+    def mark(self) -> list[int]:
+        """How many parts each material has now (for :meth:`shift_since`)."""
+        return [len(p) for p in self.parts]
+
+    def shift_since(self, mark: list[int], dz: float) -> None:
+        """Move every part added since ``mark`` up by ``dz`` metres."""
+        for i, parts in enumerate(self.parts):
+            for part in parts[mark[i] if i < len(mark) else 0 :]:
+                part.apply_translation((0.0, 0.0, dz))
 
     def box(
         self,
@@ -318,6 +336,10 @@ def _footprint(x: float, y: float, hx: float, hy: float, yaw: float) -> Rect:
 # -- furniture -------------------------------------------------------------------
 FURNITURE_KINDS = ("box", "table", "shelf", "column", "cylinder")
 _FURNITURE_P = (0.3, 0.2, 0.2, 0.1, 0.2)
+HOME_ONLY = ("chair", "sofa", "bed", "lamp", "plant")
+HOME_KINDS = FURNITURE_KINDS + HOME_ONLY
+_HOME_P = (0.08, 0.16, 0.14, 0.04, 0.06, 0.16, 0.1, 0.08, 0.08, 0.1)
+"""``furniture_set = "home"``: the basic kinds, fewer boxes and columns, and the home pieces."""
 
 
 def _place(
@@ -365,9 +387,123 @@ def _place(
     return None
 
 
+def _home_piece(
+    b: _Builder, kind: str, free: Rect, blocked: list[Rect], height: float
+) -> tuple[Rect, tuple[Rect, float] | None] | None:
+    """One chair, sofa, bed, lamp or plant (a seeded composite of boxes and cylinders)
+    placed clear of ``blocked``: its footprint, and a (top, height) others may stand on."""
+    rng = b.rng
+    if kind == "chair":
+        hx = hy = float(rng.uniform(0.2, 0.26))
+        seat, back = float(rng.uniform(0.42, 0.48)), float(rng.uniform(0.35, 0.5))
+        spot = _place(rng, free, blocked, hx, hy, False, any_yaw=True)
+        if spot is None:
+            return None
+        x, y, yaw, fp = spot
+        m = b.material(str(rng.choice(["wood", "furniture", "metal"])))
+        T = _pose(x, y, yaw)
+        leg = 0.035
+        b.box(m, (-hx, -hy, seat - 0.04), (hx, hy, seat), T)
+        b.box(m, (-hx, hy - 0.04, seat), (hx, hy, seat + back), T)
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                lx, ly = sx * (hx - leg), sy * (hy - leg)
+                b.box(m, (lx - leg, ly - leg, 0.0), (lx + leg, ly + leg, seat - 0.04), T)
+        return fp, None
+    if kind in ("sofa", "bed"):
+        if kind == "sofa":
+            hx, hy = float(rng.uniform(0.7, 1.1)), float(rng.uniform(0.4, 0.5))
+            base, top = float(rng.uniform(0.38, 0.45)), float(rng.uniform(0.75, 0.9))
+        else:
+            hx, hy = float(rng.uniform(0.45, 0.9)), float(rng.uniform(0.95, 1.05))
+            base, top = float(rng.uniform(0.45, 0.6)), float(rng.uniform(0.9, 1.1))
+        spot = _place(rng, free, blocked, hx, hy, True, any_yaw=False)
+        if spot is None:
+            return None
+        x, y, yaw, fp = spot
+        frame, cushion = (
+            b.material("wood" if kind == "bed" else "furniture"),
+            b.material("furniture"),
+        )
+        T = _pose(x, y, yaw)
+        b.box(frame, (-hx, -hy, 0.0), (hx, hy, base - 0.12), T)
+        b.box(cushion, (-hx + 0.03, -hy + 0.03, base - 0.12), (hx - 0.03, hy - 0.15, base), T)
+        b.box(frame, (-hx, hy - 0.15, 0.0), (hx, hy, top), T)  # back or headboard
+        if kind == "sofa":
+            for sx in (-1, 1):  # arms
+                x0, x1 = (hx - 0.15, hx) if sx > 0 else (-hx, -hx + 0.15)
+                b.box(frame, (x0, -hy, base - 0.12), (x1, hy - 0.15, base + 0.18), T)
+        else:  # a pillow
+            b.box(cushion, (-hx * 0.6, hy - 0.45, base), (hx * 0.6, hy - 0.17, base + 0.12), T)
+        return fp, None
+    if kind == "lamp":
+        r = float(rng.uniform(0.14, 0.22))
+        h = float(rng.uniform(1.3, min(1.8, height - 0.3)))
+        spot = _place(rng, free, blocked, r, r, False, any_yaw=False)
+        if spot is None:
+            return None
+        x, y, _, fp = spot
+        metal, shade = b.material("metal"), b.material("furniture")
+        T = _pose(x, y, 0.0)
+        b.cylinder(metal, r * 0.8, 0.0, 0.03, T)
+        b.cylinder(metal, 0.015, 0.03, h - 0.25, T)
+        b.cylinder(shade, r, h - 0.3, h, T)
+        return fp, None
+    # plant: a pot, a stem and a few leafy blocks
+    r = float(rng.uniform(0.12, 0.22))
+    spot = _place(rng, free, blocked, r * 1.6, r * 1.6, False, any_yaw=False)
+    if spot is None:
+        return None
+    x, y, _, fp = spot
+    pot, leaves = b.material(str(rng.choice(["metal", "furniture"]))), b.material("plant")
+    T = _pose(x, y, 0.0)
+    ph = float(rng.uniform(0.25, 0.4))
+    b.cylinder(pot, r, 0.0, ph, T)
+    top = ph + float(rng.uniform(0.3, 0.9))
+    b.cylinder(leaves, 0.02, ph, top, T)
+    for _ in range(int(rng.integers(3, 6))):
+        cx, cy = rng.uniform(-r, r, 2)
+        z = float(rng.uniform(ph + 0.15, top))
+        s = float(rng.uniform(0.08, 0.16))
+        b.box(leaves, (cx - s, cy - s, z - s), (cx + s, cy + s, z + s), T)
+    return fp, None
+
+
+def _shelf_contents(
+    b: _Builder, T: np.ndarray, hx: float, hy: float, bottoms: list[float], tops: np.ndarray
+) -> None:
+    """Books and boxes standing on each shelf board (local frame of the shelf)."""
+    rng = b.rng
+    for z0, z1 in zip(bottoms, tops, strict=True):
+        room = float(z1) - 0.02 - z0
+        if room < 0.12:
+            continue
+        m = b.material(str(rng.choice(["furniture", "wood"])))
+        x = -hx + 0.02
+        while x < hx - 0.08:
+            w = (
+                float(rng.uniform(0.02, 0.06))
+                if rng.random() < 0.7
+                else float(rng.uniform(0.1, 0.2))
+            )
+            if x + w > hx - 0.02:
+                break
+            if rng.random() < 0.8:
+                hgt = float(rng.uniform(0.5, 0.92)) * room
+                d = float(rng.uniform(0.6, 0.95)) * (2 * hy - 0.04)
+                b.box(m, (x, -hy + 0.02, z0), (x + w, -hy + 0.02 + d, z0 + hgt), T)
+            x += w + float(rng.uniform(0.0, 0.03))
+
+
 def _furnish(
-    b: _Builder, room: Rect, cfg: ProceduralConfig, height: float, doors: list[Door]
+    b: _Builder,
+    room: Rect,
+    cfg: ProceduralConfig,
+    height: float,
+    doors: list[Door],
+    keep_out: tuple[Rect, ...] = (),
 ) -> list[str]:
+    """Furniture and clutter in ``room``, clear of its doorways, its centre and ``keep_out``."""
     rng = b.rng
     t = cfg.wall_thickness_m / 2
     free = Rect(room.x0 + t + 0.02, room.y0 + t + 0.02, room.x1 - t - 0.02, room.y1 - t - 0.02)
@@ -376,12 +512,27 @@ def _furnish(
         Rect(cx - CENTRE_CLEAR_M, cy - CENTRE_CLEAR_M, cx + CENTRE_CLEAR_M, cy + CENTRE_CLEAR_M)
     ]
     blocked += [_door_zone(d, DOOR_CLEAR_M + t) for d in doors]
+    blocked += list(keep_out)
     placed: list[str] = []
     supports: list[tuple[Rect, float]] = []
+    home = cfg.furniture_set == "home"
 
     n_furn = int(rng.integers(cfg.furniture_per_room[0], cfg.furniture_per_room[1] + 1))
     for _ in range(n_furn):
-        kind = FURNITURE_KINDS[int(rng.choice(len(FURNITURE_KINDS), p=_FURNITURE_P))]
+        if home:
+            kind = HOME_KINDS[int(rng.choice(len(HOME_KINDS), p=_HOME_P))]
+        else:
+            kind = FURNITURE_KINDS[int(rng.choice(len(FURNITURE_KINDS), p=_FURNITURE_P))]
+        if kind in HOME_ONLY:
+            got = _home_piece(b, kind, free, blocked, height)
+            if got is None:
+                continue
+            fp, support = got
+            if support is not None:
+                supports.append(support)
+            blocked.append(fp)
+            placed.append(kind)
+            continue
         if kind == "box":
             hx, hy, h = rng.uniform(0.15, 0.6), rng.uniform(0.15, 0.5), rng.uniform(0.3, 1.8)
             wall = bool(rng.random() < 0.5)
@@ -436,8 +587,11 @@ def _furnish(
             b.box(m, (-hx + side, hy - 0.01, 0.0), (hx - side, hy, h), T)  # back panel
             b.box(m, (-hx + side, -hy, 0.0), (hx - side, hy - 0.01, 0.08), T)  # plinth
             n_boards = int(rng.integers(2, 6))
-            for zb in np.linspace(0.08, h, n_boards + 2)[1:]:
+            boards = np.linspace(0.08, h, n_boards + 2)[1:]
+            for zb in boards:
                 b.box(m, (-hx + side, -hy, zb - 0.02), (hx - side, hy - 0.01, zb), T)
+            if home:  # books and boxes on every board but the top
+                _shelf_contents(b, T, hx - side, hy - 0.01, [0.08, *boards[:-1]], boards)
         elif kind == "column":
             round_ = bool(rng.random() < 0.5)
             r = rng.uniform(0.12, 0.3)
@@ -500,36 +654,57 @@ def _furnish(
 
 
 # -- scene -----------------------------------------------------------------------
-def build_scene(
-    layout: Layout,
-    cfg: ProceduralConfig,
-    rng: np.random.Generator,
-    name: str = "scene",
-    red_threshold: float = 65.0,
-) -> SceneMesh:
-    """Triangles and materials for ``layout``; furniture and colours drawn from ``rng``."""
-    b = _Builder(rng, red_threshold)
-    H = layout.height_m
-    t = cfg.wall_thickness_m / 2
-    door_h = min(cfg.door_height_m, H - 0.15)
+def _shell(b: _Builder, layout: Layout, cfg: ProceduralConfig, top: float) -> None:
+    """The outer walls, a base slab under every floor seam and a roof slab over ``top``."""
     X, Y = layout.size_m
-
     shell = b.material("wall")
     T = cfg.wall_thickness_m
     b.box(shell, (-T, -T, -3 * SLAB_M), (X + T, Y + T, -SLAB_M))  # base slab under every floor seam
-    b.box(shell, (-T, -T, H + SLAB_M), (X + T, Y + T, H + 3 * SLAB_M))  # roof slab
+    b.box(shell, (-T, -T, top + SLAB_M), (X + T, Y + T, top + 3 * SLAB_M))  # roof slab
     for corner_lo, corner_hi in (
-        ((-T, -T, -SLAB_M), (0.0, Y + T, H + SLAB_M)),
-        ((X, -T, -SLAB_M), (X + T, Y + T, H + SLAB_M)),
-        ((0.0, -T, -SLAB_M), (X, 0.0, H + SLAB_M)),
-        ((0.0, Y, -SLAB_M), (X, Y + T, H + SLAB_M)),
+        ((-T, -T, -SLAB_M), (0.0, Y + T, top + SLAB_M)),
+        ((X, -T, -SLAB_M), (X + T, Y + T, top + SLAB_M)),
+        ((0.0, -T, -SLAB_M), (X, 0.0, top + SLAB_M)),
+        ((0.0, Y, -SLAB_M), (X, Y + T, top + SLAB_M)),
     ):
         b.box(shell, corner_lo, corner_hi)
 
-    for r in layout.rooms:
+
+OPEN = Rect(0.0, 0.0, 0.0, 0.0)
+"""A floor or ceiling cut of :data:`OPEN`: no slab at all (a double-height room)."""
+
+
+def _slab(b: _Builder, mat: int, r: Rect, z0: float, z1: float, cut: Rect | None) -> None:
+    """A slab over ``r`` from ``z0`` to ``z1``, less the rectangle ``cut`` (inside ``r``)."""
+    if cut is None:
+        b.box(mat, (r.x0, r.y0, z0), (r.x1, r.y1, z1))
+        return
+    if cut is OPEN:
+        return
+    b.box(mat, (r.x0, r.y0, z0), (cut.x0, r.y1, z1))
+    b.box(mat, (cut.x1, r.y0, z0), (r.x1, r.y1, z1))
+    b.box(mat, (cut.x0, r.y0, z0), (cut.x1, cut.y0, z1))
+    b.box(mat, (cut.x0, cut.y1, z0), (cut.x1, r.y1, z1))
+
+
+def _structure(
+    b: _Builder,
+    layout: Layout,
+    cfg: ProceduralConfig,
+    H: float,
+    door_h: float,
+    floor_cut: dict[int, Rect] | None = None,
+    ceil_cut: dict[int, Rect] | None = None,
+) -> None:
+    """One storey's rooms and corridors: floors, ceilings and walls (``floor_cut`` and
+    ``ceil_cut``: per room, a hole in its slab or :data:`OPEN`)."""
+    floor_cut, ceil_cut = floor_cut or {}, ceil_cut or {}
+    t = cfg.wall_thickness_m / 2
+    X, Y = layout.size_m
+    for k, r in enumerate(layout.rooms):
         wall, floor, ceil = b.material("wall"), b.material("floor"), b.material("ceiling")
-        b.box(floor, (r.x0, r.y0, -SLAB_M), (r.x1, r.y1, 0.0))
-        b.box(ceil, (r.x0, r.y0, H), (r.x1, r.y1, H + SLAB_M))
+        _slab(b, floor, r, -SLAB_M, 0.0, floor_cut.get(k))
+        _slab(b, ceil, r, H, H + SLAB_M, ceil_cut.get(k))
         _wall_line(b, wall, 0, r.x0, r.y0, r.y1, +1, t, H, layout.doors, door_h)
         _wall_line(b, wall, 0, r.x1, r.y0, r.y1, -1, t, H, layout.doors, door_h)
         _wall_line(b, wall, 1, r.y0, r.x0, r.x1, +1, t, H, layout.doors, door_h)
@@ -573,9 +748,206 @@ def build_scene(
         for ax, line, inward, lo, hi in ends:
             _wall_line(b, wall, ax, line, lo, hi, inward, t, H, layout.doors, door_h)
 
+
+def build_scene(
+    layout: Layout,
+    cfg: ProceduralConfig,
+    rng: np.random.Generator,
+    name: str = "scene",
+    red_threshold: float = 65.0,
+) -> SceneMesh:
+    """Triangles and materials for ``layout`` (one storey); furniture and colours drawn
+    from ``rng``."""
+    b = _Builder(rng, red_threshold, cfg.photo_texture_probability)
+    H = layout.height_m
+    door_h = min(cfg.door_height_m, H - 0.15)
+    _shell(b, layout, cfg, H)
+    _structure(b, layout, cfg, H, door_h)
     for k, r in enumerate(layout.rooms):
         _furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions])
     return b.scene(name)
+
+
+# -- storeys and stairs ------------------------------------------------------------
+STEP_RISE_M = 0.19
+"""Largest riser of a stair step; the going (tread) is :data:`STEP_GOING_M` or less to fit."""
+STEP_GOING_M = 0.26
+MIN_GOING_M = 0.16
+
+
+@dataclass(frozen=True)
+class Stair:
+    """A U-shaped stair in a room: flight 1 rises along ``axis`` from the corner in band 1,
+    a landing at the far end spans both bands, flight 2 comes back in band 2 and arrives
+    at the next floor by the corner. ``hole`` is the opening in the slab above (band 2 and
+    its half of the landing); ``footprint`` is everything the stair stands on."""
+
+    room: int
+    axis: int  # 0: flights run along x, 1: along y
+    corner: tuple[float, float]  # the (x, y) the stair starts from
+    sign: tuple[int, int]  # direction of the run (along axis) and of band 2 (across it)
+    steps: int  # per flight
+    going_m: float
+    width_m: float  # per flight
+    footprint: Rect
+    hole: Rect
+
+
+def _world_rect(
+    corner: tuple[float, float],
+    axis: int,
+    sign: tuple[int, int],
+    a: tuple[float, float],
+    c: tuple[float, float],
+) -> Rect:
+    """The world rectangle of local ranges ``a`` (along the run) and ``c`` (across it)."""
+    xs = sorted(corner[axis] + sign[0] * v for v in a)
+    ys = sorted(corner[1 - axis] + sign[1] * v for v in c)
+    if axis == 0:
+        return Rect(xs[0], ys[0], xs[1], ys[1])
+    return Rect(ys[0], xs[0], ys[1], xs[1])
+
+
+def _plan_stair(
+    rng: np.random.Generator,
+    layout: Layout,
+    cfg: ProceduralConfig,
+    pitch_m: float,
+    below: Stair | None = None,
+) -> Stair:
+    """Where one storey's stair goes: the first room (in a random order), corner and
+    direction where it fits and keeps clear of the room's doorways; failing that, the
+    first place it fits at all. Never over ``below``'s opening (it would stand on air)."""
+    t = cfg.wall_thickness_m / 2 + 0.02
+    w = cfg.stair_width_m
+    steps = int(math.ceil(pitch_m / 2 / STEP_RISE_M))
+    fallback: Stair | None = None
+    for k in rng.permutation(len(layout.rooms)):
+        r = layout.rooms[int(k)]
+        inner = Rect(r.x0 + t, r.y0 + t, r.x1 - t, r.y1 - t)
+        doors = [_door_zone(d, 0.6 + t) for d in layout.doors if int(k) in d.regions]
+        for axis in rng.permutation(2):
+            along = (inner.x1 - inner.x0, inner.y1 - inner.y0)[int(axis)]
+            across = (inner.y1 - inner.y0, inner.x1 - inner.x0)[int(axis)]
+            going = min(STEP_GOING_M, (along - w - 0.05) / steps)
+            if going < MIN_GOING_M or across < 2 * w + 0.05:
+                continue
+            for corner_i in rng.permutation(4):
+                cx = inner.x0 if corner_i & 1 == 0 else inner.x1
+                cy = inner.y0 if corner_i & 2 == 0 else inner.y1
+                corner = (cx, cy)
+                sx = 1 if corner_i & 1 == 0 else -1
+                sy = 1 if corner_i & 2 == 0 else -1
+                sign = (sx, sy) if axis == 0 else (sy, sx)
+                run = steps * going
+                foot = _world_rect(corner, int(axis), sign, (0.0, run + w), (0.0, 2 * w))
+                hole = _world_rect(corner, int(axis), sign, (0.0, run + w), (w, 2 * w))
+                stair = Stair(int(k), int(axis), corner, sign, steps, going, w, foot, hole)
+                if (
+                    below is not None
+                    and below.room == int(k)
+                    and foot.overlaps(below.hole.grow(GAP_M))
+                ):
+                    continue
+                if not any(foot.overlaps(d) for d in doors):
+                    return stair
+                fallback = fallback or stair
+    if fallback is None:  # the manifest checks room_size_m against the stair; a config made
+        # in code may still ask for one that fits nowhere
+        raise SceneError(
+            f"no room of this floor plan holds a stair of stair_width_m = {cfg.stair_width_m} "
+            f"for storeys {pitch_m:.2f} m apart; use bigger rooms or a narrower stair"
+        )
+    return fallback
+
+
+def _build_stair(b: _Builder, s: Stair, pitch_m: float) -> None:
+    """Solid steps (each a box from the floor) of both flights and the landing."""
+    mat = b.material(str(b.rng.choice(["wood", "floor", "metal"])))
+    rise = pitch_m / (2 * s.steps)
+    w, g, n = s.width_m, s.going_m, s.steps
+    run = n * g
+
+    def put(a: tuple[float, float], c: tuple[float, float], z1: float) -> None:
+        r = _world_rect(s.corner, s.axis, s.sign, a, c)
+        b.box(mat, (r.x0, r.y0, 0.0), (r.x1, r.y1, z1))
+
+    for i in range(n):  # flight 1, up and away from the corner
+        put((i * g, (i + 1) * g), (0.0, w), (i + 1) * rise)
+    put((run, run + w), (0.0, 2 * w), n * rise)  # landing
+    for j in range(n - 1):  # flight 2, back towards the corner; its last step is the floor above
+        put((run - (j + 1) * g, run - j * g), (w, 2 * w), (n + j + 1) * rise)
+
+
+def build_storeys(
+    layout: Layout,
+    cfg: ProceduralConfig,
+    rng: np.random.Generator,
+    storeys: int,
+    name: str = "scene",
+    red_threshold: float = 65.0,
+) -> SceneMesh:
+    """``storeys`` copies of ``layout`` stacked floor on floor (each with its own materials
+    and furniture), a stair from each storey to the next under an opening in the slab
+    above, and double-height rooms (``atrium_probability``) with an empty room over them."""
+    b = _Builder(rng, red_threshold, cfg.photo_texture_probability)
+    H = layout.height_m
+    door_h = min(cfg.door_height_m, H - 0.15)
+    pitch = H + 2 * SLAB_M  # floor to floor
+    _shell(b, layout, cfg, (storeys - 1) * pitch + H)
+    stairs: list[Stair] = []
+    for _ in range(storeys - 1):
+        stairs.append(_plan_stair(rng, layout, cfg, pitch, stairs[-1] if stairs else None))
+    atria = [
+        {
+            k
+            for k in range(len(layout.rooms))
+            if k != stairs[s].room
+            and (s + 1 >= len(stairs) or k != stairs[s + 1].room)
+            and rng.random() < cfg.atrium_probability
+        }
+        for s in range(storeys - 1)
+    ]
+    for s in range(storeys):
+        mark = b.mark()
+        below = stairs[s - 1] if s > 0 else None
+        above = stairs[s] if s < storeys - 1 else None
+        floor_cut: dict[int, Rect] = {k: OPEN for k in (atria[s - 1] if s > 0 else ())}
+        ceil_cut: dict[int, Rect] = {k: OPEN for k in (atria[s] if above else ())}
+        if below is not None:
+            floor_cut[below.room] = below.hole
+        if above is not None:
+            ceil_cut[above.room] = above.hole
+        _structure(b, layout, cfg, H, door_h, floor_cut, ceil_cut)
+        for k, r in enumerate(layout.rooms):
+            if floor_cut.get(k) is OPEN:
+                continue  # the upper half of a double-height room
+            keep_out = tuple(
+                st.footprint.grow(GAP_M) for st in (below, above) if st is not None and st.room == k
+            )
+            _furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions], keep_out)
+        if above is not None:
+            _build_stair(b, above, pitch)
+        b.shift_since(mark, s * pitch)
+    scene = b.scene(name)
+    info = {
+        "storeys": storeys,
+        "storey_pitch_m": pitch,
+        "stairs": [
+            {
+                "storey": s,
+                "room": st.room,
+                "footprint": [st.footprint.x0, st.footprint.y0, st.footprint.x1, st.footprint.y1],
+                "opening": [st.hole.x0, st.hole.y0, st.hole.x1, st.hole.y1],
+                "steps": 2 * st.steps,
+                "rise_m": pitch / (2 * st.steps),
+                "going_m": st.going_m,
+            }
+            for s, st in enumerate(stairs)
+        ],
+        "double_height_rooms": [sorted(a) for a in atria],
+    }
+    return replace(scene, info=info)
 
 
 def generate_scene(
@@ -584,10 +956,15 @@ def generate_scene(
     name: str = "scene",
     red_threshold: float = 65.0,
 ) -> SceneMesh:
-    """A closed multi-room indoor scene: metres, z up, floor at z = 0.
+    """A closed multi-room indoor scene: metres, z up, the ground floor at z = 0; one storey
+    or, with ``cfg.storeys``, several joined by stairs (:func:`build_storeys`).
 
     Same ``rng`` state, same arrays. The first draws are :func:`generate_layout`'s,
     so ``generate_layout(cfg, copy_of_rng)`` recovers the floor plan of a scene.
     """
     layout = generate_layout(cfg, rng)
+    if cfg.storeys[1] > 1:  # drawn only then: one storey draws what it always drew
+        n = int(rng.integers(cfg.storeys[0], cfg.storeys[1] + 1))
+        if n > 1:
+            return build_storeys(layout, cfg, rng, n, name, red_threshold)
     return build_scene(layout, cfg, rng, name, red_threshold)

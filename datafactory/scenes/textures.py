@@ -298,3 +298,29 @@ def sample_trilinear(
     c0 = _bilinear(pixels, table[tex, l0], u, v)
     c1 = _bilinear(pixels, table[tex, l1], u, v)
     return c0 + (c1 - c0) * frac
+
+
+# -- photographs for procedural materials ---------------------------------------------
+_PHOTOS: dict[int, Texture] = {}
+
+
+def photo_texture(pattern: int) -> Texture:
+    """The grey pyramid of a :data:`~datafactory.scenes.mesh.PHOTO_PATTERNS` photograph
+    (``skimage.data`` brick, grass or gravel, 512 x 512), its luminance stretched so the
+    2nd and 98th percentiles map to 0 and 255; cached per process. Its red channel is the
+    mix of a material's two colours (0: ``color_a``, 1: ``color_b``)."""
+    if pattern not in _PHOTOS:
+        import skimage.data
+
+        from datafactory.scenes.mesh import Pattern
+
+        name, load = {
+            int(Pattern.PHOTO_BRICK): ("brick", skimage.data.brick),
+            int(Pattern.PHOTO_GRASS): ("grass", skimage.data.grass),
+            int(Pattern.PHOTO_GRAVEL): ("gravel", skimage.data.gravel),
+        }[int(pattern)]
+        g = np.asarray(load(), np.float64)
+        lo, hi = np.percentile(g, [2.0, 98.0])
+        g = np.clip(np.rint((g - lo) / max(hi - lo, 1.0) * 255.0), 0, 255).astype(np.uint8)
+        _PHOTOS[int(pattern)] = Texture(mip_levels(np.repeat(g[..., None], 3, axis=2)), name)
+    return _PHOTOS[int(pattern)]
