@@ -83,11 +83,12 @@ def too_red(rgb_u8: U8, threshold: float) -> Bool:
     """(N,) bool: colours within ``threshold + RED_MARGIN`` ΔE (CIE76) of the paint red under
     some shading the renderer applies (:func:`~datafactory.scenes.materials.min_delta_e_to_red`).
 
-    Exact per colour, computed once per distinct colour. Shading scales XYZ, under which
-    L*, a* and b* never grow in magnitude (f is concave with f'(s t) <= s^(-2/3) f'(t)),
-    so a colour whose unshaded L*, a* or b* is already below red's minus the distance
-    (where that is positive) cannot come near it: only the others are tested at every
-    shade."""
+    Computed once per distinct colour, equal to the plain definition: a colour within reach
+    unshaded (s = 1 is a shade) is too red; a colour whose unshaded L*, a* or b* is below
+    red's minus the distance, where that is positive, is not, because shading never raises
+    them (exact when shading scales XYZ: f is concave with f'(s t) <= s^(-2/3) f'(t); the
+    sRGB toe makes it non-uniform, and a test checks the rule on a 32^3 grid of colours
+    and five thresholds); only the rest are tested at every shade."""
     c = np.ascontiguousarray(np.asarray(rgb_u8, np.uint8).reshape(-1, 3))
     if len(c) == 0:
         return np.zeros(0, bool)
@@ -97,8 +98,10 @@ def too_red(rgb_u8: U8, threshold: float) -> Bool:
     need = float(threshold) + RED_MARGIN
     lab = rgb2lab(cols.astype(np.float64)[None] / 255.0)[0]
     floor = _RED_LAB - need - 1e-6  # a component below a positive floor stays below it
-    maybe = np.flatnonzero(np.all((lab >= floor) | (floor <= 0), axis=1))
-    bad = np.zeros(len(uniq), bool)
+    maybe = np.all((lab >= floor) | (floor <= 0), axis=1)
+    # unshaded (s = 1, one of the shades) already within reach: too red, no need for the rest
+    bad = np.linalg.norm(lab - _RED_LAB, axis=1) <= need
+    maybe = np.flatnonzero(maybe & ~bad)
     for i0 in range(0, len(maybe), _UNIQUE_CHUNK):
         sel = maybe[i0 : i0 + _UNIQUE_CHUNK]
         bad[sel] = min_delta_e_to_red(cols[sel]) <= need

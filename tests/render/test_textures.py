@@ -164,8 +164,10 @@ def test_red_texels_are_desaturated_one_by_one_and_counted():
 def test_too_red_agrees_with_the_plain_definition():
     from datafactory.scenes.materials import min_delta_e_to_red
 
+    g = np.arange(4, 256, 8, dtype=np.uint8)  # a 32^3 grid of colours, and random ones
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     rng = np.random.default_rng(4)
-    cols = rng.integers(0, 256, (3000, 3)).astype(np.uint8)
-    cols[:300, 0] = 255  # plenty of reds
-    for thr in (30.0, 65.0, 120.0):
-        np.testing.assert_array_equal(too_red(cols, thr), min_delta_e_to_red(cols) <= thr + 5.0)
+    cols = np.concatenate([grid, rng.integers(0, 256, (3000, 3)).astype(np.uint8)])
+    de = min_delta_e_to_red(cols)
+    for thr in (20.0, 30.0, 65.0, 90.0, 120.0):
+        np.testing.assert_array_equal(too_red(cols, thr), de <= thr + 5.0)
