@@ -18,7 +18,8 @@ def train_config(
     stages: str | None = None,
 ):  # noqa: ANN201
     """The resolved ``[train]``: ``--config``'s (else the run's own manifest's), then the
-    command-line overrides, validated as a manifest's section is."""
+    command-line overrides, validated as a manifest's section is. ``depth_weights`` and
+    ``pixel_weights`` are relative to the ``--config`` file."""
     import json
 
     from datafactory.errors import ShardError
@@ -27,6 +28,9 @@ def train_config(
     if config is not None:
         section = load_manifest(config, check_files=False).train.model_dump(mode="json")
         source = str(config)
+        for key in ("depth_weights", "pixel_weights"):  # relative to the manifest, as files are
+            if section[key] is not None and not Path(section[key]).expanduser().is_absolute():
+                section[key] = str((config.parent / section[key]).resolve())
     else:
         index = run_dir / "dataset.json"
         if not index.is_file():
@@ -116,10 +120,18 @@ def train(
         )
         bar.update(tasks[s.epoch], completed=s.step, loss=loss)  # type: ignore[arg-type]
 
-    with bar:
-        metrics = run_training(
-            run_dir, out, cfg, resume=resume, progress=progress, log=bar.console.print
+    try:
+        with bar:
+            metrics = run_training(
+                run_dir, out, cfg, resume=resume, progress=progress, log=bar.console.print
+            )
+    except KeyboardInterrupt:
+        typer.echo(
+            f"interrupted: {out / 'checkpoints' / 'last.pt'} holds the last finished epoch; "
+            "run the same command with --resume to continue",
+            err=True,
         )
+        raise typer.Exit(130) from None
     f = metrics["final"]
     for src in ("gt", "pred"):
         if f"rmse_px_{src}_depth" in f:

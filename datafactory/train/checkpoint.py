@@ -50,3 +50,15 @@ def load_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
         raise ShardError(f"{p}: not a datafactory model file (format {MODEL_FORMAT} expected)")
     return obj
+
+
+def net_state(rec: dict[str, Any], key: str) -> dict[str, Any] | None:
+    """The ``depth_net`` or ``pixel_net`` weights of a model file, or of a checkpoint
+    (whose ``model`` holds both, prefixed); None when it has none."""
+    if rec.get(key) is not None:
+        return rec[key]
+    model = rec.get("model")
+    if model is None:
+        return None
+    prefix = f"{key}."
+    return {k[len(prefix) :]: v for k, v in model.items() if k.startswith(prefix)} or None

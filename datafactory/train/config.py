@@ -58,9 +58,10 @@ class TrainSection(BaseModel):
     ssim_weight: Annotated[float, Field(ge=0)] = 1.0
     l1_weight: Annotated[float, Field(ge=0)] = 0.1
     depth_weights: str | None = None
-    """A local checkpoint or model file whose depth net initialises this run's."""
+    """A local model file (a train OUT's model.pt) whose depth net initialises this run's;
+    relative to the manifest that sets it."""
     pixel_weights: str | None = None
-    """A local checkpoint or model file whose pixel net initialises this run's."""
+    """A local model file whose pixel net initialises this run's (relative likewise)."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """``auto``: CUDA when available, else the CPU."""
     threads: Annotated[int, Field(ge=0)] = 0

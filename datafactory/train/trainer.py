@@ -34,7 +34,7 @@ from torch.utils.data import DataLoader
 from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.lock import RunLock
-from datafactory.train.checkpoint import MODEL_FORMAT, load_file, save_atomic
+from datafactory.train.checkpoint import MODEL_FORMAT, load_file, net_state, save_atomic
 from datafactory.train.config import TrainSection
 from datafactory.train.data import RunSamples, read_index, scene_ids, split_scenes
 from datafactory.train.nets import SIZES, GoToNet, as_input, depth_loss, norm_to_depth
@@ -105,13 +105,15 @@ def build_model(cfg: TrainSection) -> GoToNet:
         if where is None:
             continue
         src = load_file(where)
-        if src.get("size") != cfg.size or src.get(key) is None:
+        size = src.get("size", (src.get("train") or {}).get("size"))
+        state = net_state(src, key)
+        if size != cfg.size or state is None:
             raise ManifestError(
                 f"[train] {key.replace('_net', '')}_weights = {where!r}: holds "
-                f"{'no ' + key if src.get(key) is None else 'size ' + str(src.get('size'))}; "
+                f"{'no ' + key if state is None else 'size ' + str(size)}; "
                 f"need a {key} of size {cfg.size!r}"
             )
-        part.load_state_dict(src[key])
+        part.load_state_dict(state)
     return model
 
 

@@ -40,6 +40,8 @@ def test_config_then_command_line_overrides(fake_run, tmp_path):
     c = train_config(fake_run, conf, epochs=2, stages="pixel")
     assert (c.size, c.epochs, c.stages, c.batch_size) == ("lite", 2, "pixel", 4)
     assert train_config(fake_run, None).size == "paper"  # the run's manifest has no [train]
+    conf = write_config(tmp_path / "w.toml", '[train]\ndepth_weights = "m/model.pt"\n')
+    assert train_config(fake_run, conf).depth_weights == str(tmp_path / "m" / "model.pt")
 
 
 @pytest.mark.parametrize(

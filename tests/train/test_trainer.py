@@ -139,3 +139,28 @@ def test_a_depth_only_model_cannot_fly(fake_run, tmp_path):
     assert "rmse_px_gt_depth" not in m["final"] and m["final"]["depth_abs_rel"] is not None
     with pytest.raises(DatafactoryError, match="no trained pixel net"):
         ModelPolicy(tmp_path / "d" / "model.pt")
+
+
+def test_fine_tune_the_pixel_net_on_predicted_depth_from_local_weights(trained, fake_run, tmp_path):
+    out, _ = trained
+    with pytest.raises(DatafactoryError, match="depth_weights"):
+        train(fake_run, tmp_path / "x", cfg(stages="pixel", pixel_input="predicted"))
+    ckpt = str(out / "checkpoints" / "last.pt")  # a checkpoint serves as well as a model.pt
+    c = cfg(
+        epochs=1,
+        stages="pixel",
+        pixel_input="predicted",
+        depth_weights=str(out / "model.pt"),
+        pixel_weights=ckpt,
+        samples_per_epoch=6,
+        val_samples=2,
+    )
+    m = train(fake_run, tmp_path / "ft", c)
+    assert "rmse_px_pred_depth" in m["final"]
+    src = torch.load(out / "model.pt", weights_only=True)
+    ft = torch.load(tmp_path / "ft" / "model.pt", weights_only=True)
+    for k, v in src["depth_net"].items():  # the loaded depth net is not trained further
+        assert torch.equal(v, ft["depth_net"][k]), k
+    assert ModelPolicy(tmp_path / "ft" / "model.pt").depth == "predicted"
+    with pytest.raises(DatafactoryError, match="size"):
+        train(fake_run, tmp_path / "y", c.model_copy(update={"size": "paper"}))
