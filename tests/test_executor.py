@@ -96,7 +96,7 @@ def _break_scene(out: Path, scene_id: int, how: str) -> None:
     p = scene_path(out, scene_id)
     if how == "garbage":  # np.load fails: a SceneError, not retried
         p.write_bytes(b"not a scene")
-    else:  # loads, lacks arrays: a KeyError, retried, then reported
+    else:  # loads, lacks arrays: a SceneError naming what is missing (was a KeyError)
         np.savez(p, vertices=np.zeros((0, 3)))
 
 
@@ -110,7 +110,7 @@ def test_a_failing_shard_fails_the_run_after_the_others_finish(client, tmp_path,
     msg = str(err.value)
     assert msg.startswith("2 shard(s) failed")
     assert "shard 1: " in msg and "shard 3: " in msg and "shard 0" not in msg
-    assert ("SceneError" if how == "garbage" else "KeyError") in msg
+    assert "SceneError" in msg and ("not a file in the archive" in msg) == (how == "missing-arrays")
     assert pending_shards(plan) == [1, 3]  # the good shards were finished and kept
 
 
