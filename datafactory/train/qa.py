@@ -18,7 +18,7 @@ import torch
 from datafactory.report import crosshairs, depth_bgr, png_uri
 from datafactory.train.config import TrainSection
 from datafactory.train.data import RunSamples
-from datafactory.train.nets import GoToNet, as_input, norm_to_depth
+from datafactory.train.nets import GoToNet, as_input
 from datafactory.train.transforms import from_unit
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -102,11 +102,13 @@ def loss_curves(metrics: dict) -> np.ndarray:
 def _samples(
     model: GoToNet, ds: RunSamples, cfg: TrainSection, cam_wh: tuple[int, int], dev: torch.device
 ) -> str:
-    """Validation samples: the labels (crosshairs, left), the prediction from predicted
-    depth (middle), the predicted depth (right)."""
+    """Validation samples: the labels (crosshairs), the pixel net's prediction from
+    ground-truth depth and from predicted depth (when there is a depth net), and the
+    predicted depth."""
     if len(ds) == 0:
         return ""
     model.eval()
+    has_depth = cfg.stages != "pixel" or cfg.depth_weights is not None
     rows = []
     picks = np.linspace(0, len(ds) - 1, min(QA_SAMPLES, len(ds))).round().astype(int)
     with torch.no_grad():
@@ -115,18 +117,18 @@ def _samples(
             rgb = as_input(item["rgb"][None], dev)
             cells = [crosshairs(raw["rgb"], raw["goto"], raw["lookat"])]
             tags = ["labels"]
+            pred_m = model.predict_depth_m(rgb) if has_depth else None
             if cfg.stages != "depth":
-                src = as_input(item["depth"][None], dev)
-                tag = "prediction (gt depth)"
-                if cfg.stages != "pixel" or cfg.depth_weights is not None:
-                    src, tag = model.predict_depth_m(rgb), "prediction (predicted depth)"
-                out = model.pixels_from_depth(src).cpu().numpy().reshape(2, 2)
-                p = from_unit(np.clip(np.nan_to_num(out), -3.0, 3.0), *cam_wh)  # drawable
-                cells.append(crosshairs(raw["rgb"], p[0], p[1]))
-                tags.append(tag)
-            if cfg.stages != "pixel" or cfg.depth_weights is not None:
-                norm = model.depth_net(rgb)
-                d = norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m)[0, 0].cpu().numpy()
+                sources = [("prediction (gt depth)", as_input(item["depth"][None], dev))]
+                if pred_m is not None:
+                    sources.append(("prediction (predicted depth)", pred_m))
+                for tag, src in sources:
+                    out = model.pixels_from_depth(src).cpu().numpy().reshape(2, 2)
+                    p = from_unit(np.clip(np.nan_to_num(out), -3.0, 3.0), *cam_wh)  # drawable
+                    cells.append(crosshairs(raw["rgb"], p[0], p[1]))
+                    tags.append(tag)
+            if pred_m is not None:
+                d = pred_m[0, 0].cpu().numpy()
                 big = cv2.resize(d, cells[0].shape[1::-1], interpolation=cv2.INTER_LINEAR)
                 cells.append(depth_bgr(big))
                 tags.append("predicted depth")

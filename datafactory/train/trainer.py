@@ -426,6 +426,52 @@ def _train(
     return _metrics(info, history, baselines)
 
 
+def train_step(
+    model: GoToNet,
+    rgb: Tensor,
+    depth: Tensor,
+    target: Tensor,
+    cfg: TrainSection,
+    opt_d: torch.optim.Optimizer | None,
+    opt_p: torch.optim.Optimizer | None,
+) -> tuple[float | None, float | None]:
+    """One batch: a depth step (``opt_d``) and/or a pixel step (``opt_p``); returns their
+    losses. The pixel net takes ground-truth or predicted depth, detached: each loss
+    trains its own net.
+
+    Parameters
+    ----------
+    rgb : (B, 3, H, W) in [0, 1]; depth : (B, 1, H, W) metres, 0 = no hit;
+    target : (B, 4) Goto and Lookat in [-1, 1] (:func:`~datafactory.train.transforms.to_unit`).
+    """
+    norm = None
+    ld = lp = None
+    if opt_d is not None:
+        norm = model.depth_net(rgb)
+        loss = depth_loss(
+            norm, depth, cfg.depth_min_m, cfg.depth_max_m, cfg.ssim_weight, cfg.l1_weight
+        )
+        opt_d.zero_grad(set_to_none=True)
+        loss.backward()
+        opt_d.step()
+        ld = float(loss.detach())
+    if opt_p is not None:
+        if cfg.pixel_input == "gt":
+            depth_in = depth
+        else:
+            if norm is None:
+                with torch.no_grad():
+                    norm = model.depth_net(rgb)
+            depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
+        pred = model.pixels_from_depth(depth_in)
+        loss = nn.functional.mse_loss(pred, target)
+        opt_p.zero_grad(set_to_none=True)
+        loss.backward()
+        opt_p.step()
+        lp = float(loss.detach())
+    return ld, lp
+
+
 def _train_epoch(
     model: GoToNet,
     loader: DataLoader,
@@ -436,8 +482,7 @@ def _train_epoch(
     epoch: int,
     progress: Progress | None,
 ) -> tuple[list[float], list[float]]:
-    """One pass over ``loader``: a depth step and/or a pixel step per batch. The pixel net
-    takes ground-truth or predicted depth (detached: the two losses train their own nets)."""
+    """One pass over ``loader`` (:func:`train_step` per batch)."""
     model.train()
     if opt_d is None:
         model.depth_net.eval()  # a loaded depth net that only feeds the pixel net
@@ -448,31 +493,11 @@ def _train_epoch(
     steps = len(loader)
     for step, batch in enumerate(loader, 1):
         rgb, depth = as_input(batch["rgb"], device), as_input(batch["depth"], device)
-        target = batch["target"].to(device)
-        norm = None
-        if opt_d is not None:
-            norm = model.depth_net(rgb)
-            loss = depth_loss(
-                norm, depth, cfg.depth_min_m, cfg.depth_max_m, cfg.ssim_weight, cfg.l1_weight
-            )
-            opt_d.zero_grad(set_to_none=True)
-            loss.backward()
-            opt_d.step()
-            losses_d.append(float(loss.detach()))
-        if opt_p is not None:
-            if cfg.pixel_input == "gt":
-                depth_in = depth
-            else:
-                if norm is None:
-                    with torch.no_grad():
-                        norm = model.depth_net(rgb)
-                depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
-            pred = model.pixels_from_depth(depth_in)
-            loss = nn.functional.mse_loss(pred, target)
-            opt_p.zero_grad(set_to_none=True)
-            loss.backward()
-            opt_p.step()
-            losses_p.append(float(loss.detach()))
+        ld, lp = train_step(model, rgb, depth, batch["target"].to(device), cfg, opt_d, opt_p)
+        if ld is not None:
+            losses_d.append(ld)
+        if lp is not None:
+            losses_p.append(lp)
         if progress is not None:
             progress(
                 StepInfo(

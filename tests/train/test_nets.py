@@ -102,3 +102,11 @@ def test_depth_loss_is_zero_for_a_perfect_prediction_and_grows_with_error():
     assert float(depth_loss(pred_half, depth, 0.1, 10.0)) == pytest.approx(0.0, abs=1e-6)
     worse = float(depth_loss(pred_half + 5.0, depth, 0.1, 10.0))
     assert worse > 0.5 * 0.1 * 5  # the L1 term alone
+
+
+def test_the_step_benchmark_runs_the_training_step(capsys):
+    from datafactory.train.bench import main
+
+    main(["--size", "lite", "--batch", "2", "--steps", "1", "--warmup", "0", "--threads", "2"])
+    out = capsys.readouterr().out
+    assert out.startswith("lite on cpu") and "ms/sample" in out
