@@ -95,3 +95,14 @@ def test_train_end_to_end_on_a_run(fake_run, tmp_path):
     r = runner.invoke(app, [*args[:-1], "2", "--resume"])
     assert r.exit_code == 0, r.output
     assert json.loads((out / "metrics.json").read_text())["epochs_done"] == 2
+
+
+def test_the_factory_never_imports_torch_unless_it_trains():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, datafactory, datafactory.cli, datafactory.manifest, datafactory.train.config;"
+        "assert 'torch' not in sys.modules, 'torch imported'"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
