@@ -290,6 +290,27 @@ def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarr
     return legend + "".join(f"<div>{r}</div>" for r in rows), cand_frames
 
 
+def html_page(body: list[str], what: str, extra_css: str = "") -> str:
+    """A self-contained QA page: the house style, ``body``'s HTML, a footer naming ``what``
+    made it. The title counts the images that decoded (the browser test reads it)."""
+    return f"""<!doctype html>
+<html><head><meta charset="utf-8"><title>loading</title>
+<style>
+body {{ font: 14px/1.45 system-ui, sans-serif; margin: 24px; color: #222; max-width: 1180px; }}
+h1 {{ font-size: 22px; }} h2 {{ font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ddd; }}
+img {{ margin: 4px; vertical-align: top; max-width: 100%; }}
+table {{ border-collapse: collapse; margin: 8px 0; }}
+td, th {{ border: 1px solid #ccc; padding: 3px 9px; text-align: right; }}
+th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
+{extra_css}
+</style></head>
+<body onload="document.title = String(Array.from(document.images).filter(i => i.naturalWidth > 0).length)">
+{"".join(body)}
+<p><small>{what}; images drawn with OpenCV, embedded as PNG.</small></p>
+</body></html>
+"""
+
+
 def write_report(root: Location | str) -> Location:
     """Write ``DIR/report/index.html`` for a finished run; returns its path."""
     root = as_location(root)
@@ -381,22 +402,7 @@ def write_report(root: Location | str) -> Location:
     ]
     body += [_scene_thumbnails(ctx)]
     body += [_audit_sections(root)]
-    page = f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>loading</title>
-<style>
-body {{ font: 14px/1.45 system-ui, sans-serif; margin: 24px; color: #222; max-width: 1180px; }}
-h1 {{ font-size: 22px; }} h2 {{ font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ddd; }}
-img {{ margin: 4px; vertical-align: top; max-width: 100%; }}
-table {{ border-collapse: collapse; margin: 8px 0; }}
-td, th {{ border: 1px solid #ccc; padding: 3px 9px; text-align: right; }}
-th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
-.legend {{ font-weight: 600; }}
-</style></head>
-<body onload="document.title = String(Array.from(document.images).filter(i => i.naturalWidth > 0).length)">
-{"".join(body)}
-<p><small>datafactory report; images drawn with OpenCV, embedded as PNG.</small></p>
-</body></html>
-"""
+    page = html_page(body, "datafactory report", ".legend { font-weight: 600; }")
     out = root / "report"
     out.mkdir(parents=True, exist_ok=True)
     path = out / "index.html"

@@ -21,8 +21,8 @@ import numpy as np
 from datafactory.flights.fly import flight_path
 from datafactory.flights.metrics import PAPER_MATCH
 from datafactory.flights.voxels import SceneVoxels
-from datafactory.io.atomic import tmp_name
-from datafactory.report import png_uri
+from datafactory.io.location import write_bytes_atomic
+from datafactory.report import html_page, png_uri
 from datafactory.scenes.mesh import SceneMesh
 
 MAP_FLIGHTS = 6
@@ -272,25 +272,13 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
             "seen; lines, trajectories (dot: start, cross: collision, star: target).</p>"
         )
         body.append('<div class="maps">' + "".join(maps) + "</div>")
-    page = f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>loading</title>
-<style>
-body {{ font: 14px/1.45 system-ui, sans-serif; margin: 24px; color: #222; max-width: 1180px; }}
-h1 {{ font-size: 22px; }} h2 {{ font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ddd; }}
-img {{ margin: 4px; vertical-align: top; max-width: 100%; }}
-table {{ border-collapse: collapse; margin: 8px 0; font-size: 13px; }}
-td, th {{ border: 1px solid #ccc; padding: 3px 7px; text-align: right; }}
-th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
-tr.paper td {{ background: #f7f3e8; color: #555; }}
-</style></head>
-<body onload="document.title = String(Array.from(document.images).filter(i => i.naturalWidth > 0).length)">
-{"".join(body)}
-<p><small>datafactory fly; images drawn with OpenCV, embedded as PNG.</small></p>
-</body></html>
-"""
+    page = html_page(
+        body,
+        "datafactory fly",
+        "table { font-size: 13px; } td, th { padding: 3px 7px; }\n"
+        "tr.paper td { background: #f7f3e8; color: #555; }",
+    )
     path = out / "report" / "index.html"
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = tmp_name(path)
-    tmp.write_text(page)
-    tmp.replace(path)
+    write_bytes_atomic(path, page.encode())
     return path
