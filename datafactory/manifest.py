@@ -250,8 +250,9 @@ class AuditSection(_Strict):
 
 
 class RenderSection(_Strict):
-    backend: Literal["raycast"] = "raycast"
-    """A key of :data:`datafactory.render.BACKENDS`: ``raycast`` (open3d / Embree)."""
+    backend: Literal["raycast", "raster"] = "raycast"
+    """A key of :data:`datafactory.render.BACKENDS`: ``raycast`` (open3d / Embree, the exact
+    reference) or ``raster`` (numba z-buffer views, other queries by the ray caster)."""
     threads: Annotated[int, Strict(), Field(ge=0, le=1024)] = 0
     """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
 

@@ -9,7 +9,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
-from datafactory.render.raycast import AMBIENT, LIGHT_DIR
+from datafactory.render.shading import AMBIENT, LIGHT_DIR
 from datafactory.scenes.mesh import Materials, Pattern, SceneMesh
 from datafactory.scenes.textures import prepare_texture
 

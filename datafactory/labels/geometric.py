@@ -30,7 +30,7 @@ from datafactory.labels.adaptive import adaptive_unseen
 from datafactory.labels.base import CandidatePlan, LabelConfig, Unseen
 from datafactory.labels.frustum import reachable_faces
 from datafactory.labels.visibility import capture_tables, geometric_unseen, unseen_at, unseen_pixels
-from datafactory.render.base import Renderer
+from datafactory.render.base import Renderer, Views
 from datafactory.types import F32, F64, Bool
 
 MAX_RAYS_PER_CALL = 460_000
@@ -133,7 +133,7 @@ class Geometric:
         per_call = max(1, MAX_RAYS_PER_CALL // n)
         for g0 in range(0, todo.size, per_call):
             origins = poses[todo[g0 : g0 + per_call], :3, 3]
-            t = renderer.cast_t_shared(origins, dirs, faces)
+            t = renderer.cast_t_shared(Views(intr, pose.R, origins), faces)
             pixels += [
                 unseen_pixels(t[j], origins[j], pose, intr, tables, tol_m, tol_rel)
                 for j in range(len(origins))

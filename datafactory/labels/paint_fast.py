@@ -35,10 +35,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.camera import Intrinsics, Pose
 from datafactory.labels.base import CandidatePlan, LabelConfig, Unseen
 from datafactory.labels.frustum import reachable_faces
-from datafactory.render.base import PAINT_RGB, PaintOverlay, Renderer
+from datafactory.render.base import PAINT_RGB, PaintOverlay, Renderer, Views
 from datafactory.stages.count import delta_e
 from datafactory.stages.paint import paint_reference
 from datafactory.types import F64, U8, Bool
@@ -103,13 +103,15 @@ def unseen_pixels(
     n = intr.height * intr.width
     c = len(origins)
     out: list[np.ndarray] = []
-    # Exactly the reference's directions (RaycastRenderer.render), bit for bit.
-    dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+    # Exactly the reference's directions (Renderer.render), bit for bit.
+    views = Views(intr, pose.R, np.asarray(origins, np.float64))
+    dirs = views.dirs
     per_call = max(1, MAX_RAYS_PER_CALL // n)
     for g0 in range(0, c, per_call):
-        org = np.asarray(origins[g0 : g0 + per_call], np.float64)
+        part = views.take(slice(g0, g0 + per_call))
+        org = part.origins
         g = len(org)
-        cand, sub = renderer.unpainted_hits(overlay, org, dirs)
+        cand, sub = renderer.unpainted_hits(overlay, part)
         gi, pix = np.divmod(cand, n)
         if cand.size:
             points = org[gi] + dirs[pix] * sub.t_m[:, None].astype(np.float64)

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
 
 BACKENDS: dict[str, str] = {
     "raycast": "datafactory.render.raycast:RaycastRenderer",  # open3d / Embree, the exact reference
+    "raster": "datafactory.render.raster:RasterRenderer",  # numba z-buffer views, rays by raycast
 }
 """``[render] backend`` -> ``module:class`` (imported when first used: open3d is heavy)."""
 

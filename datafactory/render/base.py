@@ -9,11 +9,12 @@ definition of the one batched query, beside which a backend keeps its fast versi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from datafactory.camera import Intrinsics, Pose
+from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.types import F32, F64, I64, U8, Bool
 
 if TYPE_CHECKING:
@@ -65,6 +66,32 @@ class Frame:
     rgb: U8
     depth_m: F32
     painted: Bool | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Views:
+    """G pinhole views that share one camera and one orientation (a capture's candidates).
+
+    intr : the camera; R : (3, 3) float64 rotation T_world_cam[:3, :3] of every view;
+    origins : (G, 3) float64 world camera centres.
+    """
+
+    intr: Intrinsics
+    R: F64  # noqa: N815 - the standard name
+    origins: F64
+
+    def __len__(self) -> int:
+        return len(self.origins)
+
+    @cached_property
+    def dirs(self) -> F64:
+        """(H*W, 3) float64 world ray directions, row-major: exactly
+        :meth:`Renderer.render`'s, bit for bit."""
+        return pixel_rays(self.intr).reshape(-1, 3) @ self.R.T
+
+    def take(self, rows: slice) -> Views:
+        """The views ``rows`` of these."""
+        return Views(self.intr, self.R, self.origins[rows])
 
 
 def paint_wins(t_m: F32, t_paint_m: F32, tol_m: float, tol_rel: float) -> Bool:
@@ -147,10 +174,10 @@ class Renderer(Protocol):
 
     def make_overlay(self, vertices: F64, faces: np.ndarray) -> PaintOverlay: ...
 
-    def unpainted_hits(self, overlay: PaintOverlay, origins: F64, dirs: F64) -> tuple[I64, Hits]:
-        """The rays of (G, 3) origins x (N, 3) shared dirs that hit the scene (t > 0) where
-        paint does not win, exactly as :meth:`render` composites them: (M,) int64 flat
-        ray index ``g * N + j`` (ascending) and their hits. Reference:
+    def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
+        """The pixel rays of ``views`` (G views of N pixels) that hit the scene (t > 0)
+        where paint does not win, as :meth:`render` composites them: (M,) int64 flat ray
+        index ``g * N + j`` (ascending) and their hits. Reference:
         :func:`unpainted_hits_reference`."""
         ...
 
@@ -162,21 +189,24 @@ class Renderer(Protocol):
         """Closest-hit casts against every triangle, or those where ``faces`` is true."""
         ...
 
-    def cast_t_shared(self, origins: F64, dirs: F64, faces: Bool | None = None) -> F32:
-        """(G, N) float32 closest-hit distance (inf = miss) of (G, 3) origins x (N, 3)
-        shared directions: the same float32 rays, so the same t, as
-        :meth:`render_depth` of each origin."""
+    def cast_t_shared(self, views: Views, faces: Bool | None = None) -> F32:
+        """(G, N) float32 closest-hit distance (inf = miss) of the pixel rays of ``views``
+        (against the triangles where ``faces`` is true, when given): the same t as
+        :meth:`render_depth` of each view."""
         ...
 
 
 def unpainted_hits_reference(
-    renderer: Renderer, overlay: PaintOverlay, origins: F64, dirs: F64
+    renderer: Renderer, overlay: PaintOverlay, views: Views
 ) -> tuple[I64, Hits]:
-    """:meth:`Renderer.unpainted_hits` by definition: cast every ray at the scene and at the
-    paint, composite with :func:`paint_wins`, keep the scene hits paint does not win."""
-    g, n = len(origins), len(dirs)
+    """:meth:`Renderer.unpainted_hits` by definition, for a backend whose views are ray
+    casts: cast every ray at the scene and at the paint, composite with :func:`paint_wins`,
+    keep the scene hits paint does not win. (Every backend's query is also tested against
+    its own :meth:`Renderer.render`, view by view.)"""
+    dirs = views.dirs
+    g, n = len(views), len(dirs)
     d = np.broadcast_to(dirs, (g, n, 3))
-    o = np.asarray(origins)[:, None, :]
+    o = np.asarray(views.origins)[:, None, :]
     hits = renderer.cast(o, d)
     t = hits.t_m
     painted = paint_wins(t, overlay.cast_t(o, d), renderer.paint_tol_m, renderer.paint_tol_rel)

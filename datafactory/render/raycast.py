@@ -30,17 +30,7 @@ ray that grazes a triangle's edge so exactly that the scaled (occlusion) and uns
 (closest-hit) ray disagree on whether it touches that triangle; none occurred in the
 equality tests.
 
-**Shading** (one model for procedural and imported scenes): a pixel's sRGB colour is its
-albedo times ``s = AMBIENT + (1 - AMBIENT) * |n . L|``, ``n`` the hit triangle's normal and
-``L`` = :data:`LIGHT_DIR`, one distant light from above (mostly +z, a little from +x and
-+y), two-sided (the absolute value), with no shadows. The albedo is the material's: a
-procedural pattern evaluated at the world hit point
-(:func:`~datafactory.scenes.materials.albedo`), or for an imported
-:attr:`~datafactory.scenes.mesh.Pattern.SURFACE` material ``color_a`` x the texel at the
-hit's interpolated UV (trilinear, :mod:`datafactory.scenes.textures`) x the hit's
-barycentrically interpolated vertex colour. The texture's level of detail comes from a ray
-cone of ``texture_cone_rad`` per pixel (the run's camera: 1 / fx). Paint is drawn over
-all of it, unlit, as exactly :data:`~datafactory.render.base.PAINT_RGB`.
+**Shading** is :mod:`datafactory.render.shading`'s, shared with every backend.
 """
 
 from __future__ import annotations
@@ -49,29 +39,21 @@ import numpy as np
 import open3d as o3d
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
-from datafactory.render.base import PAINT_RGB, Frame, Hits, PaintOverlay, paint_wins
-from datafactory.scenes.materials import albedo, tri_planar_uv
-from datafactory.scenes.mesh import PHOTO_PATTERNS, Pattern, SceneMesh, pack_textures
-from datafactory.scenes.textures import (
-    face_texel_density,
-    level_of_detail,
-    level_table,
-    photo_texture,
-    sample_trilinear,
+from datafactory.render.base import Frame, Hits, PaintOverlay, Views, paint_wins
+from datafactory.render.shading import (
+    DEFAULT_CONE_RAD,
+    Shader,
+    compose_frame,
+    face_planes,
+    hits_of,
 )
+from datafactory.scenes.mesh import SceneMesh
 from datafactory.types import F32, F64, I64, Bool
 
-LIGHT_DIR = np.array([0.35, 0.45, 0.82]) / np.linalg.norm([0.35, 0.45, 0.82])
-"""The one light: distant, from above (unit vector towards it, world z up)."""
-AMBIENT = 0.35
-"""Shading of a surface facing away from (or edge-on to) the light."""
 BVH_BYTES_PER_TRIANGLE = 96
 """Memory of the Embree BVH, its float32 copies and the face tables per triangle, measured
 (RSS held after the build) on 2M- and 5M-triangle meshes (BENCHMARKS.md, "Big meshes");
 the scene's own arrays come on top. The build itself peaks at about twice that."""
-DEFAULT_CONE_RAD = 1.0 / 112.0
-"""Texture footprint of a pixel when none is given: the paper's camera (224 px, 90 deg)."""
-
 REL_MARGIN = 1e-4
 ABS_MARGIN_M = 1e-5
 MIN_PAINT_GAP_M = 1e-3
@@ -93,18 +75,6 @@ def _rays(origins: F64, dirs: F64) -> o3d.core.Tensor:
     return _copy(_ray_array(origins, dirs))
 
 
-def _hits(t: F32, prim: I64, bary: F32, dirs32: F32, face_normals: F32) -> Hits:
-    """:class:`Hits` of closest-hit results: ``prim`` (-1 where ``t`` is inf) of the scene,
-    ``bary`` open3d's primitive_uvs, ``dirs32`` the float32 ray directions as cast."""
-    hit = prim >= 0
-    normal = np.zeros((len(t), 3), np.float32)
-    normal[hit] = face_normals[prim[hit]]
-    d = np.asarray(dirs32, np.float32)
-    cos_in = np.abs(normal[:, 0] * d[:, 0] + normal[:, 1] * d[:, 1] + normal[:, 2] * d[:, 2])
-    bary = np.where(hit[:, None], np.asarray(bary, np.float32), np.float32(0.0))
-    return Hits(t, prim, normal, bary.astype(np.float32), cos_in.astype(np.float32))
-
-
 def _tensor(a: np.ndarray) -> o3d.core.Tensor:
     return o3d.core.Tensor.from_numpy(np.ascontiguousarray(a, dtype=np.float32))
 
@@ -116,16 +86,6 @@ def _bvh(vertices: F64, faces: np.ndarray) -> o3d.t.geometry.RaycastingScene:
         _copy(np.asarray(faces, dtype=np.uint32)),
     )
     return scene
-
-
-def _interpolate(w: np.ndarray, corner_values: np.ndarray) -> np.ndarray:
-    """(n, C) barycentric mix of (n, 3, C) corner values with (n, 3) weights, written out
-    (elementwise, so a row's result never depends on the batch it is computed in)."""
-    return (
-        w[:, 0, None] * corner_values[:, 0]
-        + w[:, 1, None] * corner_values[:, 1]
-        + w[:, 2, None] * corner_values[:, 2]
-    )
 
 
 class RaycastOverlay:
@@ -188,6 +148,7 @@ class RaycastRenderer:
     paint_tol_m, paint_tol_rel : paint wins where t_paint <= t_scene + tol_m + tol_rel * t_scene.
     texture_cone_rad : the angle one pixel subtends (radians), for texture filtering; every
         view of this renderer (captures and candidates alike) is filtered with it.
+    shader : this scene's :class:`Shader`, when another backend built it already.
     """
 
     def __init__(
@@ -197,6 +158,7 @@ class RaycastRenderer:
         paint_tol_m: float = 0.02,
         paint_tol_rel: float = 0.01,
         texture_cone_rad: float = DEFAULT_CONE_RAD,
+        shader: Shader | None = None,
     ) -> None:
         self.scene = scene
         self.threads = threads
@@ -205,40 +167,8 @@ class RaycastRenderer:
         self.texture_cone_rad = float(texture_cone_rad)
         self._bvh = _bvh(scene.vertices, scene.faces)
         self._planes: np.ndarray | None = None
-        tri = scene.vertices[scene.faces]
-        n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        self._face_normals = (
-            n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-        ).astype(np.float32)
-        del tri, n
-        mats = scene.materials
-        photo = np.isin(mats.pattern, [int(p) for p in PHOTO_PATTERNS])
-        self._surface = bool(np.any(mats.pattern == int(Pattern.SURFACE)) or photo.any())
-        self._photos: tuple | None = None
-        if photo.any():  # photographic procedural materials: their pyramids, one buffer
-            codes = [int(p) for p in PHOTO_PATTERNS]
-            photos = tuple(photo_texture(c) for c in codes)
-            pixels, _ = pack_textures(photos)
-            table, levels = level_table(photos)
-            index = np.full(len(mats), -1, np.int32)
-            for k, c in enumerate(codes):
-                index[mats.pattern == c] = k
-            width = np.array([t.shape[1] for t in photos], np.float32)
-            inv = (1.0 / np.maximum(mats.scale_m.astype(np.float64), 1e-4)).astype(np.float32)
-            density = np.where(index >= 0, width[np.maximum(index, 0)] * inv, 0.0)
-            self._photos = (pixels, table, levels, index, inv, density.astype(np.float32))
-        self._face_tex = np.zeros(0, np.int32)
-        if self._surface and scene.textures and scene.vertex_uv is not None:
-            self._tex_pixels, _ = pack_textures(scene.textures)
-            self._tex_table, self._tex_levels = level_table(scene.textures)
-            tex = np.where(mats.pattern == int(Pattern.SURFACE), mats.texture_index, -1)[
-                scene.face_material
-            ]
-            self._face_tex = tex.astype(np.int32)
-            sizes = np.array([t.shape for t in scene.textures], np.int64)
-            hw = sizes[np.maximum(tex, 0)]
-            density = face_texel_density(scene.vertices, scene.faces, scene.vertex_uv, hw)
-            self._face_density = np.where(tex >= 0, density, 0.0).astype(np.float32)
+        self._shader = shader if shader is not None else Shader(scene, texture_cone_rad)
+        self._face_normals = self._shader.face_normals
 
     @property
     def nbytes(self) -> int:
@@ -250,14 +180,7 @@ class RaycastRenderer:
         """(F,) int64 plane label of every triangle: equal for coplanar triangles (unit
         normal and offset rounded to 1e-4), computed once."""
         if self._planes is None:
-            tri = np.asarray(self.scene.vertices, np.float64)[self.scene.faces]
-            n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-            off = np.einsum("ij,ij->i", n, tri[:, 0])
-            key = np.round(np.column_stack([n, off]) * 1e4).astype(np.int64)
-            self._planes = (
-                np.unique(key, axis=0, return_inverse=True)[1].reshape(-1).astype(np.int64)
-            )
+            self._planes = face_planes(self.scene)
         return self._planes
 
     def caster(self, faces: Bool | None = None) -> RayCaster:
@@ -273,7 +196,7 @@ class RaycastRenderer:
         out = self._bvh.cast_rays(_copy(rays), nthreads=self.threads)
         t = out["t_hit"].numpy()
         prim = np.where(np.isfinite(t), out["primitive_ids"].numpy().astype(np.int64), -1)
-        return _hits(t, prim, out["primitive_uvs"].numpy(), rays[:, 3:], self._face_normals)
+        return hits_of(t, prim, out["primitive_uvs"].numpy(), rays[:, 3:], self._face_normals)
 
     def distance(self, points: F64) -> F64:
         q = _copy(np.asarray(points, dtype=np.float32).reshape(-1, 3))
@@ -282,15 +205,16 @@ class RaycastRenderer:
     def make_overlay(self, vertices: F64, faces: np.ndarray) -> RaycastOverlay:
         return RaycastOverlay(vertices, faces, self.threads)
 
-    def unpainted_hits(self, overlay: PaintOverlay, origins: F64, dirs: F64) -> tuple[I64, Hits]:
-        """Rays of (G, 3) origins x (N, 3) dirs that hit the scene where paint does not win,
-        as :meth:`render` composites them (see the module doc for how).
+    def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
+        """Pixel rays of ``views`` that hit the scene where paint does not win, as
+        :meth:`render` composites them (see the module doc for how).
 
         Returns
         -------
         index : (M,) int64 flat ray index ``g * N + j``, ascending; hits : their scene hits.
         """
         assert isinstance(overlay, RaycastOverlay), "an overlay of this backend"
+        origins, dirs = views.origins, views.dirs
         g, n = len(origins), len(dirs)
         grid = np.empty((g, n, 6), np.float32)
         grid[..., :3] = np.asarray(origins, np.float32)[:, None, :]
@@ -321,89 +245,13 @@ class RaycastRenderer:
         keep = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
         prim = out["primitive_ids"].numpy()[keep].astype(np.int64)
         bary = out["primitive_uvs"].numpy()[keep]
-        return idx[keep], _hits(t[keep], prim, bary, rays[idx[keep], 3:], self._face_normals)
+        return idx[keep], hits_of(t[keep], prim, bary, rays[idx[keep], 3:], self._face_normals)
 
     # -- images ------------------------------------------------------------------
     def shade(self, points: F64, hits: Hits) -> F32:
-        """(N, 3) float32 sRGB in [0, 1] of hit points; black where nothing was hit."""
-        hit = hits.prim >= 0
-        rgb = np.zeros((len(hits.prim), 3), np.float32)
-        if hit.any():
-            n = hits.normal[hit]
-            mid = self.scene.face_material[hits.prim[hit]]
-            if self._surface:
-                a = self._albedo_mixed(points[hit], hits.take(hit), mid)
-            else:
-                a = albedo(self.scene.materials, mid, points[hit], n)
-            s = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIR.astype(np.float32))
-            rgb[hit] = a * s[:, None]
-        return rgb
-
-    def _albedo_mixed(self, points: F64, hits: Hits, mid: np.ndarray) -> F32:
-        """(N, 3) float32 sRGB albedo of hits (all hit something) on procedural-pattern and
-        :attr:`Pattern.SURFACE` materials."""
-        mats, scene = self.scene.materials, self.scene
-        surf = mats.pattern[mid] == int(Pattern.SURFACE)
-        photo = self._photos[3][mid] >= 0 if self._photos is not None else np.zeros_like(surf)
-        a = np.empty((len(mid), 3), np.float32)
-        rest = np.flatnonzero(~surf & ~photo)
-        if rest.size:
-            a[rest] = albedo(mats, mid[rest], points[rest], hits.normal[rest])
-        if self._photos is not None and photo.any():
-            k = np.flatnonzero(photo)
-            a[k] = self._photo_albedo(points[k], hits.take(k), mid[k])
-        idx = np.flatnonzero(surf)
-        if idx.size == 0:
-            return a
-        prim = hits.prim[idx]
-        b = hits.bary[idx]
-        w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1).astype(np.float32)
-        corners = scene.faces[prim]
-        c = mats.color_a[mid[idx]].astype(np.float32) * np.float32(1.0 / 255.0)
-        if scene.vertex_color is not None:
-            c *= _interpolate(w, scene.vertex_color[corners].astype(np.float32)) * np.float32(
-                1.0 / 255.0
-            )
-        if self._face_tex.size:
-            tex = self._face_tex[prim]
-            sel = np.flatnonzero(tex >= 0)
-            if sel.size:
-                assert scene.vertex_uv is not None  # a textured face has UVs
-                uv = _interpolate(
-                    w[sel].astype(np.float64), scene.vertex_uv[corners[sel]].astype(np.float64)
-                )
-                lod = level_of_detail(
-                    self._face_density[prim[sel]],
-                    hits.t_m[idx[sel]],
-                    hits.cos_in[idx[sel]],
-                    self.texture_cone_rad,
-                )
-                c[sel] *= sample_trilinear(
-                    self._tex_pixels,
-                    self._tex_table,
-                    self._tex_levels,
-                    tex[sel],
-                    uv[:, 0],
-                    uv[:, 1],
-                    lod,
-                )
-        a[idx] = c
-        return a
-
-    def _photo_albedo(self, points: F64, hits: Hits, mid: np.ndarray) -> F32:
-        """(N, 3) float32 sRGB of hits on photographic materials: ``color_a`` mixed towards
-        ``color_b`` by the photo's value at the tri-planar UV, filtered by the footprint."""
-        assert self._photos is not None
-        pixels, table, levels, index, inv, density = self._photos
-        mats = self.scene.materials
-        u, v = tri_planar_uv(points, hits.normal, inv[mid])
-        lod = level_of_detail(density[mid], hits.t_m, hits.cos_in, self.texture_cone_rad)
-        t = sample_trilinear(
-            pixels, table, levels, index[mid], u.astype(np.float64), v.astype(np.float64), lod
-        )[:, :1]
-        ca = mats.color_a[mid].astype(np.float32) * np.float32(1.0 / 255.0)
-        cb = mats.color_b[mid].astype(np.float32) * np.float32(1.0 / 255.0)
-        return ca + (cb - ca) * t
+        """(N, 3) float32 sRGB in [0, 1] of hit points (:class:`Shader`); black where
+        nothing was hit."""
+        return self._shader.shade(points, hits)
 
     def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
         """(H, W) float32 metres along the pixel ray, 0 = no hit: one ray cast, no shading."""
@@ -411,11 +259,12 @@ class RaycastRenderer:
         t = self._bvh.cast_rays(_rays(pose.t, dirs), nthreads=self.threads)["t_hit"].numpy()
         return np.where(np.isfinite(t), t, 0.0).astype(np.float32).reshape(intr.shape)
 
-    def cast_t_shared(self, origins: F64, dirs: F64, faces: Bool | None = None) -> F32:
-        """(G, N) float32 closest-hit distance (inf = miss) of every ray of (G, 3) origins
-        x (N, 3) shared directions, in one cast: the same float32 rays, so the same t,
-        as :meth:`render_depth` of each origin. ``faces`` (bool per triangle): cast
-        against those triangles only, in a BVH built for the call."""
+    def cast_t_shared(self, views: Views, faces: Bool | None = None) -> F32:
+        """(G, N) float32 closest-hit distance (inf = miss) of every pixel ray of ``views``,
+        in one cast: the same float32 rays, so the same t, as :meth:`render_depth` of each
+        view. ``faces`` (bool per triangle): cast against those triangles only, in a BVH
+        built for the call."""
+        origins, dirs = views.origins, views.dirs
         g, n = len(origins), len(dirs)
         rays = np.empty((g, n, 6), np.float32)
         rays[..., :3] = np.asarray(origins, np.float32)[:, None, :]
@@ -425,16 +274,7 @@ class RaycastRenderer:
     def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
         dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
         hits = self.cast(pose.t, dirs)
-        t = hits.t_m
-        finite = np.isfinite(t)
-        depth = np.where(finite, t, 0.0).astype(np.float32)
-        points = pose.t + dirs * depth[:, None].astype(np.float64)
-        rgb = np.clip(np.rint(self.shade(points, hits) * 255.0), 0, 255).astype(np.uint8)
-        painted = None
-        if overlay is not None:
-            painted = paint_wins(
-                t, overlay.cast_t(pose.t, dirs), self.paint_tol_m, self.paint_tol_rel
-            )
-            rgb[painted] = PAINT_RGB
-            painted = painted.reshape(intr.shape)
-        return Frame(rgb.reshape(intr.height, intr.width, 3), depth.reshape(intr.shape), painted)
+        t_paint = None if overlay is None else overlay.cast_t(pose.t, dirs)
+        return compose_frame(
+            self._shader, intr, pose, dirs, hits, t_paint, self.paint_tol_m, self.paint_tol_rel
+        )

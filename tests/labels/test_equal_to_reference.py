@@ -6,12 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datafactory.camera import Intrinsics, Pose, pixel_rays
+from datafactory.camera import Intrinsics, Pose
 from datafactory.labels import LABELLERS, LabelConfig, label_sample, labeller_for
 from datafactory.labels import geometric as geometric_mod
 from datafactory.labels import paint_fast as paint_fast_mod
 from datafactory.manifest import parse_manifest
-from datafactory.render.base import unpainted_hits_reference
+from datafactory.render import BACKENDS, make_renderer
+from datafactory.render.base import Views, unpainted_hits_reference
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.capture import capture
@@ -42,12 +43,18 @@ def _config(method: str, **labels: object) -> LabelConfig:
     return LabelConfig.of(parse_manifest({"labels": lab}))
 
 
-@pytest.fixture(scope="module", params=METHODS)
+@pytest.fixture(
+    scope="module",
+    params=[(m, b) for m in METHODS for b in sorted(BACKENDS)],
+    ids=lambda p: f"{p[0]}-{p[1]}",
+)
 def captures(request):  # noqa: ANN001, ANN201
-    method = request.param
+    """Captures of a procedural scene, per labeller and backend: each backend's fast
+    labeller equals its reference on that backend's own views."""
+    method, backend = request.param
     rng = np.random.default_rng(np.random.SeedSequence(SEED[method]))
     scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
-    renderer = RaycastRenderer(scene, threads=1)
+    renderer = make_renderer(backend, scene, threads=1)
     intr = Intrinsics.from_fov(96, 72, 90.0)
     cfg = _config(method)
     draws = sample_poses(
@@ -67,7 +74,6 @@ def test_the_registry_is_what_the_manifest_accepts():
     from typing import get_args
 
     from datafactory.manifest import LabelsSection, RenderSection
-    from datafactory.render import BACKENDS
 
     assert set(get_args(LabelsSection.model_fields["method"].annotation)) == set(LABELLERS)
     assert set(get_args(RenderSection.model_fields["backend"].annotation)) == set(BACKENDS)
@@ -130,8 +136,8 @@ def test_stored_candidate_images_come_from_the_reference(captures):  # noqa: ANN
 class _PlainQuery(RaycastRenderer):
     """The ray caster with its batched paint query replaced by the plain definition."""
 
-    def unpainted_hits(self, overlay, origins, dirs):  # noqa: ANN001, ANN201
-        return unpainted_hits_reference(self, overlay, origins, dirs)
+    def unpainted_hits(self, overlay, views):  # noqa: ANN001, ANN201
+        return unpainted_hits_reference(self, overlay, views)
 
 
 def test_plain_paint_query_labels_equal_the_reference():
@@ -164,13 +170,22 @@ def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN00
         overlay = renderer.make_overlay(
             pm.vertices, pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, origins)]
         )
-        dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
-        idx, hits = renderer.unpainted_hits(overlay, origins, dirs)
-        ref_idx, ref_hits = unpainted_hits_reference(renderer, overlay, origins, dirs)
-        np.testing.assert_array_equal(idx, ref_idx)
-        for f in ("t_m", "prim", "normal"):
-            np.testing.assert_array_equal(getattr(hits, f), getattr(ref_hits, f))
-        assert 0 < idx.size < len(origins) * len(dirs)
+        views = Views(intr, pose.R, origins)
+        idx, hits = renderer.unpainted_hits(overlay, views)
+        n = len(views.dirs)
+        for g, k in enumerate(cands.todo):  # exactly as render composites them, view by view
+            frame = renderer.render(intr, Pose(cands.poses[k]), overlay)
+            assert frame.painted is not None
+            want = np.flatnonzero((frame.depth_m > 0) & ~frame.painted)
+            sel = (idx >= g * n) & (idx < (g + 1) * n)
+            np.testing.assert_array_equal(idx[sel] - g * n, want)
+            np.testing.assert_array_equal(hits.t_m[sel], frame.depth_m.reshape(-1)[want])
+        if isinstance(renderer, RaycastRenderer):  # and the ray caster's plain definition
+            ref_idx, ref_hits = unpainted_hits_reference(renderer, overlay, views)
+            np.testing.assert_array_equal(idx, ref_idx)
+            for f in ("t_m", "prim", "normal"):
+                np.testing.assert_array_equal(getattr(hits, f), getattr(ref_hits, f))
+        assert 0 < idx.size < len(origins) * n
 
 
 def test_fast_paint_labels_equal_the_reference_in_a_textured_scene(tmp_path):

@@ -199,14 +199,15 @@ def test_adaptive_sampling_of_one_plane_casts_only_the_first_grid():
 
 def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
     """(K, N) exact unseen masks of the valid candidates, from full-resolution casts."""
-    from datafactory.camera import Pose, pixel_rays
+    from datafactory.camera import Pose
+    from datafactory.render.base import Views
     from datafactory.stages.candidates import plan_candidates
 
     pose = Pose(pose)
     _, valid, poses = plan_candidates(depth, intr, pose, man.labels, man.poses.clearance_m)
     todo = np.flatnonzero(valid)
-    dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
-    t = renderer.cast_t_shared(poses[todo, :3, 3], dirs)
+    views = Views(intr, pose.R, poses[todo, :3, 3])
+    t = renderer.cast_t_shared(views)
     tables = visibility.capture_tables(depth, intr)
     aud = man.audit
     exact = np.stack(
@@ -224,7 +225,7 @@ def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
             for j, i in enumerate(todo)
         ]
     )
-    return exact, poses[todo, :3, 3], dirs, tables, pose
+    return exact, poses[todo, :3, 3], views.dirs, tables, pose
 
 
 def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures):  # noqa: ANN001

@@ -16,7 +16,7 @@ from textured_scenes import (
 )
 
 from datafactory.camera import Intrinsics, pixel_rays
-from datafactory.render.base import PAINT_RGB, unpainted_hits_reference
+from datafactory.render.base import PAINT_RGB, Views, unpainted_hits_reference
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.textures import (
     log2_approx,
@@ -97,9 +97,9 @@ def test_every_query_returns_the_same_barycentrics_and_cosines(tiny_intr):
     overlay = r.make_overlay(
         np.array([[0.5, 0.5, 0.0], [1.5, 0.5, 0.0], [1.5, 1.5, 0.0]]), np.array([[0, 1, 2]])
     )
-    origins = np.array([pose.t, pose.t + [0.1, 0.0, 0.0]])
-    idx_f, fast = r.unpainted_hits(overlay, origins, dirs)
-    idx_r, ref = unpainted_hits_reference(r, overlay, origins, dirs)
+    views = Views(tiny_intr, pose.R, np.array([pose.t, pose.t + [0.1, 0.0, 0.0]]))
+    idx_f, fast = r.unpainted_hits(overlay, views)
+    idx_r, ref = unpainted_hits_reference(r, overlay, views)
     np.testing.assert_array_equal(idx_f, idx_r)
     for f in ("t_m", "prim", "normal", "bary", "cos_in"):
         np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)

@@ -1,0 +1,228 @@
+"""The ``raster`` backend: pinhole views by z-buffer (:mod:`datafactory.render.zbuffer`),
+everything else by the exact ray caster.
+
+A view's pixels get their triangle, distance and barycentrics from the z-buffer, which
+decides coverage on the very float32 rays :class:`~datafactory.render.raycast.RaycastRenderer`
+casts and solves the distance in float64; shading (:mod:`datafactory.render.shading`) and
+paint compositing (:func:`~datafactory.render.base.paint_wins`) are the shared code, so
+the two backends shade a pixel alike whenever they find the same triangle. Painted
+geometry needs no BVH: it is drawn into each view's second z-buffer.
+
+Queries that are not pixel grids (:meth:`RasterRenderer.cast` of arbitrary rays,
+:meth:`~RasterRenderer.distance`, :meth:`~RasterRenderer.caster`, a paint overlay's
+:meth:`~RasterOverlay.cast_t`) go to the ray caster, built when first needed: the ray
+caster stays the exact reference and this backend only replaces the views.
+
+Differences from the ray caster, measured by ``python -m datafactory.benchmarks.raster``
+and pinned by ``tests/render/test_raster.py``: the same triangle at (nearly) every pixel,
+depth within 1e-6 relative where both find it; a pixel whose ray grazes a shared edge may
+go to the other triangle (the fill rule gives it to exactly one).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from datafactory.camera import Intrinsics, Pose
+from datafactory.render.base import Frame, Hits, PaintOverlay, RayCaster, Views, paint_wins
+from datafactory.render.raycast import BVH_BYTES_PER_TRIANGLE, RaycastOverlay, RaycastRenderer
+from datafactory.render.shading import (
+    DEFAULT_CONE_RAD,
+    Shader,
+    compose_frame,
+    face_planes,
+    hits_of,
+)
+from datafactory.render.zbuffer import draw, resolve
+from datafactory.scenes.mesh import SceneMesh
+from datafactory.types import F32, F64, I64, Bool
+
+RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2
+"""The z-buffer's own copies: int64 faces and float64 vertices (about half a vertex per
+triangle in a closed mesh)."""
+
+
+def _as_f32_f64(a: np.ndarray) -> F64:
+    """Float64 holding ``a``'s float32 values (what the ray caster's BVH and rays hold)."""
+    return np.ascontiguousarray(np.asarray(a, np.float32), np.float64)
+
+
+class RasterOverlay:
+    """Painted triangles, drawn per view; :meth:`cast_t` of arbitrary rays by a BVH built
+    when first asked."""
+
+    def __init__(self, vertices: F64, faces: np.ndarray, threads: int = 0) -> None:
+        self.n_faces = int(len(faces))
+        self._source = (vertices, faces)
+        self._threads = threads
+        self._verts = _as_f32_f64(vertices)
+        self._faces = np.ascontiguousarray(faces, np.int64)
+        self._exact: RaycastOverlay | None = None
+
+    def cast_t(self, origins: F64, dirs: F64) -> F32:
+        if self._exact is None:
+            self._exact = RaycastOverlay(*self._source, threads=self._threads)
+        return self._exact.cast_t(origins, dirs)
+
+    def draw_t(self, views: Views, dirs32: F64, threads: int) -> F32:
+        """(G, H*W) float32 distance to the nearest painted triangle, inf = none."""
+        z, _ = _draw(self._verts, self._faces, views, dirs32, threads)
+        return z.astype(np.float32)
+
+
+def _draw(
+    verts: F64, faces: I64, views: Views, dirs32: F64, threads: int, cull: bool = False
+) -> tuple[F64, I64]:
+    intr = views.intr
+    return draw(
+        verts,
+        faces,
+        _as_f32_f64(views.origins),
+        np.ascontiguousarray(views.R, np.float64),
+        dirs32,
+        intr.width,
+        intr.height,
+        (intr.fx, intr.fy, intr.cx, intr.cy),
+        threads,
+        cull,
+    )
+
+
+class RasterRenderer:
+    """Renders a :class:`SceneMesh` by z-buffer (module doc); the parameters are
+    :class:`~datafactory.render.raycast.RaycastRenderer`'s. ``threads``: views of one call
+    are drawn on this many threads (0 = all cores, 1 = serial)."""
+
+    def __init__(
+        self,
+        scene: SceneMesh,
+        threads: int = 0,
+        paint_tol_m: float = 0.02,
+        paint_tol_rel: float = 0.01,
+        texture_cone_rad: float = DEFAULT_CONE_RAD,
+    ) -> None:
+        self.scene = scene
+        self.threads = threads
+        self.paint_tol_m = paint_tol_m
+        self.paint_tol_rel = paint_tol_rel
+        self.texture_cone_rad = float(texture_cone_rad)
+        self._shader = Shader(scene, texture_cone_rad)
+        self._face_normals = self._shader.face_normals
+        self._verts = _as_f32_f64(scene.vertices)
+        self._faces = np.ascontiguousarray(scene.faces, np.int64)
+        self._planes: I64 | None = None
+        self._exact_renderer: RaycastRenderer | None = None
+
+    @property
+    def _exact(self) -> RaycastRenderer:
+        """The ray caster for queries that are not pixel grids, built when first needed."""
+        if self._exact_renderer is None:
+            self._exact_renderer = RaycastRenderer(
+                self.scene,
+                threads=self.threads,
+                paint_tol_m=self.paint_tol_m,
+                paint_tol_rel=self.paint_tol_rel,
+                texture_cone_rad=self.texture_cone_rad,
+                shader=self._shader,
+            )
+        return self._exact_renderer
+
+    @property
+    def nbytes(self) -> int:
+        """The scene's arrays, the ray caster's BVH (every run casts poses with it) and the
+        z-buffer's copies."""
+        per_tri = BVH_BYTES_PER_TRIANGLE + RASTER_BYTES_PER_TRIANGLE
+        return self.scene.nbytes + per_tri * len(self.scene.faces)
+
+    # -- pinhole views ------------------------------------------------------------
+    def _view_hits(self, views: Views, dirs32: F64, keep: Bool | None = None) -> list[Hits]:
+        """Per view, the hits of every pixel (of the pixels where ``keep[g]``, others
+        left as misses)."""
+        z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
+        out = []
+        d32 = dirs32.astype(np.float32)
+        for g in range(len(views)):
+            prim = ids[g] if keep is None else np.where(keep[g], ids[g], -1)
+            t, bary = resolve(self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim)
+            out.append(hits_of(t, prim, bary, d32, self._face_normals))
+        return out
+
+    def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
+        views = Views(intr, pose.R, np.asarray(pose.t, np.float64)[None])
+        dirs = views.dirs
+        dirs32 = _as_f32_f64(dirs)
+        hits = self._view_hits(views, dirs32)[0]
+        t_paint = None if overlay is None else self._paint_t(overlay, views, dirs32)[0]
+        return compose_frame(
+            self._shader, intr, pose, dirs, hits, t_paint, self.paint_tol_m, self.paint_tol_rel
+        )
+
+    def _paint_t(self, overlay: PaintOverlay, views: Views, dirs32: F64) -> F32:
+        assert isinstance(overlay, RasterOverlay), "an overlay of this backend"
+        return overlay.draw_t(views, dirs32, self.threads)
+
+    def render_depth(self, intr: Intrinsics, pose: Pose) -> F32:
+        views = Views(intr, pose.R, np.asarray(pose.t, np.float64)[None])
+        t = self.cast_t_shared(views)[0]
+        return np.where(np.isfinite(t), t, np.float32(0.0)).astype(np.float32).reshape(intr.shape)
+
+    def cast_t_shared(self, views: Views, faces: Bool | None = None) -> F32:
+        """(G, N) float32 distance (inf = miss) of the pixel rays of ``views``; ``faces``:
+        draw those triangles only."""
+        tri = self._faces if faces is None else self._faces[np.asarray(faces, bool)]
+        z, _ = _draw(self._verts, tri, views, _as_f32_f64(views.dirs), self.threads, cull=True)
+        return z.astype(np.float32)
+
+    def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
+        """Pixel rays of ``views`` that hit the scene where paint does not win, composited
+        exactly as :meth:`render` does: both z-buffers of every view, then
+        :func:`~datafactory.render.base.paint_wins`."""
+        dirs32 = _as_f32_f64(views.dirs)
+        n = len(dirs32)
+        z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
+        t = z.astype(np.float32)
+        tp = self._paint_t(overlay, views, dirs32)
+        keep = np.isfinite(t) & (t > 0) & ~paint_wins(t, tp, self.paint_tol_m, self.paint_tol_rel)
+        d32 = dirs32.astype(np.float32)
+        index, parts = [], []
+        for g in range(len(views)):
+            pix = np.flatnonzero(keep[g])
+            prim = np.full(n, -1, np.int64)
+            prim[pix] = ids[g, pix]
+            tg, bary = resolve(
+                self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim
+            )
+            index.append(g * n + pix)
+            parts.append((tg[pix], prim[pix], bary[pix], d32[pix]))
+        idx = np.concatenate(index) if index else np.zeros(0, np.int64)
+        if not parts:
+            return idx, hits_of(
+                np.zeros(0, np.float32),
+                np.zeros(0, np.int64),
+                np.zeros((0, 2), np.float32),
+                np.zeros((0, 3), np.float32),
+                self._face_normals,
+            )
+        cat = [np.concatenate(c) for c in zip(*parts, strict=True)]
+        return idx, hits_of(cat[0], cat[1], cat[2], cat[3], self._face_normals)
+
+    # -- everything else: the exact ray caster -----------------------------------
+    def shade(self, points: F64, hits: Hits) -> F32:
+        return self._shader.shade(points, hits)
+
+    def make_overlay(self, vertices: F64, faces: np.ndarray) -> RasterOverlay:
+        return RasterOverlay(vertices, faces, self.threads)
+
+    def cast(self, origins: F64, dirs: F64) -> Hits:
+        return self._exact.cast(origins, dirs)
+
+    def distance(self, points: F64) -> F64:
+        return self._exact.distance(points)
+
+    def caster(self, faces: Bool | None = None) -> RayCaster:
+        return self._exact.caster(faces)
+
+    def face_planes(self) -> I64:
+        if self._planes is None:
+            self._planes = face_planes(self.scene)
+        return self._planes
