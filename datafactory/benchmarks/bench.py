@@ -43,8 +43,9 @@ GRID = 3
 SIZE = 224
 
 
-def bench_manifest(base: Manifest | None = None) -> Manifest:
-    """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only."""
+def bench_manifest(base: Manifest | None = None, backend: str | None = None) -> Manifest:
+    """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only;
+    ``backend``: its ``[render] backend`` (the default's otherwise)."""
     man = Manifest()
     upd = {
         "run": man.run.model_copy(
@@ -62,7 +63,14 @@ def bench_manifest(base: Manifest | None = None) -> Manifest:
     }
     if base is not None:
         upd["scenes"] = base.scenes
+    if backend is not None:
+        upd["render"] = man.render.model_copy(update={"backend": backend})
     return man.model_copy(update=upd)
+
+
+def with_backend(man: Manifest, backend: str) -> Manifest:
+    """``man`` rendered by ``backend``."""
+    return man.model_copy(update={"render": man.render.model_copy(update={"backend": backend})})
 
 
 def machine() -> dict:
@@ -261,6 +269,89 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
     }
 
 
+def backend_agreement(plan, n_samples: int, backend: str, reference: str = "raycast") -> dict:  # noqa: ANN001
+    """How far ``backend``'s views and labels are from ``reference``'s (not timed), on
+    ``n_samples`` captures spread over the run's shards: per capture view, the share of
+    pixels both hit or both miss, and of the pixels both hit, the share whose depths agree
+    to 1e-4 relative (a pixel on a silhouette may see different objects) and the median
+    relative difference; per
+    sample, the default labeller's Goto / Lookat distance (pixels), non-exposing flips and
+    unseen-count error per candidate, median and max."""
+    from datafactory.camera import Pose, pixel_rays
+    from datafactory.pipeline import renderer_for
+    from datafactory.render import make_renderer
+    from datafactory.render.base import Views
+    from datafactory.seeding import Stage, rng_for
+    from datafactory.stages.capture import capture
+    from datafactory.stages.poses import sample_poses
+
+    plan1 = replace(plan, render_threads=1)
+    man, intr = plan1.manifest, plan1.intrinsics
+    cfg = LabelConfig.of(man)
+    shards = max(1, min(man.run.shards, n_samples))
+    per = [n_samples // shards + (s < n_samples % shards) for s in range(shards)]
+    same, depth_close, depth_rel, goto, lookat, abs_err, rel_err = [], [], [], [], [], [], []
+    flips = n = 0
+    for shard, k in enumerate(per):
+        ref = renderer_for(
+            replace(plan1, manifest=with_backend(man, reference)), plan1.scene_for_shard(shard)
+        )
+        lab = plan1.manifest.labels
+        other = make_renderer(
+            backend,
+            ref.scene,
+            threads=1,
+            paint_tol_m=lab.paint_tolerance_m,
+            paint_tol_rel=lab.paint_tolerance_rel,
+            texture_cone_rad=1.0 / float(intr.fx),
+        )
+        draws = sample_poses(
+            ref, ref.scene.bounds, man.poses, k, rng_for(man.run.seed, Stage.POSES, shard)
+        )
+        c = capture(ref, intr, draws.poses)
+        for i in range(k):
+            pose = Pose(c.pose[i])
+            dirs = pixel_rays(intr).reshape(-1, 3) @ pose.R.T
+            want = ref.cast(pose.t, dirs)
+            t = other.cast_t_shared(Views(intr, pose.R, pose.t[None]))[0]
+            hit, got = np.isfinite(want.t_m), np.isfinite(t)
+            same.append(float(np.mean(hit == got)))
+            both = hit & got
+            if both.any():
+                rel = np.abs(t[both] - want.t_m[both]) / want.t_m[both]
+                depth_close.append(float(np.mean(rel <= 1e-4)))
+                depth_rel.append(float(np.median(rel)))
+            a = label_sample(ref, intr, c.depth_m[i], c.pose[i], cfg)
+            b = label_sample(other, intr, c.depth_m[i], c.pose[i], cfg)
+            goto.append(float(np.hypot(*(a.goto - b.goto))))
+            lookat.append(float(np.hypot(*(a.lookat - b.lookat))))
+            flips += int(a.non_exposing != b.non_exposing)
+            v = a.candidate_valid
+            d = np.abs(b.unseen_count[v].astype(np.int64) - a.unseen_count[v])
+            abs_err += d.tolist()
+            rel_err += (d / np.maximum(a.unseen_count[v], 1)).tolist()
+            n += 1
+
+    def mm(x: list) -> dict:
+        if not x:
+            return {"median": None, "min": None, "max": None}
+        return {"median": float(np.median(x)), "min": float(np.min(x)), "max": float(np.max(x))}
+
+    return {
+        "backend": backend,
+        "reference": reference,
+        "samples": n,
+        "hit_agreement": mm(same),
+        "depth_within_1e-4": mm(depth_close),
+        "depth_rel_median": mm(depth_rel),
+        "goto_px": mm(goto),
+        "lookat_px": mm(lookat),
+        "count_abs": mm(abs_err),
+        "count_rel": mm(rel_err),
+        "non_exposing_flips": flips,
+    }
+
+
 def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
     """K = 81: the default paint labeller at a 9x9 grid, and `audit density`'s own sample."""
     from datafactory.audits import AuditConfig
@@ -323,7 +414,9 @@ def _warm_worker() -> int:
 
     import datafactory.labels.paint_fast  # noqa: F401
     import datafactory.pipeline  # noqa: F401
+    from datafactory.render.zbuffer import warm_up
 
+    warm_up()  # load (or compile) the z-buffer's kernels outside the clock
     return 0
 
 
@@ -392,6 +485,37 @@ def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
     return statistics.median(sps)
 
 
+def _backend_figures(
+    man: Manifest,
+    root: Path,
+    scenes: Path,
+    repeats: int,
+    stage_samples: int,
+    log: Callable[[str], None],
+) -> dict:
+    """Stage costs, throughput on 1 and 2 workers and the end-to-end run, for ``man``'s
+    backend (medians over ``repeats``)."""
+    from datafactory.run import plan_run
+
+    b = man.render.backend
+    stages: list[dict] = []
+    for rep in range(repeats):
+        log(f"[{b}] stage costs, repeat {rep + 1}/{repeats}")
+        stages.append(stage_costs(plan_run(man, root / f"stages-{b}"), stage_samples))
+    med = {
+        k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
+        for k in stages[0]
+    }
+    tp = {}
+    for w in (1, 2):
+        log(f"[{b}] throughput, {w} worker(s)")
+        tp[w] = throughput(man, root, scenes, w, repeats)
+    log(f"[{b}] end to end, 2 workers")
+    e2e = end_to_end(man, root, scenes, 2, repeats)
+    med["write"] = statistics.median(r["write_s_per_sample"] for r in tp[2]["runs"])
+    return {"med": med, "tp": tp, "e2e": e2e}
+
+
 def run_bench(
     man: Manifest,
     repeats: int = 3,
@@ -399,8 +523,11 @@ def run_bench(
     workdir: Path | None = None,
     log: Callable[[str], None] = lambda s: None,
     adaptive_samples: int = 32,
+    backends: tuple[str, ...] | None = None,
 ) -> dict:
-    """Every figure of the benchmark (medians over ``repeats``), as a JSON-ready dict."""
+    """Every figure of the benchmark (medians over ``repeats``), as a JSON-ready dict: for
+    each of ``backends`` (the manifest's by default), and the top-level figures for the
+    manifest's own backend (or the first)."""
     from datafactory.pipeline import prepare_scenes
     from datafactory.run import plan_run
 
@@ -411,25 +538,24 @@ def run_bench(
         log("building scenes")
         prepare_scenes(man, scenes_out)
         scenes = scenes_out / "scenes"
-        stages: list[dict] = []
-        for rep in range(repeats):
-            log(f"stage costs, repeat {rep + 1}/{repeats}")
-            plan = plan_run(man, root / "stages")
-            stages.append(stage_costs(plan, stage_samples))
-        med = {
-            k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
-            for k in stages[0]
-        }
+        backends = tuple(backends or (man.render.backend,))
+        primary = man.render.backend if man.render.backend in backends else backends[0]
+        per: dict[str, dict] = {}
+        for b in backends:
+            per[b] = _backend_figures(
+                with_backend(man, b), root, scenes, repeats, stage_samples, log
+            )
+        man = with_backend(man, primary)
+        med, tp, e2e = per[primary]["med"], per[primary]["tp"], per[primary]["e2e"]
         log("adaptive geometric labeller against the exact one")
         adaptive = adaptive_error(plan_run(man, root / "stages"), adaptive_samples)
-        tp = {}
-        for w in (1, 2):
-            log(f"throughput, {w} worker(s)")
-            tp[w] = throughput(man, root, scenes, w, repeats)
-        log("end to end, 2 workers")
-        e2e = end_to_end(man, root, scenes, 2, repeats)
-        runs2 = tp[2]["runs"]
-        med["write"] = statistics.median(r["write_s_per_sample"] for r in runs2)
+        agreement = {}
+        for b in backends:
+            if b != "raycast":
+                log(f"the {b} backend's views and labels against the ray caster's")
+                agreement[b] = backend_agreement(
+                    plan_run(man, root / "stages"), adaptive_samples, b
+                )
         s1, s2 = tp[1]["samples_per_s"], tp[2]["samples_per_s"]
         geo, fast, ref = med.get("label_geometric"), med["label_paint_fast"], med["label_reference"]
         geo_x = med.get("label_geometric_exact")
@@ -458,8 +584,21 @@ def run_bench(
             "peak_rss_mib_first_last_shard": {
                 w: tp[w]["runs"][-1]["peak_rss_mib_first_last"] for w in tp
             },
-            "bytes_per_sample": statistics.median(r["bytes_per_sample"] for r in runs2),
+            "bytes_per_sample": statistics.median(r["bytes_per_sample"] for r in tp[2]["runs"]),
             "runs": {f"workers_{w}": tp[w]["runs"] for w in tp},
+            "backend": primary,
+            "backends": {
+                b: {
+                    "seconds_per_sample": f["med"],
+                    "samples_per_s": {
+                        "workers_1": f["tp"][1]["samples_per_s"],
+                        "workers_2": f["tp"][2]["samples_per_s"],
+                        "run_dataset_workers_2": f["e2e"],
+                    },
+                }
+                for b, f in per.items()
+            },
+            "backend_agreement": agreement,
         }
     finally:
         if workdir is None:
@@ -469,7 +608,7 @@ def run_bench(
 STAGE_ROWS = [
     ("capture", "capture (RGB-D render)"),
     ("backproject", "back-projection"),
-    ("paint", "painting (mesh + BVH)"),
+    ("paint", "painting (mesh + overlay: the ray caster builds its BVH)"),
     ("candidate_renders", "candidate renders (reference)"),
     ("cielab_counting", "CIELAB counting (reference)"),
     ("label_reference", "labels, reference labeller"),
@@ -535,6 +674,30 @@ def print_table(res: dict) -> None:
             f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
             f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)",
         )
+    for b, a in res.get("backend_agreement", {}).items():
+        ref = a["reference"]
+        t.add_row(
+            f"{b} vs {ref}: pixels both hit or both miss, median / min",
+            f"{100 * a['hit_agreement']['median']:.3f}% / {100 * _min(a['hit_agreement']):.3f}%",
+        )
+        t.add_row(
+            f"{b} vs {ref}: hit pixels with depth within 1e-4, median",
+            f"{100 * a['depth_within_1e-4']['median']:.3f}%",
+        )
+        for key, name in (("goto_px", "Goto"), ("lookat_px", "Lookat")):
+            t.add_row(
+                f"{b} vs {ref}: {name} distance, px, median / max",
+                f"{a[key]['median']:.3f} / {a[key]['max']:.3f}",
+            )
+        t.add_row(
+            f"{b} vs {ref}: samples compared / non-exposing flag flips",
+            f"{a['samples']} / {a['non_exposing_flips']}",
+        )
+        t.add_row(
+            f"{b} vs {ref}: unseen count error per candidate, median / max",
+            f"{a['count_abs']['median']:.0f} / {a['count_abs']['max']:.0f} px "
+            f"({100 * a['count_rel']['median']:.2f}% / {100 * a['count_rel']['max']:.2f}%)",
+        )
     t.add_row(
         "fast paint labeller speed-up vs reference",
         f"{res['paint_fast_speedup_vs_reference']:.1f}x",
@@ -544,9 +707,54 @@ def print_table(res: dict) -> None:
     t.add_row("bytes per sample on disk", f"{res['bytes_per_sample']:,.0f}")
     m = res["machine"]
     Console().print(t)
+    per = res.get("backends", {})
+    if len(per) > 1:
+        Console().print(_backend_table(per, res["workload"]))
     Console().print(
         f"machine: {m['nproc']} x {m['cpu']}, {m['ram_gib']} GiB, load at start {m['loadavg_at_start']}"
     )
+
+
+def _min(mm: dict) -> float:
+    return float(mm["min"]) if "min" in mm else float(mm["median"])
+
+
+def _backend_table(per: dict, workload: dict):  # noqa: ANN202 - a rich Table
+    """Every backend's stage costs and samples/s side by side, with the ratio to the ray
+    caster's."""
+    from rich.table import Table
+
+    names = list(per)
+    t = Table(title=f"backends: the same workload ({workload['samples']} samples), medians")
+    t.add_column("figure")
+    for b in names:
+        t.add_column(b, justify="right")
+    if "raycast" in per and len(names) > 1:
+        t.add_column("raycast / other" if len(names) == 2 else "ratios", justify="right")
+
+    def ratio(vals: list[float | None], faster_is_smaller: bool) -> str:
+        base = vals[names.index("raycast")] if "raycast" in names else None
+        out = []
+        for b, v in zip(names, vals, strict=True):
+            if b == "raycast" or base is None or v is None or v == 0:
+                continue
+            out.append(f"{(base / v) if faster_is_smaller else (v / base):.2f}x")
+        return ", ".join(out)
+
+    for key, name in STAGE_ROWS:
+        vals = [per[b]["seconds_per_sample"].get(key) for b in names]
+        if all(v is None for v in vals):
+            continue
+        cells = ["-" if v is None else f"{1e3 * v:.1f}" for v in vals]
+        t.add_row(f"{name}, ms/sample", *cells, ratio(vals, True))
+    for key, name in (
+        ("workers_1", "samples/s, 1 worker"),
+        ("workers_2", "samples/s, 2 workers"),
+        ("run_dataset_workers_2", "samples/s, run_dataset(workers=2)"),
+    ):
+        vals = [per[b]["samples_per_s"][key] for b in names]
+        t.add_row(name, *[f"{v:.2f}" for v in vals], ratio(vals, False))
+    return t
 
 
 def main(
@@ -555,8 +763,11 @@ def main(
     repeats: int = 3,
     stage_samples: int = 8,
     adaptive_samples: int = 32,
+    backends: tuple[str, ...] | None = None,
 ) -> dict:
+    """``backends``: those compared (every registered backend by default)."""
     from datafactory.manifest import load_manifest
+    from datafactory.render import BACKENDS
 
     man = bench_manifest(load_manifest(manifest) if manifest else None)
     from rich.console import Console
@@ -568,6 +779,7 @@ def main(
         stage_samples=stage_samples,
         adaptive_samples=adaptive_samples,
         log=lambda s: console.log(s),
+        backends=tuple(backends or BACKENDS),
     )
     json_path = Path(json_path)
     json_path.parent.mkdir(parents=True, exist_ok=True)

@@ -29,11 +29,25 @@ def bench(
             help="Captures (spread over the shards' scenes) the adaptive geometric labels are checked on.",
         ),
     ] = 32,
+    backend: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--backend",
+            help="A render backend to measure (repeat the option for several); default: all of them.",
+        ),
+    ] = None,
 ) -> None:
     """Benchmark: 64 samples, K=9, 224x224; cost per stage, samples/s with 1 and 2 workers, memory."""
     from datafactory.benchmarks.bench import main as bench_main
+    from datafactory.errors import ManifestError
+    from datafactory.render import BACKENDS
 
-    bench_main(manifest, json_path, repeats, stage_samples, adaptive_samples)
+    unknown = sorted(set(backend or ()) - set(BACKENDS))
+    if unknown:
+        raise ManifestError(
+            f"--backend {unknown[0]!r} is not a backend; choose from {', '.join(sorted(BACKENDS))}"
+        )
+    bench_main(manifest, json_path, repeats, stage_samples, adaptive_samples, tuple(backend or ()))
 
 
 def register(app: typer.Typer) -> None:

@@ -409,3 +409,18 @@ def resolve(
     if len(faces):
         _resolve(verts, faces, origin, dirs, ids, t, bary)
     return t, bary
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile) every kernel: one triangle drawn
+    into one and two views of 2x2 pixels."""
+    verts = np.array([[-1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [0.0, 1.0, 1.0]])
+    faces = np.array([[0, 1, 2]], np.int64)
+    dirs = np.array([[0.0, 0.0, 1.0]] * 4)
+    for g, threads in ((1, 1), (2, 0)):
+        origins = np.zeros((g, 3))
+        for cull in (False, True):
+            _, ids = draw(
+                verts, faces, origins, np.eye(3), dirs, 2, 2, (1.0, 1.0, 0.5, 0.5), threads, cull
+            )
+    resolve(verts, faces, np.zeros(3), dirs, ids[0])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from datafactory.benchmarks.bench import bench_manifest, run_bench
+from datafactory.benchmarks.bench import bench_manifest, print_table, run_bench
 
 
 def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
@@ -24,7 +24,22 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
         }
     )
     assert man.labels.grid == (3, 3) and man.audit.density_samples == 0
-    res = run_bench(man, repeats=1, stage_samples=1, workdir=tmp_path, adaptive_samples=3)
+    res = run_bench(
+        man,
+        repeats=1,
+        stage_samples=1,
+        workdir=tmp_path,
+        adaptive_samples=3,
+        backends=("raycast", "raster"),
+    )
+    assert res["backend"] == "raycast" and set(res["backends"]) == {"raycast", "raster"}
+    for fig in res["backends"].values():  # both backends measured on the same workload
+        assert fig["seconds_per_sample"]["label_paint_fast"] > 0
+        assert all(v > 0 for v in fig["samples_per_s"].values())
+    agree = res["backend_agreement"]["raster"]
+    assert agree["samples"] == 3 and agree["hit_agreement"]["median"] >= 0.99
+    assert agree["goto_px"]["max"] >= 0 and agree["non_exposing_flips"] >= 0
+    print_table(res)  # every row renders
     per = res["seconds_per_sample"]
     for key in (
         "capture",
