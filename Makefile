@@ -25,6 +25,7 @@ $(STAMP): pyproject.toml
 	[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev,train]'
+	$(BIN)/python -c 'from datafactory.render import prepare_backend; prepare_backend("raster")'  # compile the z-buffer once
 	touch $(STAMP)
 
 run: setup

@@ -138,6 +138,7 @@ def run_dataset(
     """
     from datafactory.executor import AUDIT_CHUNK, open_executor
     from datafactory.progress import RunProgress
+    from datafactory.render import prepare_backend
 
     out = as_location(out)
     check_out(out, force)  # before the lock, which would create OUT
@@ -164,6 +165,8 @@ def run_dataset(
             audits = man.labels.enabled and man.audit.density_samples > 0
             n_audit = min(man.audit.density_samples, man.run.samples) if audits else 0
             n_tasks = max(len(todo), -(-n_audit // AUDIT_CHUNK))
+            if n_tasks:
+                prepare_backend(man.render.backend)  # compiled once here, not per worker
             with open_executor(workers, scheduler, n_tasks, man.render.threads) as executor:
                 plan = replace(plan, render_threads=executor.render_threads)
                 executor.map_shards(plan, todo, make_shard, progress=prog.samples_done)

@@ -8,7 +8,7 @@ plus one line in :data:`BACKENDS`.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from datafactory.render.base import Frame, Hits, PaintOverlay, Renderer
 
@@ -20,6 +20,26 @@ BACKENDS: dict[str, str] = {
     "raster": "datafactory.render.raster:RasterRenderer",  # numba z-buffer views, rays by raycast
 }
 """``[render] backend`` -> ``module:class`` (imported when first used: open3d is heavy)."""
+
+WARM_UP: dict[str, str] = {
+    "raster": "datafactory.render.zbuffer:warm_up",  # numba kernels: compiled once, cached
+}
+"""Backends with compiled kernels -> the ``module:function`` that loads them (compiling them
+the first time on a machine, ~10 s, then cached on disk)."""
+
+
+def prepare_backend(backend: str) -> None:
+    """Load ``backend``'s compiled kernels in this process (a no-op for the others): a run
+    calls it before its workers start, so they find the kernels cached instead of each
+    compiling them at once."""
+    if backend in WARM_UP:
+        _load(WARM_UP[backend])()
+
+
+def _load(spec: str) -> Any:
+    """The object ``module:name`` names (a registry entry)."""
+    module, name = spec.split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def make_renderer(
@@ -34,8 +54,7 @@ def make_renderer(
 
     ``texture_cone_rad``: the angle one pixel subtends, for texture filtering (the run's
     camera; the default is the paper's 224 px, 90 degree camera)."""
-    module, name = BACKENDS[backend].split(":")
-    cls = getattr(importlib.import_module(module), name)
+    cls = _load(BACKENDS[backend])
     renderer: Renderer = cls(
         scene,
         threads=threads,
@@ -46,4 +65,13 @@ def make_renderer(
     return renderer
 
 
-__all__ = ["BACKENDS", "Frame", "Hits", "PaintOverlay", "Renderer", "make_renderer"]
+__all__ = [
+    "BACKENDS",
+    "WARM_UP",
+    "Frame",
+    "Hits",
+    "PaintOverlay",
+    "Renderer",
+    "make_renderer",
+    "prepare_backend",
+]
