@@ -21,7 +21,7 @@ from datafactory.labels.base import count_and_centroid, plan
 from datafactory.labels.visibility import reproject
 from datafactory.labels.weighting import goto_lookat
 from datafactory.render.base import PAINT_RGB, Renderer
-from datafactory.stages.count import count_unseen
+from datafactory.stages.count import far_from_paint
 from datafactory.stages.paint import paint_reference
 from datafactory.types import F32, Bool
 
@@ -123,7 +123,9 @@ def visibility_sample(
     for i in np.flatnonzero(valid):
         cp = Pose(poses[i])
         frame = renderer.render(intr, cp, overlay)
-        p_mask = count_unseen(frame.rgb, frame.depth_m > 0, PAINT_RGB, lab.delta_e_threshold).mask
+        # ΔE > threshold by the per-colour table (count_unseen's own answer per colour)
+        far = far_from_paint(frame.rgb.reshape(-1, 3), PAINT_RGB, lab.delta_e_threshold)
+        p_mask = (frame.depth_m > 0) & far.reshape(intr.shape)
         rp = reproject(
             frame.depth_m, cp, depth_m, pose, intr, lc.visibility_tol_m, lc.visibility_tol_rel
         )

@@ -66,9 +66,14 @@ class Dataset:
         return s, i - int(self._offsets[s])
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        return self.get(i)
+
+    def get(self, i: int, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Sample ``i``'s arrays ``names`` (all of them by default): reading only those
+        a caller needs reads only their chunks."""
         s, j = self._locate(i)
         g = self._groups[s]
-        return {k: read_array(g, k, j) for k in self.arrays}
+        return {k: read_array(g, k, j) for k in (self.arrays if names is None else names)}
 
     def __iter__(self) -> Iterator[dict[str, np.ndarray]]:
         for i in range(len(self)):

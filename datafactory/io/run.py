@@ -55,7 +55,7 @@ class FinishedRun:
 
     def capture(self, i: int) -> tuple[int, F32, Pose]:
         """(scene id, (H, W) float32 depth, capture pose) of sample ``i``."""
-        s = self.ds[i]
+        s = self.ds.get(i, ("scene_id", "depth", "pose"))
         return int(s["scene_id"]), np.asarray(s["depth"], np.float32), Pose(np.asarray(s["pose"]))
 
     def write_audit(self, name: str, arrays: dict[str, np.ndarray], summary: dict) -> None:

@@ -39,44 +39,13 @@ from datafactory.camera import Intrinsics, Pose
 from datafactory.labels.base import CandidatePlan, LabelConfig, Unseen
 from datafactory.labels.frustum import reachable_faces
 from datafactory.render.base import PAINT_RGB, PaintOverlay, Renderer, Views
-from datafactory.stages.count import delta_e
+from datafactory.stages.count import far_from_paint
 from datafactory.stages.paint import paint_reference
-from datafactory.types import F64, U8, Bool
+from datafactory.types import F64
 
 MAX_RAYS_PER_CALL = 460_000
 """Rays per backend call: nine 224x224 candidates, ~25 MB of rays and results; bounds
 memory at K = 81 (the dense audit)."""
-
-_LUTS: dict[tuple[tuple[int, int, int], float], np.ndarray] = {}
-
-
-def far_from_paint(rgb_u8: U8, paint_rgb: tuple[int, int, int], threshold: float) -> Bool:
-    """(N,) bool: ΔE(colour, paint) > threshold for (N, 3) uint8 colours, via a cached table.
-
-    The table (2^24 int8, 16 MiB per process: -1 unknown, 0 near, 1 far) is filled
-    with :func:`~datafactory.stages.count.delta_e` for the colours first met, so an
-    entry is the reference's own answer for that colour.
-    """
-    r, g, b = (int(c) for c in paint_rgb)
-    key = ((r, g, b), float(threshold))
-    lut = _LUTS.get(key)
-    if lut is None:
-        lut = np.full(1 << 24, -1, np.int8)
-        _LUTS[key] = lut
-    c = np.asarray(rgb_u8, np.uint8).reshape(-1, 3)
-    code = (
-        (c[:, 0].astype(np.int32) << 16)
-        | (c[:, 1].astype(np.int32) << 8)
-        | c[:, 2].astype(np.int32)
-    )
-    got = lut[code]
-    unknown = got < 0
-    if unknown.any():
-        new = np.unique(code[unknown])
-        cols = np.stack([new >> 16, (new >> 8) & 255, new & 255], axis=-1).astype(np.uint8)
-        lut[new] = delta_e(cols, key[0]) > threshold
-        got = lut[code]
-    return got.astype(bool)
 
 
 def unseen_pixels(

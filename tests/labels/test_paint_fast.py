@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 
 from datafactory.camera import Intrinsics
-from datafactory.labels.paint_fast import far_from_paint
 from datafactory.manifest import Manifest
 from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.capture import capture
-from datafactory.stages.count import delta_e
+from datafactory.stages.count import delta_e, far_from_paint
 from datafactory.stages.poses import sample_poses
 
 
