@@ -35,10 +35,28 @@ def check_out_dir(man: Manifest, out: Location, force: bool) -> None:
         return
     if rec.get("manifest_hash") != man.hash():
         if not force:
+            diff = manifest_differences(rec.get("manifest") or {}, man.resolved())
+            said = f"; settings that differ: {', '.join(diff[:3])}" if diff else ""
+            more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
             raise ManifestError(
                 f"{out}: was made from another manifest (hash {rec.get('manifest_hash', '?')[:12]}, "
-                f"this one is {man.hash()[:12]}); use another --out, or --force to regenerate it"
+                f"this one is {man.hash()[:12]}){said}{more}; use another --out, or --force "
+                "to regenerate it"
             )
+
+
+def manifest_differences(made: dict, this: dict, prefix: str = "") -> list[str]:
+    """``section.key: <made> (that OUT) -> <this>`` for every setting two resolved manifests
+    give differently (a setting one of them lacks shows as ``unset``)."""
+    out = []
+    for key in sorted(set(made) | set(this)):
+        a, b = made.get(key, "unset"), this.get(key, "unset")
+        name = f"{prefix}{key}"
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += manifest_differences(a, b, f"{name}.")
+        elif a != b:
+            out.append(f"{name}: {a!r} (that OUT) -> {b!r}")
+    return out
 
 
 def write_run_state(man: Manifest, out: Location) -> None:

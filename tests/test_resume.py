@@ -99,6 +99,7 @@ def test_a_changed_manifest_is_refused_unless_forced(tmp_path):
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and "another manifest" in lines[0]
     assert "--force" in lines[0]
+    assert "run.seed: 3 (that OUT) -> 4" in lines[0]  # it names what differs
     res = cli_run(other, out, "--force")
     assert res.exit_code == 0 and "2 shards made, 0 kept" in res.stdout
     assert assert_nothing_falsely_complete(out, 2) == 2

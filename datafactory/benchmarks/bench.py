@@ -146,7 +146,8 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN00
         def painted():  # noqa: ANN202
             pm = paint_reference(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
             ov = r.make_overlay(pm.vertices, pm.faces)
-            ov.cast_t(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))  # the BVH is built on first use
+            if man.render.backend == "raycast":  # its paint BVH is built on first use
+                ov.cast_t(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))
             return ov
 
         dt, overlay = _timed(painted)
@@ -500,7 +501,7 @@ def _backend_figures(
     b = man.render.backend
     stages: list[dict] = []
     for rep in range(repeats):
-        log(f"[{b}] stage costs, repeat {rep + 1}/{repeats}")
+        log(f"{b}: stage costs, repeat {rep + 1}/{repeats}")
         stages.append(stage_costs(plan_run(man, root / f"stages-{b}"), stage_samples))
     med = {
         k: (statistics.median(s[k] for s in stages) if stages[0][k] is not None else None)
@@ -508,9 +509,9 @@ def _backend_figures(
     }
     tp = {}
     for w in (1, 2):
-        log(f"[{b}] throughput, {w} worker(s)")
+        log(f"{b}: throughput, {w} worker(s)")
         tp[w] = throughput(man, root, scenes, w, repeats)
-    log(f"[{b}] end to end, 2 workers")
+    log(f"{b}: end to end, 2 workers")
     e2e = end_to_end(man, root, scenes, 2, repeats)
     med["write"] = statistics.median(r["write_s_per_sample"] for r in tp[2]["runs"])
     return {"med": med, "tp": tp, "e2e": e2e}

@@ -47,6 +47,26 @@ class Hits:
     bary: F32
     cos_in: F32
 
+    @staticmethod
+    def concat(parts: list[Hits]) -> Hits:
+        """The hits of ``parts``, one after another (no hits for an empty list)."""
+        if not parts:
+            z = np.zeros(0, np.float32)
+            return Hits(
+                z,
+                np.zeros(0, np.int64),
+                np.zeros((0, 3), np.float32),
+                np.zeros((0, 2), np.float32),
+                z,
+            )
+        return Hits(
+            np.concatenate([h.t_m for h in parts]),
+            np.concatenate([h.prim for h in parts]),
+            np.concatenate([h.normal for h in parts]),
+            np.concatenate([h.bary for h in parts]),
+            np.concatenate([h.cos_in for h in parts]),
+        )
+
     def take(self, idx: np.ndarray) -> Hits:
         """The hits at ``idx`` (an index array or mask)."""
         return Hits(

@@ -37,6 +37,11 @@ from datafactory.render.zbuffer import draw, resolve
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.types import F32, F64, I64, Bool
 
+SCENE_RAYS_ABOVE = 150_000
+"""A scene of more triangles than this (a scan) shows in views by the ray caster: a z-buffer
+draws every triangle of every view, which at 1M triangles costs 144 ms a 224x224 view
+against 24 ms by Embree (at 100k: 20 against 15 ms; BENCHMARKS.md). Paint is z-buffered
+whatever the scene. A pure function of the scene, so a run's bytes still are."""
 RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2
 """The z-buffer's own copies: int64 faces and float64 vertices (about half a vertex per
 triangle in a closed mesh)."""
@@ -112,6 +117,7 @@ class RasterRenderer:
         self._faces = np.ascontiguousarray(scene.faces, np.int64)
         self._planes: I64 | None = None
         self._exact_renderer: RaycastRenderer | None = None
+        self._scene_by_rays = len(scene.faces) > SCENE_RAYS_ABOVE
 
     @property
     def _exact(self) -> RaycastRenderer:
@@ -135,17 +141,17 @@ class RasterRenderer:
         return self.scene.nbytes + per_tri * len(self.scene.faces)
 
     # -- pinhole views ------------------------------------------------------------
-    def _view_hits(self, views: Views, dirs32: F64, keep: Bool | None = None) -> list[Hits]:
-        """Per view, the hits of every pixel (of the pixels where ``keep[g]``, others
-        left as misses)."""
+    def _view_hits(self, views: Views, dirs32: F64) -> list[Hits]:
+        """Per view, the scene hits of every pixel."""
+        if self._scene_by_rays:
+            return [self._exact.cast(o, views.dirs) for o in views.origins]
         z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
-        out = []
-        d32 = dirs32.astype(np.float32)
-        for g in range(len(views)):
-            prim = ids[g] if keep is None else np.where(keep[g], ids[g], -1)
-            t, bary = resolve(self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim)
-            out.append(hits_of(t, prim, bary, d32, self._face_normals))
-        return out
+        return [self._resolved(views, dirs32, g, ids[g]) for g in range(len(views))]
+
+    def _resolved(self, views: Views, dirs32: F64, g: int, prim: I64) -> Hits:
+        """View ``g``'s hits of the z-buffer's triangles ``prim`` (-1 = none) per pixel."""
+        t, bary = resolve(self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim)
+        return hits_of(t, prim, bary, dirs32.astype(np.float32), self._face_normals)
 
     def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
         views = Views(intr, pose.R, np.asarray(pose.t, np.float64)[None])
@@ -169,42 +175,44 @@ class RasterRenderer:
     def cast_t_shared(self, views: Views, faces: Bool | None = None) -> F32:
         """(G, N) float32 distance (inf = miss) of the pixel rays of ``views``; ``faces``:
         draw those triangles only."""
+        if self._scene_by_rays:
+            return self._exact.cast_t_shared(views, faces)
         tri = self._faces if faces is None else self._faces[np.asarray(faces, bool)]
         z, _ = _draw(self._verts, tri, views, _as_f32_f64(views.dirs), self.threads, cull=True)
         return z.astype(np.float32)
 
     def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
         """Pixel rays of ``views`` that hit the scene where paint does not win, composited
-        exactly as :meth:`render` does: both z-buffers of every view, then
+        exactly as :meth:`render` does: the scene's and the paint's z-buffers (or the scene
+        by the ray caster, :data:`SCENE_RAYS_ABOVE`) of every view, then
         :func:`~datafactory.render.base.paint_wins`."""
         dirs32 = _as_f32_f64(views.dirs)
         n = len(dirs32)
-        z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
-        t = z.astype(np.float32)
         tp = self._paint_t(overlay, views, dirs32)
-        keep = np.isfinite(t) & (t > 0) & ~paint_wins(t, tp, self.paint_tol_m, self.paint_tol_rel)
-        d32 = dirs32.astype(np.float32)
+        tol_m, tol_rel = self.paint_tol_m, self.paint_tol_rel
         index, parts = [], []
-        for g in range(len(views)):
-            pix = np.flatnonzero(keep[g])
-            prim = np.full(n, -1, np.int64)
-            prim[pix] = ids[g, pix]
-            tg, bary = resolve(
-                self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim
-            )
-            index.append(g * n + pix)
-            parts.append((tg[pix], prim[pix], bary[pix], d32[pix]))
-        idx = np.concatenate(index) if index else np.zeros(0, np.int64)
+        if self._scene_by_rays:
+            for g, o in enumerate(views.origins):
+                h = self._exact.cast(o, views.dirs)
+                t = h.t_m
+                pix = np.flatnonzero(
+                    np.isfinite(t) & (t > 0) & ~paint_wins(t, tp[g], tol_m, tol_rel)
+                )
+                index.append(g * n + pix)
+                parts.append(h.take(pix))
+        else:
+            z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
+            t = z.astype(np.float32)
+            keep = np.isfinite(t) & (t > 0) & ~paint_wins(t, tp, tol_m, tol_rel)
+            for g in range(len(views)):
+                pix = np.flatnonzero(keep[g])
+                prim = np.full(n, -1, np.int64)
+                prim[pix] = ids[g, pix]
+                index.append(g * n + pix)
+                parts.append(self._resolved(views, dirs32, g, prim).take(pix))
         if not parts:
-            return idx, hits_of(
-                np.zeros(0, np.float32),
-                np.zeros(0, np.int64),
-                np.zeros((0, 2), np.float32),
-                np.zeros((0, 3), np.float32),
-                self._face_normals,
-            )
-        cat = [np.concatenate(c) for c in zip(*parts, strict=True)]
-        return idx, hits_of(cat[0], cat[1], cat[2], cat[3], self._face_normals)
+            return np.zeros(0, np.int64), Hits.concat([])
+        return np.concatenate(index), Hits.concat(parts)
 
     # -- everything else: the exact ray caster -----------------------------------
     def shade(self, points: F64, hits: Hits) -> F32:

@@ -241,3 +241,23 @@ def test_views_are_the_same_on_any_number_of_threads(procedural):  # noqa: ANN00
     one = RasterRenderer(scene, threads=1).cast_t_shared(views)
     two = RasterRenderer(scene, threads=2).cast_t_shared(views)
     assert one.tobytes() == two.tobytes()
+
+
+def test_a_big_scene_shows_by_the_ray_caster_and_paint_still_by_z_buffer(procedural, monkeypatch):  # noqa: ANN001
+    from datafactory.render import raster
+
+    scene, intr, poses = procedural
+    monkeypatch.setattr(raster, "SCENE_RAYS_ABOVE", 10)  # as if this scene were a scan
+    ras, ray = RasterRenderer(scene, threads=1), RaycastRenderer(scene, threads=1)
+    assert ras._scene_by_rays
+    a, b = capture(ray, intr, poses), capture(ras, intr, poses)
+    assert a.rgb.tobytes() == b.rgb.tobytes() and a.depth_m.tobytes() == b.depth_m.tobytes()
+    cfg = LabelConfig.of(parse_manifest({}))
+    for i in range(3):
+        fast = label_sample(ras, intr, a.depth_m[i], a.pose[i], cfg)
+        ref = label_sample(ras, intr, a.depth_m[i], a.pose[i], cfg, reference=True)
+        for f in ("goto", "lookat", "non_exposing", "unseen_count", "unseen_centroid"):
+            # the batched query is exactly its own render's compositing
+            np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)
+        other = label_sample(ray, intr, a.depth_m[i], a.pose[i], cfg)
+        assert np.linalg.norm(fast.goto - other.goto) <= 1.6
