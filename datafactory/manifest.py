@@ -250,9 +250,10 @@ class AuditSection(_Strict):
 
 
 class RenderSection(_Strict):
-    backend: Literal["raycast", "raster"] = "raycast"
-    """A key of :data:`datafactory.render.BACKENDS`: ``raycast`` (open3d / Embree, the exact
-    reference) or ``raster`` (numba z-buffer views, other queries by the ray caster)."""
+    backend: Literal["raycast", "raster"] = "raster"
+    """A key of :data:`datafactory.render.BACKENDS`: ``raster`` (numba z-buffer views, other
+    queries by the ray caster; the default, chosen by ``datafactory bench``) or ``raycast``
+    (open3d / Embree for everything: the exact reference, and the first release's bytes)."""
     threads: Annotated[int, Strict(), Field(ge=0, le=1024)] = 0
     """Ray-cast threads per worker; 0 = one per core in-process, 1 inside a cluster."""
 
@@ -272,9 +273,11 @@ HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
     ("scenes.procedural", "furniture_set"): "basic",
     ("scenes.procedural", "photo_texture_probability"): 0.0,
 }
-"""Settings added after the first release that make the same data at their default: they
-enter the manifest hash only when set to something else, so an OUT made by an earlier
-version from the same manifest keeps its hash and resumes. A section may be a dotted path
+"""Settings added after the first release, with the value that makes the first release's
+data: they enter the manifest hash only when set to something else, so an OUT made by an
+earlier version from the same settings keeps its hash and resumes. ``[render] backend``
+defaults to ``"raster"`` since it was added, so it enters the hash unless set to
+``"raycast"``: an OUT of the first release resumes with ``backend = "raycast"``. A section may be a dotted path
 to a nested table (``scenes.procedural``); values are compared as resolved JSON (a tuple
 is a list)."""
 

@@ -321,7 +321,8 @@ def write_report(root: Location | str) -> Location:
     body = [
         f"<h1>{html.escape(ctx.ds.index.get('name', root.name))}</h1>",
         f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards, {intr.width}x{intr.height} px, "
-        f"labels: {html.escape(man.labels.method) if has_labels else 'none'}; manifest "
+        f"labels: {html.escape(man.labels.method) if has_labels else 'none'}, rendered by "
+        f"<code>{html.escape(man.render.backend)}</code>; manifest "
         f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
         f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
     ]

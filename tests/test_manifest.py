@@ -92,10 +92,20 @@ def test_the_procedural_config_is_declared_once():
     assert ScenesSection.model_fields["procedural"].annotation is ProceduralConfig
 
 
-def test_the_checked_in_manifests_keep_the_hash_of_the_first_release():
+def _raycast(man):  # noqa: ANN001, ANN202
+    return man.model_copy(update={"render": man.render.model_copy(update={"backend": "raycast"})})
+
+
+def test_the_checked_in_manifests_keep_the_hash_of_the_first_release_on_the_ray_caster():
     """An OUT made by 0.1 (commit 8599676) from an unchanged manifest resumes only while its
-    hash is unchanged; a setting added since enters the hash only away from its default."""
+    hash is unchanged; a setting added since enters the hash only away from the first
+    release's value. The default backend is now ``raster`` (other bytes, so another hash);
+    ``backend = "raycast"`` gives the first release's data and hash."""
     root = Path(__file__).resolve().parents[1]
-    assert load_manifest(root / "manifests/smoke.toml").hash().startswith("437ad5f8e169")
-    assert load_manifest(root / "manifests/paper-3d.toml").hash().startswith("388e125c5e90")
-    assert load_manifest(root / "manifests/paper-2d.toml").hash().startswith("eb20e00119fb")
+    first = {"smoke": "437ad5f8e169", "paper-3d": "388e125c5e90", "paper-2d": "eb20e00119fb"}
+    now = {"smoke": "a62b1b4f6dda", "paper-3d": "834ec3fb70fa", "paper-2d": "10c1b22b2441"}
+    for name, h in first.items():
+        man = load_manifest(root / f"manifests/{name}.toml")
+        assert man.render.backend == "raster"
+        assert _raycast(man).hash().startswith(h), name
+        assert man.hash().startswith(now[name]), name

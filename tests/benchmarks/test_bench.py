@@ -32,7 +32,7 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
         adaptive_samples=3,
         backends=("raycast", "raster"),
     )
-    assert res["backend"] == "raycast" and set(res["backends"]) == {"raycast", "raster"}
+    assert res["backend"] == "raster" and set(res["backends"]) == {"raycast", "raster"}
     for fig in res["backends"].values():  # both backends measured on the same workload
         assert fig["seconds_per_sample"]["label_paint_fast"] > 0
         assert all(v > 0 for v in fig["samples_per_s"].values())
