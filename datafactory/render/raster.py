@@ -33,7 +33,7 @@ from datafactory.render.shading import (
     face_planes,
     hits_of,
 )
-from datafactory.render.zbuffer import draw, resolve
+from datafactory.render.zbuffer import closed_solids, draw, resolve
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.types import F32, F64, I64, Bool
 
@@ -42,7 +42,10 @@ SCENE_RAYS_ABOVE = 150_000
 draws every triangle of every view, which at 1M triangles costs 144 ms a 224x224 view
 against 24 ms by Embree (at 100k: 20 against 15 ms; BENCHMARKS.md). Paint is z-buffered
 whatever the scene. A pure function of the scene, so a run's bytes still are."""
-RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2
+OUTSIDE_SLACK_M = 1e-4
+"""A camera closer than this to a closed solid's bounding box counts as inside it (its far
+side is drawn)."""
+RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2 + 8
 """The z-buffer's own copies: int64 faces and float64 vertices (about half a vertex per
 triangle in a closed mesh)."""
 
@@ -76,7 +79,13 @@ class RasterOverlay:
 
 
 def _draw(
-    verts: F64, faces: I64, views: Views, dirs32: F64, threads: int, cull: bool = False
+    verts: F64,
+    faces: I64,
+    views: Views,
+    dirs32: F64,
+    threads: int,
+    cull: bool = False,
+    backface: np.ndarray | None = None,
 ) -> tuple[F64, I64]:
     intr = views.intr
     return draw(
@@ -90,6 +99,7 @@ def _draw(
         (intr.fx, intr.fy, intr.cx, intr.cy),
         threads,
         cull,
+        backface,
     )
 
 
@@ -118,6 +128,12 @@ class RasterRenderer:
         self._planes: I64 | None = None
         self._exact_renderer: RaycastRenderer | None = None
         self._scene_by_rays = len(scene.faces) > SCENE_RAYS_ABOVE
+        solids: tuple[I64, np.ndarray, F64] = (
+            closed_solids(scene.vertices, scene.faces)
+            if not self._scene_by_rays
+            else (np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros((0, 2, 3)))
+        )
+        self._part, self._side, self._box = solids
 
     @property
     def _exact(self) -> RaycastRenderer:
@@ -141,11 +157,23 @@ class RasterRenderer:
         return self.scene.nbytes + per_tri * len(self.scene.faces)
 
     # -- pinhole views ------------------------------------------------------------
+    def _backface(self, views: Views, faces: I64 | None = None) -> np.ndarray:
+        """(G, F) int8 back-face rule per view and triangle (of ``faces``, indices, when
+        given): a closed solid's far side is skipped from a camera outside its bounding box
+        (:func:`~datafactory.render.zbuffer.closed_solids`; 0.1 mm of slack)."""
+        o = np.asarray(views.origins, np.float32).astype(np.float64)[:, None, :]
+        lo, hi = self._box[None, :, 0] - OUTSIDE_SLACK_M, self._box[None, :, 1] + OUTSIDE_SLACK_M
+        outside = ((o < lo) | (o > hi)).any(axis=2)  # (G, P)
+        side = np.where(outside, self._side[None, :], np.int8(0)).astype(np.int8)
+        part = self._part if faces is None else self._part[faces]
+        return np.ascontiguousarray(side[:, part])
+
     def _view_hits(self, views: Views, dirs32: F64) -> list[Hits]:
         """Per view, the scene hits of every pixel."""
         if self._scene_by_rays:
             return [self._exact.cast(o, views.dirs) for o in views.origins]
-        z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
+        bf = self._backface(views)
+        z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf)
         return [self._resolved(views, dirs32, g, ids[g]) for g in range(len(views))]
 
     def _resolved(self, views: Views, dirs32: F64, g: int, prim: I64) -> Hits:
@@ -177,8 +205,10 @@ class RasterRenderer:
         draw those triangles only."""
         if self._scene_by_rays:
             return self._exact.cast_t_shared(views, faces)
-        tri = self._faces if faces is None else self._faces[np.asarray(faces, bool)]
-        z, _ = _draw(self._verts, tri, views, _as_f32_f64(views.dirs), self.threads, cull=True)
+        idx = None if faces is None else np.flatnonzero(np.asarray(faces, bool))
+        tri = self._faces if idx is None else self._faces[idx]
+        bf = self._backface(views, idx)
+        z, _ = _draw(self._verts, tri, views, _as_f32_f64(views.dirs), self.threads, True, bf)
         return z.astype(np.float32)
 
     def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
@@ -201,7 +231,8 @@ class RasterRenderer:
                 index.append(g * n + pix)
                 parts.append(h.take(pix))
         else:
-            z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, cull=True)
+            bf = self._backface(views)
+            z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf)
             t = z.astype(np.float32)
             keep = np.isfinite(t) & (t > 0) & ~paint_wins(t, tp, tol_m, tol_rel)
             for g in range(len(views)):

@@ -20,6 +20,11 @@ normal as exact negatives of each other (``a x b = -(b x a)`` in IEEE arithmetic
 dot product with the same ``d`` is negated exactly), so a shared edge gives no crack and
 no double hit, whichever way either triangle is wound (tested).
 
+**Far sides.** A triangle on the far side of a closed, consistently wound solid that the
+camera is outside of is never the nearest hit (a ray reaches it only through the solid's
+near side), so it is skipped before its pixels are tested (``backface``,
+:func:`closed_solids`): about half the pixel tests of a procedural view.
+
 **Depth test.** The nearest ``t`` wins; of equal ``t`` the first-drawn (lowest index)
 triangle. Each view is independent, so a batch of views runs over threads (``prange``)
 and gives the same buffers on any number of threads.
@@ -84,6 +89,7 @@ def _draw_view(  # noqa: PLR0913, C901
     zbuf: np.ndarray,
     ids: np.ndarray,
     cull: bool,
+    backface: np.ndarray,
 ) -> None:
     """Draw ``faces`` of ``verts`` (float64 holding float32 values) into one view's
     ``zbuf`` (float64, inf = empty) and ``ids`` (int64, -1 = empty), pixel ``y * width + x``.
@@ -195,6 +201,9 @@ def _draw_view(  # noqa: PLR0913, C901
         det = ax * n0x + ay * n0y + az * n0z
         if det == 0.0 or not np.isfinite(det):
             continue
+        side = backface[f] if backface.shape[0] else 0
+        if side != 0 and (det > 0.0) == (side > 0):
+            continue  # the far side of a closed solid the camera is outside of
         if det < 0.0:
             det = -det
             n0x, n0y, n0z = -n0x, -n0y, -n0z
@@ -356,15 +365,21 @@ def _resolve(
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _draw_views_parallel(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull):  # noqa: ANN001
+def _draw_views_parallel(
+    verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf
+):  # noqa: ANN001
     for g in prange(origins.shape[0]):
-        _draw_view(verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull)
+        _draw_view(
+            verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]
+        )
 
 
 @njit(cache=True, nogil=True)
-def _draw_views_serial(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull):  # noqa: ANN001
+def _draw_views_serial(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf):  # noqa: ANN001
     for g in range(origins.shape[0]):
-        _draw_view(verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull)
+        _draw_view(
+            verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]
+        )
 
 
 def draw(
@@ -378,13 +393,15 @@ def draw(
     k: tuple[float, float, float, float],
     threads: int,
     cull: bool = False,
+    backface: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(G, H*W) float64 distance (inf = empty) and int64 triangle (-1 = empty) of
     ``faces`` drawn into G views centred at ``origins`` (G, 3), all with rotation ``rot``
     and the pixel ray directions ``dirs`` (H*W, 3); ``k`` = (fx, fy, cx, cy); ``threads``:
     views drawn at once (1 = serial, 0 = numba's default, one per core); ``cull``:
-    occlusion culling (:data:`TILE`), for meshes of many layers. Arrays as
-    :func:`_draw_view` takes them."""
+    occlusion culling (:data:`TILE`), for meshes of many layers; ``backface``: (G, F) int8
+    per view and triangle, +1 / -1 skip it where ``det`` > 0 / < 0 (the far side of a
+    closed solid, :func:`closed_solids`), 0 never. Arrays as :func:`_draw_view` takes them."""
     g, n = len(origins), width * height
     zbuf = np.full((g, n), np.inf)
     ids = np.full((g, n), -1, np.int64)
@@ -395,7 +412,8 @@ def draw(
             fn = _draw_views_parallel
             most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
             numba.set_num_threads(most if threads == 0 else min(threads, most))
-        fn(verts, faces, origins, rot, dirs, width, height, fx, fy, cx, cy, zbuf, ids, cull)
+        bf = np.zeros((g, 0), np.int8) if backface is None else backface
+        fn(verts, faces, origins, rot, dirs, width, height, fx, fy, cx, cy, zbuf, ids, cull, bf)
     return zbuf, ids
 
 
@@ -424,3 +442,71 @@ def warm_up() -> None:
                 verts, faces, origins, np.eye(3), dirs, 2, 2, (1.0, 1.0, 0.5, 0.5), threads, cull
             )
     resolve(verts, faces, np.zeros(3), dirs, ids[0])
+
+
+def closed_solids(
+    vertices: np.ndarray, faces: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The closed, consistently wound solids of a mesh, for back-face culling.
+
+    Triangles are joined through shared edges (vertices merged by exact position); a part
+    is a closed solid when every one of its directed edges ``a -> b`` occurs exactly once
+    and ``b -> a`` exactly once (closed, manifold, consistently wound). Seen from outside a
+    closed solid, a ray that meets one of its far-side triangles has entered the solid
+    through a near-side one first, so the far side is never the nearest hit (with the fill
+    rule a ray along a silhouette edge goes to both sides or neither, so this holds on
+    edges too).
+
+    Returns
+    -------
+    part : (F,) int64 part of every triangle; side : (P,) int8 per part, +1 a closed solid
+    wound outwards (its far side has ``det`` > 0 from outside), -1 wound inwards, 0 not
+    closed; box : (P, 2, 3) float64 its bounding box.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64)
+    nf = len(f)
+    if nf == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int8), np.zeros((0, 2, 3))
+    _, vid = np.unique(v, axis=0, return_inverse=True)
+    vid = vid.reshape(-1)
+    fv = vid[f]
+    a = fv.reshape(-1)
+    b = np.roll(fv, -1, axis=1).reshape(-1)  # directed edges a -> b of every face
+    face_of = np.repeat(np.arange(nf), 3)
+    nv = int(vid.max()) + 1
+    directed = a * nv + b
+    undirected = np.minimum(a, b) * nv + np.maximum(a, b)
+    uniq, inv, counts = np.unique(directed, return_inverse=True, return_counts=True)
+    once = counts[inv] == 1
+    rev = b * nv + a
+    pos = np.searchsorted(uniq, rev)
+    pos = np.minimum(pos, len(uniq) - 1)
+    rev_once = (uniq[pos] == rev) & (counts[pos] == 1)
+    good_edge = once & rev_once & (a != b)
+    # faces sharing an undirected edge are one part
+    _, uinv = np.unique(undirected, return_inverse=True)
+    order = np.argsort(uinv, kind="stable")
+    e_sorted, f_sorted = uinv[order], face_of[order]
+    same = e_sorted[1:] == e_sorted[:-1]
+    rows, cols = f_sorted[1:][same], f_sorted[:-1][same]
+    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(nf, nf))
+    n_parts, part = connected_components(adj, directed=False)
+    part = part.astype(np.int64)
+    good_face = good_edge.reshape(nf, 3).all(axis=1)
+    closed = np.ones(n_parts, bool)
+    np.logical_and.at(closed, part, good_face)
+    tri = v[f]
+    vol = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2]))
+    signed = np.zeros(n_parts)
+    np.add.at(signed, part, vol)
+    side = np.where(closed & (signed > 0), 1, np.where(closed & (signed < 0), -1, 0))
+    box = np.empty((n_parts, 2, 3))
+    box[:, 0] = np.inf
+    box[:, 1] = -np.inf
+    np.minimum.at(box[:, 0], part, tri.min(axis=1))
+    np.maximum.at(box[:, 1], part, tri.max(axis=1))
+    return part, side.astype(np.int8), box

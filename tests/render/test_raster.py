@@ -261,3 +261,45 @@ def test_a_big_scene_shows_by_the_ray_caster_and_paint_still_by_z_buffer(procedu
             np.testing.assert_array_equal(getattr(fast, f), getattr(ref, f), err_msg=f)
         other = label_sample(ray, intr, a.depth_m[i], a.pose[i], cfg)
         assert np.linalg.norm(fast.goto - other.goto) <= 1.6
+
+
+def _box(lo: np.ndarray, hi: np.ndarray, inward: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A closed axis-aligned box, 12 triangles wound outwards (or inwards)."""
+    import trimesh
+
+    m = trimesh.creation.box(bounds=np.array([lo, hi], np.float64))
+    f = np.asarray(m.faces, np.int64)
+    return np.asarray(m.vertices, np.float64), (f[:, ::-1] if inward else f)
+
+
+def test_closed_solids_are_found_and_oriented():
+    from datafactory.render.zbuffer import closed_solids
+
+    v1, f1 = _box(np.zeros(3), np.ones(3))
+    v2, f2 = _box(np.full(3, 2.0), np.full(3, 3.0), inward=True)
+    plane_v = np.array([[5.0, 0, 0], [6, 0, 0], [6, 1, 0], [5, 1, 0]])
+    plane_f = np.array([[0, 1, 2], [0, 2, 3]])
+    verts = np.vstack([v1, v2, plane_v])
+    faces = np.vstack([f1, f2 + len(v1), plane_f + len(v1) + len(v2)])
+    part, side, box = closed_solids(verts, faces)
+    assert len(side) == 3
+    assert side[part[0]] == 1 and side[part[12]] == -1 and side[part[24]] == 0
+    np.testing.assert_array_equal(box[part[0]], [[0, 0, 0], [1, 1, 1]])
+
+
+def test_skipping_the_far_side_of_closed_solids_changes_no_pixel(procedural):  # noqa: ANN001
+    scene, intr, poses = procedural
+    ras = RasterRenderer(scene, threads=1)
+    assert (ras._side != 0).any()  # the procedural scene has closed solids to skip
+    for T in poses:
+        pose = Pose(T)
+        views = Views(intr, pose.R, pose.t[None])
+        dirs32 = views.dirs.astype(np.float32).astype(np.float64)
+        k = (intr.fx, intr.fy, intr.cx, intr.cy)
+        args = (ras._verts, ras._faces, pose.t.astype(np.float32).astype(np.float64)[None])
+        z0, id0 = draw(*args, pose.R, dirs32, intr.width, intr.height, k, 1, True)
+        z1, id1 = draw(
+            *args, pose.R, dirs32, intr.width, intr.height, k, 1, True, ras._backface(views)
+        )
+        np.testing.assert_array_equal(id1, id0)
+        assert z1.tobytes() == z0.tobytes()
