@@ -160,11 +160,11 @@ def _draw_view(  # noqa: PLR0913, C901
                     vs[m] = fy * py / NEAR_M + cy
                     m += 1
             umin, umax, vmin, vmax = us[0], us[0], vs[0], vs[0]
-            for j in range(1, m):
-                umin = min(umin, us[j])
-                umax = max(umax, us[j])
-                vmin = min(vmin, vs[j])
-                vmax = max(vmax, vs[j])
+            for q in range(1, m):
+                umin = min(umin, us[q])
+                umax = max(umax, us[q])
+                vmin = min(vmin, vs[q])
+                vmax = max(vmax, vs[q])
         umin -= BOX_MARGIN_PX
         vmin -= BOX_MARGIN_PX
         umax += BOX_MARGIN_PX
