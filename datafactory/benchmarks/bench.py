@@ -238,36 +238,55 @@ def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
         c = capture(r, intr, draws.poses)
         caps += [(r, c.depth_m[i], c.pose[i]) for i in range(k)]
     st: dict = {}
-    goto, lookat, abs_err, rel_err = [], [], [], []
-    flips = 0
+    diff = LabelDiff()
     for r, depth, pose in caps:
         ex = _geometric(r, intr, depth, pose, _with_stride(man, 1))
         ad = _geometric(r, intr, depth, pose, _with_stride(man, stride), st)
-        goto.append(float(np.hypot(*(ad.goto - ex.goto))))
-        lookat.append(float(np.hypot(*(ad.lookat - ex.lookat))))
-        flips += int(ad.non_exposing != ex.non_exposing)
-        v = ex.candidate_valid
-        d = np.abs(ad.unseen_count[v].astype(np.int64) - ex.unseen_count[v])
-        abs_err += d.tolist()
-        rel_err += (d / np.maximum(ex.unseen_count[v], 1)).tolist()
-
-    def mm(x: list) -> dict:
-        return (
-            {"median": float(np.median(x)), "max": float(np.max(x))}
-            if x
-            else {"median": None, "max": None}
-        )
-
+        diff.add(ex, ad)
     return {
         "stride": stride,
         "samples": len(caps),
         "rays_per_pixel": st["rays"] / st["pixels"] if st.get("pixels") else None,
-        "goto_px": mm(goto),
-        "lookat_px": mm(lookat),
-        "count_abs": mm(abs_err),
-        "count_rel": mm(rel_err),
-        "non_exposing_flips": flips,
+        **diff.summary(),
     }
+
+
+def _mm(x: list) -> dict:
+    """Median, min and max of ``x`` (None each when empty)."""
+    if not x:
+        return {"median": None, "min": None, "max": None}
+    return {"median": float(np.median(x)), "min": float(np.min(x)), "max": float(np.max(x))}
+
+
+class LabelDiff:
+    """How far one labelling is from a reference, accumulated sample by sample: Goto and
+    Lookat distance (pixels), non-exposing flag flips, unseen-count error per valid
+    candidate (pixels and relative)."""
+
+    def __init__(self) -> None:
+        self.goto: list[float] = []
+        self.lookat: list[float] = []
+        self.count_abs: list[float] = []
+        self.count_rel: list[float] = []
+        self.flips = 0
+
+    def add(self, ref, other) -> None:  # noqa: ANN001 - two SampleLabels
+        self.goto.append(float(np.hypot(*(other.goto - ref.goto))))
+        self.lookat.append(float(np.hypot(*(other.lookat - ref.lookat))))
+        self.flips += int(other.non_exposing != ref.non_exposing)
+        v = ref.candidate_valid
+        d = np.abs(other.unseen_count[v].astype(np.int64) - ref.unseen_count[v])
+        self.count_abs += d.tolist()
+        self.count_rel += (d / np.maximum(ref.unseen_count[v], 1)).tolist()
+
+    def summary(self) -> dict:
+        return {
+            "goto_px": _mm(self.goto),
+            "lookat_px": _mm(self.lookat),
+            "count_abs": _mm(self.count_abs),
+            "count_rel": _mm(self.count_rel),
+            "non_exposing_flips": self.flips,
+        }
 
 
 def backend_agreement(plan, n_samples: int, backend: str, reference: str = "raycast") -> dict:  # noqa: ANN001
@@ -291,8 +310,9 @@ def backend_agreement(plan, n_samples: int, backend: str, reference: str = "rayc
     cfg = LabelConfig.of(man)
     shards = max(1, min(man.run.shards, n_samples))
     per = [n_samples // shards + (s < n_samples % shards) for s in range(shards)]
-    same, depth_close, depth_rel, goto, lookat, abs_err, rel_err = [], [], [], [], [], [], []
-    flips = n = 0
+    same, depth_close, depth_rel = [], [], []
+    diff = LabelDiff()
+    n = 0
     for shard, k in enumerate(per):
         ref = renderer_for(
             replace(plan1, manifest=with_backend(man, reference)), plan1.scene_for_shard(shard)
@@ -323,33 +343,17 @@ def backend_agreement(plan, n_samples: int, backend: str, reference: str = "rayc
                 depth_close.append(float(np.mean(rel <= 1e-4)))
                 depth_rel.append(float(np.median(rel)))
             a = label_sample(ref, intr, c.depth_m[i], c.pose[i], cfg)
-            b = label_sample(other, intr, c.depth_m[i], c.pose[i], cfg)
-            goto.append(float(np.hypot(*(a.goto - b.goto))))
-            lookat.append(float(np.hypot(*(a.lookat - b.lookat))))
-            flips += int(a.non_exposing != b.non_exposing)
-            v = a.candidate_valid
-            d = np.abs(b.unseen_count[v].astype(np.int64) - a.unseen_count[v])
-            abs_err += d.tolist()
-            rel_err += (d / np.maximum(a.unseen_count[v], 1)).tolist()
+            diff.add(a, label_sample(other, intr, c.depth_m[i], c.pose[i], cfg))
             n += 1
-
-    def mm(x: list) -> dict:
-        if not x:
-            return {"median": None, "min": None, "max": None}
-        return {"median": float(np.median(x)), "min": float(np.min(x)), "max": float(np.max(x))}
 
     return {
         "backend": backend,
         "reference": reference,
         "samples": n,
-        "hit_agreement": mm(same),
-        "depth_within_1e-4": mm(depth_close),
-        "depth_rel_median": mm(depth_rel),
-        "goto_px": mm(goto),
-        "lookat_px": mm(lookat),
-        "count_abs": mm(abs_err),
-        "count_rel": mm(rel_err),
-        "non_exposing_flips": flips,
+        "hit_agreement": _mm(same),
+        "depth_within_1e-4": _mm(depth_close),
+        "depth_rel_median": _mm(depth_rel),
+        **diff.summary(),
     }
 
 
