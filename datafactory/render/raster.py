@@ -176,10 +176,16 @@ class RasterRenderer:
         z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf)
         return [self._resolved(views, dirs32, g, ids[g]) for g in range(len(views))]
 
-    def _resolved(self, views: Views, dirs32: F64, g: int, prim: I64) -> Hits:
-        """View ``g``'s hits of the z-buffer's triangles ``prim`` (-1 = none) per pixel."""
+    def _resolved(
+        self, views: Views, dirs32: F64, g: int, prim: I64, pix: I64 | None = None
+    ) -> Hits:
+        """View ``g``'s hits of the z-buffer's triangles ``prim`` (-1 = none) per pixel, at
+        the pixels ``pix`` only when given."""
         t, bary = resolve(self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32, prim)
-        return hits_of(t, prim, bary, dirs32.astype(np.float32), self._face_normals)
+        if pix is None:
+            return hits_of(t, prim, bary, dirs32.astype(np.float32), self._face_normals)
+        d32 = dirs32[pix].astype(np.float32)
+        return hits_of(t[pix], prim[pix], bary[pix], d32, self._face_normals)
 
     def render(self, intr: Intrinsics, pose: Pose, overlay: PaintOverlay | None = None) -> Frame:
         views = Views(intr, pose.R, np.asarray(pose.t, np.float64)[None])
@@ -240,7 +246,7 @@ class RasterRenderer:
                 prim = np.full(n, -1, np.int64)
                 prim[pix] = ids[g, pix]
                 index.append(g * n + pix)
-                parts.append(self._resolved(views, dirs32, g, prim).take(pix))
+                parts.append(self._resolved(views, dirs32, g, prim, pix))
         if not parts:
             return np.zeros(0, np.int64), Hits.concat([])
         return np.concatenate(index), Hits.concat(parts)
