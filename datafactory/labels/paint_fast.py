@@ -12,7 +12,8 @@ paint red. This module computes exactly that set, with less work:
   :data:`MAX_RAYS_PER_CALL`), which amortises the per-call cost and lets the backend use
   its threads in-process;
 - the paint BVH holds only the triangles some candidate ray can reach
-  (:func:`~datafactory.labels.frustum.reachable_faces`);
+  (:func:`~datafactory.labels.frustum.reachable_faces`), on a backend that builds one
+  (:attr:`~datafactory.render.base.Renderer.culls_overlay`);
 - only pixels that hit the scene and are not painted are shaded (painted pixels are
   red whatever their shade, so their ΔE is 0, never above a positive threshold);
 - ΔE > threshold is looked up in a per-process table over the 2^24 sRGB colours,
@@ -113,7 +114,9 @@ class PaintFast:
         pixels: list[np.ndarray] = []
         if idx.size:
             origins = cands.poses[idx, :3, 3]
-            faces = pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, origins)]
+            faces = pm.faces
+            if renderer.culls_overlay:  # the same labels either way (frustum.py)
+                faces = faces[reachable_faces(pm.vertices, faces, intr, pose, origins)]
             overlay = renderer.make_overlay(pm.vertices, faces)
             pixels = unseen_pixels(
                 renderer, overlay, intr, pose, origins, cfg.labels.delta_e_threshold

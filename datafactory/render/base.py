@@ -165,6 +165,14 @@ class Renderer(Protocol):
     def paint_tol_rel(self) -> float: ...
 
     @property
+    def culls_overlay(self) -> bool:
+        """Whether a paint overlay should hold only the triangles some candidate ray can
+        reach (:func:`~datafactory.labels.frustum.reachable_faces`): true where an overlay
+        costs per triangle up front (a BVH), false where each view rejects the rest for
+        less than the cull costs (a z-buffer). Either way the labels are the same."""
+        ...
+
+    @property
     def nbytes(self) -> int:
         """Bytes this renderer holds (its scene, acceleration structure and tables), as
         estimated for a per-process cache bounded by memory."""

@@ -149,6 +149,8 @@ class RasterRenderer:
             )
         return self._exact_renderer
 
+    culls_overlay = False  # a view rejects off-screen paint for less than the cull costs
+
     @property
     def nbytes(self) -> int:
         """The scene's arrays, the ray caster's BVH (every run casts poses with it) and the

@@ -170,6 +170,8 @@ class RaycastRenderer:
         self._shader = shader if shader is not None else Shader(scene, texture_cone_rad)
         self._face_normals = self._shader.face_normals
 
+    culls_overlay = True  # the paint BVH is built per sample: fewer triangles, less work
+
     @property
     def nbytes(self) -> int:
         """The scene's arrays plus :data:`BVH_BYTES_PER_TRIANGLE` per triangle."""
