@@ -22,7 +22,7 @@ import numpy as np
 from datafactory.audits.base import AuditConfig, stats
 from datafactory.camera import Intrinsics, Pose
 from datafactory.labels import LabelConfig, label_sample
-from datafactory.labels.weighting import dense_label
+from datafactory.labels.weighting import dense_label, goto_lookat
 from datafactory.render.base import Renderer
 from datafactory.stages.candidates import candidate_pixels
 from datafactory.types import F32
@@ -45,14 +45,42 @@ def with_grid(cfg: LabelConfig, k: int) -> LabelConfig:
     return cfg.with_labels(kx=k, ky=k, mode="3d", store_candidate_rgb=False)
 
 
+def sparse_within_dense(intr: Intrinsics, dense_k: int) -> np.ndarray | None:
+    """Indices of the 3x3 grid's candidates among the ``dense_k`` x ``dense_k`` grid's, when
+    every one of them is a dense candidate bit for bit (``dense_k`` an odd multiple of 3:
+    cell centres (i + 1/2) / 3 = (j + 1/2) / k, and both are correctly rounded quotients of
+    the same exact numbers), else None. A candidate's pose, validity and unseen pixels
+    depend on its pixel alone, so its dense count is its sparse count (tested)."""
+    if dense_k % 3 or (dense_k // 3) % 2 == 0:
+        return None
+    r = dense_k // 3
+    idx = np.array(
+        [(r * j + r // 2) * dense_k + (r * i + r // 2) for j in range(3) for i in range(3)]
+    )
+    dense, sparse = candidate_pixels(intr, dense_k, dense_k), candidate_pixels(intr, 3, 3)
+    return idx if dense[idx].tobytes() == sparse.tobytes() else None
+
+
 def density_sample(
     renderer: Renderer, intr: Intrinsics, depth_m: F32, pose: Pose, cfg: AuditConfig
 ) -> dict[str, np.ndarray | np.bool_]:
     """Sparse (3x3, weighted) and dense (``dense_k`` squared, argmax N) labels of one capture,
     both with the manifest's labelling method."""
-    sparse = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, 3))
     k = cfg.audit.dense_k
     dense = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, k))
+    sub = sparse_within_dense(intr, k)
+    if sub is None:
+        sparse = label_sample(renderer, intr, depth_m, pose, with_grid(cfg.labels, 3))
+        s_goto, s_look, s_non = sparse.goto, sparse.lookat, sparse.non_exposing
+    else:  # the 3x3 candidates are dense candidates: their counts, weighted
+        s_goto, s_look, s_non = goto_lookat(
+            dense.unseen_count[sub],
+            dense.unseen_centroid[sub],
+            candidate_pixels(intr, 3, 3),
+            depth_m,
+            intr.shape,
+            cfg.labels.labels.non_exposing_fraction,
+        )
     d_goto, d_look, d_non = dense_label(
         dense.unseen_count,
         dense.unseen_centroid,
@@ -62,9 +90,9 @@ def density_sample(
         cfg.labels.labels.non_exposing_fraction,
     )
     return {
-        "sparse_goto": sparse.goto,
-        "sparse_lookat": sparse.lookat,
-        "sparse_non_exposing": np.bool_(sparse.non_exposing),
+        "sparse_goto": s_goto,
+        "sparse_lookat": s_look,
+        "sparse_non_exposing": np.bool_(s_non),
         "dense_goto": d_goto,
         "dense_lookat": d_look,
         "dense_non_exposing": np.bool_(d_non),

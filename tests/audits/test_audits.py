@@ -12,7 +12,7 @@ from conftest import cam_pose, room_with_box
 from datafactory.audits import AuditConfig
 from datafactory.audits.density import PAPER_DENSITY, density_table
 from datafactory.audits.visibility import visibility_sample, visibility_table
-from datafactory.camera import Intrinsics
+from datafactory.camera import Intrinsics, Pose
 from datafactory.executor.local import LocalExecutor
 from datafactory.labels.weighting import dense_label
 from datafactory.manifest import parse_manifest
@@ -174,3 +174,34 @@ def test_the_density_audit_labels_with_the_manifests_method(tmp_path: Path):
 
     arr = np.load(out / "audit" / "density.npz")
     np.testing.assert_array_equal(arr["sparse_goto"], open_dataset(out).array("goto")[:2])
+
+
+@pytest.mark.parametrize("method", ["paint", "geometric"])
+@pytest.mark.parametrize("backend", ["raycast", "raster"])
+def test_the_sparse_label_from_the_dense_candidates_is_the_3x3_labelling(method, backend):  # noqa: ANN001
+    """The density audit takes the 3x3 label from the 9x9 candidates it shares with it (bit
+    for bit the same pixels): equal to labelling the 3x3 grid on its own."""
+    from datafactory.audits.density import density_sample, sparse_within_dense, with_grid
+    from datafactory.labels import label_sample
+    from datafactory.render import make_renderer
+    from datafactory.scenes.procedural import ProceduralConfig, generate_scene
+    from datafactory.stages.capture import capture
+    from datafactory.stages.poses import sample_poses
+
+    man = parse_manifest({"labels": {"method": method}})
+    rng = np.random.default_rng(np.random.SeedSequence(31))
+    scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
+    r = make_renderer(backend, scene, threads=1)
+    intr = Intrinsics.from_fov(64, 48, 90.0)
+    cap = capture(r, intr, sample_poses(r, scene.bounds, man.poses, 4, rng).poses)
+    cfg = AuditConfig.of(man)
+    assert sparse_within_dense(intr, cfg.audit.dense_k) is not None  # the default 9x9 shares them
+    exposing = 0
+    for i in range(len(cap.pose)):
+        row = density_sample(r, intr, cap.depth_m[i], Pose(cap.pose[i]), cfg)
+        alone = label_sample(r, intr, cap.depth_m[i], cap.pose[i], with_grid(cfg.labels, 3))
+        np.testing.assert_array_equal(row["sparse_goto"], alone.goto)
+        np.testing.assert_array_equal(row["sparse_lookat"], alone.lookat)
+        assert bool(row["sparse_non_exposing"]) == alone.non_exposing
+        exposing += int(not alone.non_exposing)
+    assert exposing >= 1  # a weighted label was compared, not only fallbacks
