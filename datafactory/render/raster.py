@@ -13,10 +13,11 @@ Queries that are not pixel grids (:meth:`RasterRenderer.cast` of arbitrary rays,
 :meth:`~RasterOverlay.cast_t`) go to the ray caster, built when first needed: the ray
 caster stays the exact reference and this backend only replaces the views.
 
-Differences from the ray caster, measured by ``python -m datafactory.benchmarks.raster``
-and pinned by ``tests/render/test_raster.py``: the same triangle at (nearly) every pixel,
-depth within 1e-6 relative where both find it; a pixel whose ray grazes a shared edge may
-go to the other triangle (the fill rule gives it to exactly one).
+Differences from the ray caster, measured by ``datafactory bench`` (its backend
+agreement rows) and pinned by ``tests/render/test_raster.py``: the same triangle at
+nearly every pixel (99.8%) and the same plane at all of them, depth within 1e-6 relative
+where both find it; a pixel whose ray runs along an edge shared within a plane (or hits
+coplanar faces) may go to the other triangle (the fill rule gives it to exactly one).
 """
 
 from __future__ import annotations
@@ -46,8 +47,8 @@ OUTSIDE_SLACK_M = 1e-4
 """A camera closer than this to a closed solid's bounding box counts as inside it (its far
 side is drawn)."""
 RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2 + 8
-"""The z-buffer's own copies: int64 faces and float64 vertices (about half a vertex per
-triangle in a closed mesh)."""
+"""The z-buffer's own copies: int64 faces, float64 vertices (about half a vertex per
+triangle in a closed mesh) and the closed-solid part of every triangle."""
 
 
 def _as_f32_f64(a: np.ndarray) -> F64:
