@@ -43,9 +43,9 @@ GRID = 3
 SIZE = 224
 
 
-def bench_manifest(base: Manifest | None = None, backend: str | None = None) -> Manifest:
-    """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only;
-    ``backend``: its ``[render] backend`` (the default's otherwise)."""
+def bench_manifest(base: Manifest | None = None) -> Manifest:
+    """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only
+    (each backend is then measured by :func:`with_backend`)."""
     man = Manifest()
     upd = {
         "run": man.run.model_copy(
@@ -63,8 +63,6 @@ def bench_manifest(base: Manifest | None = None, backend: str | None = None) -> 
     }
     if base is not None:
         upd["scenes"] = base.scenes
-    if backend is not None:
-        upd["render"] = man.render.model_copy(update={"backend": backend})
     return man.model_copy(update=upd)
 
 
@@ -146,7 +144,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN00
         def painted():  # noqa: ANN202
             pm = paint_reference(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
             ov = r.make_overlay(pm.vertices, pm.faces)
-            if man.render.backend == "raycast":  # its paint BVH is built on first use
+            if r.culls_overlay:  # a paint BVH, built on first use: inside the clock
                 ov.cast_t(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))
             return ov
 
