@@ -234,11 +234,25 @@ class LabelsSection(_Strict):
     paint_tolerance_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.02
     paint_tolerance_rel: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.01
     store_candidate_rgb: Bool = False
+    fallback_2d: Literal["centre_row", "image"] = "centre_row"
+    """``mode = "2d"`` only: where the non-exposing fallback (the deepest pixel) is looked
+    for. ``centre_row``: on the centre row, the line the 2D labels lie on (the paper's
+    1 x k reading; a level flight toward it stays level); ``image``: anywhere in the image
+    (often a ceiling corner; the first release's 2D data). In the manifest hash only for
+    2D labels away from ``"image"``."""
 
     @property
     def grid(self) -> tuple[int, int]:
         """(kx, ky) actually used: the 2D mode forces one row."""
         return (self.kx, 1) if self.mode == "2d" else (self.kx, self.ky)
+
+    def fallback_row(self, height: int) -> float | None:
+        """The row (y, pixels) of the non-exposing fallback in an image ``height`` tall:
+        the centre row ``(H - 1) / 2`` (the 2D candidates' row) for 2D labels with
+        ``fallback_2d = "centre_row"``, else None (the whole image)."""
+        if self.mode == "2d" and self.fallback_2d == "centre_row":
+            return 0.5 * height - 0.5
+        return None
 
 
 class AuditSection(_Strict):
@@ -316,6 +330,9 @@ class Manifest(_Strict):
                 table = table[part]
             if table.get(key, default) == default:
                 table.pop(key, None)
+        labels = data["labels"]
+        if labels.get("mode") != "2d" or labels.get("fallback_2d") == "image":
+            labels.pop("fallback_2d", None)  # no effect in 3D; "image" is the first release's
         scenes = data["scenes"]
         if not scenes.get("files"):
             if scenes.get("up_axis") == "auto":

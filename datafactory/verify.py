@@ -1,8 +1,8 @@
 """`datafactory verify DIR`: every shard's checksums, schema, value ranges and label consistency.
 
 Each complaint is one line naming the array and what is wrong; a shard is good when it
-has none. The schema is what :func:`~datafactory.pipeline.compute_shard` and
-:func:`~datafactory.stages.label.label_capture` write.
+has none. The schema is :data:`datafactory.io.schema.ARRAYS`, the table the shard writer
+uses.
 """
 
 from __future__ import annotations
@@ -14,29 +14,11 @@ import numpy as np
 
 from datafactory.errors import ShardError
 from datafactory.io.location import Location, as_location
+from datafactory.io.schema import ARRAYS, required
 from datafactory.io.shard import checksum_problems, open_group, read_array, read_manifest
 
 GOTO_TOL_PX = 1e-4
 ROTATION_TOL = 1e-6
-
-# name -> (shape with symbols N, H, W, K, dtype)
-CAPTURE_SCHEMA = {
-    "rgb": (("N", "H", "W", 3), "uint8"),
-    "depth": (("N", "H", "W"), "float32"),
-    "pose": (("N", 4, 4), "float64"),
-    "scene_id": (("N",), "int32"),
-    "intrinsics": ((3, 3), "float64"),
-}
-LABEL_SCHEMA = {
-    "goto": (("N", 2), "float32"),
-    "lookat": (("N", 2), "float32"),
-    "unseen_count": (("N", "K"), "int32"),
-    "unseen_centroid": (("N", "K", 2), "float32"),
-    "candidate_valid": (("N", "K"), "bool"),
-    "non_exposing": (("N",), "bool"),
-    "candidate_pixels": (("K", 2), "float32"),
-}
-OPTIONAL_SCHEMA = {"candidate_rgb": (("N", "K", "H", "W", 3), "uint8")}
 
 
 @dataclass(frozen=True)
@@ -54,12 +36,14 @@ def _fmt(shape: tuple) -> str:
 
 
 def check_schema(arrays: dict, dims: dict[str, int], labels: bool) -> list[str]:
-    """Missing arrays, wrong shapes and dtypes (``arrays``: name -> anything with .shape, .dtype)."""
-    schema = {**CAPTURE_SCHEMA, **(LABEL_SCHEMA if labels else {})}
+    """Missing arrays, wrong shapes and dtypes (``arrays``: name -> anything with .shape,
+    .dtype), against :data:`datafactory.io.schema.ARRAYS`."""
+    must = {a.name for a in required(labels)}
     out = []
-    for name, (shape, dtype) in {**schema, **OPTIONAL_SCHEMA}.items():
+    for sp in ARRAYS:
+        name, shape, dtype = sp.name, sp.shape, sp.dtype
         if name not in arrays:
-            if name in schema:
+            if name in must:
                 out.append(f"array {name!r} is missing")
             continue
         a = arrays[name]
@@ -150,9 +134,15 @@ def check_ranges(a: dict[str, np.ndarray], h: int, w: int) -> list[str]:
 
 
 def check_consistency(
-    a: dict[str, np.ndarray], h: int, w: int, non_exposing_fraction: float
+    a: dict[str, np.ndarray],
+    h: int,
+    w: int,
+    non_exposing_fraction: float,
+    fallback_row: float | None = None,
 ) -> list[str]:
-    """The stored goto and lookat equal goto_lookat() of the stored counts and centroids."""
+    """The stored goto and lookat equal goto_lookat() of the stored counts and centroids
+    (the fallback on ``fallback_row`` when given); ``blocked``, where stored, is "no
+    candidate valid"."""
     from datafactory.labels.weighting import goto_lookat
 
     need = (
@@ -178,6 +168,7 @@ def check_consistency(
                 a["depth"][i],
                 (h, w),
                 non_exposing_fraction,
+                fallback_row,
             )
             dg = float(np.hypot(*(a["goto"][i].astype(np.float64) - g)))
             dm = float(np.hypot(*(a["lookat"][i].astype(np.float64) - m)))
@@ -202,6 +193,14 @@ def check_consistency(
             f"array 'non_exposing': disagrees with the stored counts in {len(bad_ne)} samples, "
             f"first sample {bad_ne[0]}"
         )
+    if "blocked" in a and "candidate_valid" in a:
+        want_b = ~np.asarray(a["candidate_valid"]).any(axis=1)
+        bad_b = np.flatnonzero(np.asarray(a["blocked"]) != want_b)
+        if bad_b.size:
+            out.append(
+                f"array 'blocked': is not 'no candidate valid' in {bad_b.size} samples, "
+                f"first sample {int(bad_b[0])}"
+            )
     return out
 
 
@@ -240,8 +239,15 @@ def verify_shard(zpath: Location, mpath: Location, man: dict | None) -> ShardRep
     schema = check_schema(stored, {"N": n, "H": h, "W": w, "K": n_cand}, labels_on)
     problems += [p for p in schema if p not in problems]
     problems += check_ranges(arrays, h, w)
-    fraction = float((man or {}).get("labels", {}).get("non_exposing_fraction", 0.015))
-    problems += check_consistency(arrays, h, w, fraction)
+    labels = (man or {}).get("labels", {})
+    fraction = float(labels.get("non_exposing_fraction", 0.015))
+    # a run.json written before [labels] fallback_2d existed made 2D data with "image"
+    row = (
+        0.5 * h - 0.5
+        if labels.get("mode") == "2d" and labels.get("fallback_2d", "image") == "centre_row"
+        else None
+    )
+    problems += check_consistency(arrays, h, w, fraction, row)
     return ShardReport(name, problems)
 
 

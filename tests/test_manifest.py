@@ -103,9 +103,24 @@ def test_the_checked_in_manifests_keep_the_hash_of_the_first_release_on_the_ray_
     ``backend = "raycast"`` gives the first release's data and hash."""
     root = Path(__file__).resolve().parents[1]
     first = {"smoke": "437ad5f8e169", "paper-3d": "388e125c5e90", "paper-2d": "eb20e00119fb"}
-    now = {"smoke": "a62b1b4f6dda", "paper-3d": "834ec3fb70fa", "paper-2d": "10c1b22b2441"}
+    now = {"smoke": "a62b1b4f6dda", "paper-3d": "834ec3fb70fa", "paper-2d": "4a7c4b9bcb58"}
     for name, h in first.items():
         man = load_manifest(root / f"manifests/{name}.toml")
         assert man.render.backend == "raster"
-        assert _raycast(man).hash().startswith(h), name
+        if man.labels.mode == "2d":  # the centre-row fallback changed 2D data (and its hash)
+            assert _raycast(man).hash() != _raycast(_image_fallback(man)).hash()
+            assert _raycast(_image_fallback(man)).hash().startswith(h), name
+        else:
+            assert _raycast(man).hash().startswith(h), name
         assert man.hash().startswith(now[name]), name
+
+
+def _image_fallback(man):  # noqa: ANN001, ANN202
+    return man.model_copy(update={"labels": man.labels.model_copy(update={"fallback_2d": "image"})})
+
+
+def test_the_2d_fallback_setting_enters_the_hash_only_for_2d_labels():
+    root = Path(__file__).resolve().parents[1]
+    three = load_manifest(root / "manifests/smoke.toml")
+    assert three.labels.mode == "3d"
+    assert three.hash() == _image_fallback(three).hash()  # no effect in 3D, no new hash

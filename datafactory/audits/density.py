@@ -80,6 +80,7 @@ def density_sample(
             depth_m,
             intr.shape,
             cfg.labels.labels.non_exposing_fraction,
+            cfg.labels.labels.fallback_row(intr.height),
         )
     d_goto, d_look, d_non = dense_label(
         dense.unseen_count,
@@ -88,6 +89,7 @@ def density_sample(
         depth_m,
         intr.shape,
         cfg.labels.labels.non_exposing_fraction,
+        cfg.labels.labels.fallback_row(intr.height),
     )
     return {
         "sparse_goto": s_goto,

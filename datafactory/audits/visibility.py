@@ -146,7 +146,13 @@ def visibility_sample(
     labels = {}
     for key in ("paint", "geometric"):
         labels[key] = goto_lookat(
-            cnt[key], cent[key], pixels, depth_m, intr.shape, lab.non_exposing_fraction
+            cnt[key],
+            cent[key],
+            pixels,
+            depth_m,
+            intr.shape,
+            lab.non_exposing_fraction,
+            lab.fallback_row(intr.height),
         )
     return {
         **cnt,

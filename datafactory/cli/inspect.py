@@ -208,7 +208,13 @@ def count(
         if out is not None:
             cv2.imwrite(str(out / f"sample-{i:05d}-candidate-{k:02d}.png"), f.rgb[..., ::-1])
     goto, lookat, non_exp = goto_lookat(
-        counts, cents, pix, depth, intr.shape, lab.non_exposing_fraction
+        counts,
+        cents,
+        pix,
+        depth,
+        intr.shape,
+        lab.non_exposing_fraction,
+        lab.fallback_row(intr.height),
     )
     hw = intr.width * intr.height
     for j in range(len(pix)):

@@ -51,8 +51,35 @@ class FlightsSection(BaseModel):
     (1 = every pixel)."""
     collision: Literal["bbox", "contact"] = "bbox"
     """What ends a flight: ``bbox``, a move that crosses an object's bounding box (the
-    paper's test-time rule); ``contact``, a move that touches the mesh (its training-time
-    rule). Both are counted either way."""
+    paper's test-time rule) *or* passes through the mesh (a wall of a room that encloses
+    the start has no box that counts, yet a move through it is never flown); ``contact``,
+    a move that touches the mesh (its training-time rule). Both are counted either way."""
+    blocked: Literal["turn", "fallback"] = "turn"
+    """What a pilot does when it is *blocked*: no move of the label grid is valid (the
+    whole view is closer than ``[labels] step_m + [poses] clearance_m``). ``turn``: turn in
+    place by ``blocked_turn_deg`` toward the deeper half of the view (what a drone should do
+    rather than fly into a wall it can see); ``fallback``: the paper's plain fallback move
+    toward the deepest pixel (which then usually collides). A flight that is still blocked
+    after turning a full circle ends as ``blocked``. The teacher, ``forward`` and models
+    with a blocked head say when they are blocked; ``random`` never does (it is blind)."""
+    blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 180.0
+    """The turn in place of ``blocked = "turn"``: 180 degrees faces where the flight came
+    from, which was free (BENCHMARKS.md compares 90)."""
+    start_height_m: tuple[
+        Annotated[float, Strict(), Field(ge=0, le=100.0)],
+        Annotated[float, Strict(), Field(ge=0, le=100.0)],
+    ] = (0.5, 1.8)
+    """Flights start at this height above the floor below them (the scene's floor levels:
+    the heights that hold at least a tenth of its upward-facing area). The default lets a
+    level (2D) flight pass the procedural scenes' 2.1 m door lintels with the 0.3 m
+    clearance; both modes start from the same positions. ``[0, 100]`` keeps every free
+    start."""
+    coverage_steps: Annotated[
+        list[Annotated[int, Strict(), Field(ge=1, le=100_000)]], Field(max_length=32)
+    ] = [10, 25, 50, 100, 250, 500]
+    """Steps at which the surface seen so far is reported (``surface_seen_pct_at``); a
+    flight that ended earlier keeps its last value, so short flights cannot game it. Steps
+    beyond ``max_steps`` are left out."""
     collision_margin_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.0
     """Bounding boxes grow by this much on every side (the paper's drone is a point)."""
     nbv_yaw_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 25.0
@@ -67,9 +94,20 @@ class FlightsSection(BaseModel):
         named: tuple[tuple[str, list[str]], ...] = (
             ("policies", list(self.policies)),
             ("modes", [str(m) for m in self.modes]),
+            ("coverage_steps", [str(k) for k in self.coverage_steps]),
         )
         for key, items in named:
             dup = sorted({x for x in items if items.count(x) > 1})
             if dup:
                 raise ValueError(f"{key} lists {', '.join(dup)} more than once")
+        lo, hi = self.start_height_m
+        if lo > hi:
+            raise ValueError(
+                f"start_height_m = [{lo}, {hi}]: the minimum must not exceed the maximum"
+            )
         return self
+
+    @property
+    def coverage_at(self) -> list[int]:
+        """``coverage_steps`` up to ``max_steps``, ascending."""
+        return sorted(k for k in self.coverage_steps if k <= self.max_steps)

@@ -6,18 +6,16 @@ its target and every draw of its policy come from
 worker flies it. The start and target do not depend on the policy: every policy flies
 from the same starts toward the same targets (and both modes from the same positions).
 
-The protocol (the paper's "Experimental settings"): capture RGB-D; the pilot commands;
-the camera moves (:func:`datafactory.flights.motion.next_pose`); a move that collides
-ends the flight where it was (the pose is not reached); otherwise the new pose is
-captured and its rays update the voxel map. The flight also ends after ``max_steps``
-moves, or when fewer than ``stall_voxels`` new voxels were seen at each of the last
-``stall_steps`` poses.
+The world of a flight is :class:`FlightSim` (the protocol is in its docstring); a pilot
+commands each step, and a blocked pilot's command goes through :func:`blocked_rule`
+(``[flights] blocked``). Every flight records why it ended (:data:`END_REASONS`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import re
 import time
 import zlib
@@ -27,62 +25,37 @@ from pathlib import Path
 import numpy as np
 
 from datafactory.camera import Pose
-from datafactory.errors import SceneError
-from datafactory.flights.motion import Collider, next_pose
+from datafactory.flights.config import FlightsSection
+from datafactory.flights.motion import Collider, Command, next_pose, turn_toward_deeper_half
 from datafactory.flights.painted import PaintedSurface, surface_probes
 from datafactory.flights.policies import Observation, make_policy, model_spec
 from datafactory.flights.scene import per_scene, scene_boxes, scene_voxels
+from datafactory.flights.starts import start_pose, target_point
 from datafactory.flights.voxels import VoxelMap
 from datafactory.io.atomic import write_npz
 from datafactory.manifest import Manifest
 from datafactory.pipeline import RunPlan, renderer_for
-from datafactory.render.base import Renderer
 from datafactory.seeding import Stage, rng_for
-from datafactory.stages.poses import free_space_mask, sample_poses
 from datafactory.types import F64
 
-START_SLOT, TARGET_SLOT, PROBE_SLOT = 0, 1, 2
-"""``sample_id`` of the flight's start pose and target, and of a scene's paint probes
-(drawn per scene id, so no flight index ever uses slot 2)."""
+PROBE_SLOT = 2
+"""``sample_id`` of a scene's paint probes (drawn per scene id, so no flight index ever uses
+slot 2); slots 0 and 1 are the start and target (:mod:`datafactory.flights.starts`)."""
 POLICY_SLOT0 = 3
 """A policy's generator: slot ``3 + crc32(name)``."""
 
-FLIGHT_FORMAT = 1
+FLIGHT_FORMAT = 2
+"""2: ``blocked`` per command and the end reasons ``bbox``, ``contact`` and ``blocked``
+(format 1 said ``collision``)."""
+
+END_REASONS: tuple[str, ...] = ("max_steps", "stall", "bbox", "contact", "blocked")
+"""Why a flight ends: the step cap; the stall rule; a move that crosses an obstacle's
+bounding box; a move through the mesh; still blocked after turning a full circle."""
+COLLISION_ENDS = ("bbox", "contact")
 
 
 def policy_slot(name: str) -> int:
     return POLICY_SLOT0 + zlib.crc32(name.encode())
-
-
-def start_pose(renderer: Renderer, man: Manifest, mode: str, index: int) -> Pose:
-    """A collision-free enclosed pose from ``(seed, FLIGHTS, index, 0)``: the pose sampler's
-    (``[poses]``), level in the 2D mode (the same position and yaw in both modes)."""
-    cfg = man.poses
-    if mode == "2d":
-        cfg = cfg.model_copy(update={"pitch_deg": (0.0, 0.0), "roll_deg": (0.0, 0.0)})
-    rng = rng_for(man.run.seed, Stage.FLIGHTS, index, START_SLOT)
-    return Pose(sample_poses(renderer, renderer.scene.bounds, cfg, 1, rng).poses[0])
-
-
-def target_point(renderer: Renderer, man: Manifest, mode: str, start: F64, index: int) -> F64:
-    """(3,) float64 a random point of free space (``[poses] clearance_m`` from every
-    surface, enclosed); in the 2D mode at the start's height."""
-    rng = rng_for(man.run.seed, Stage.FLIGHTS, index, TARGET_SLOT)
-    c = man.poses.clearance_m
-    lo, hi = renderer.scene.bounds[0] + c, renderer.scene.bounds[1] - c
-    tried = 0
-    while tried <= man.poses.max_attempts:
-        pts = lo + rng.random((64, 3)) * (hi - lo)
-        if mode == "2d":
-            pts[:, 2] = start[2]
-        _, free = free_space_mask(renderer, pts, c)
-        ok = np.flatnonzero(free)
-        if ok.size:
-            return pts[ok[0]]
-        tried += len(pts)
-    raise SceneError(
-        f"flight {index}: no free target point in {tried} draws ([poses] clearance_m = {c})"
-    )
 
 
 @dataclass(frozen=True)
@@ -92,17 +65,19 @@ class Flight:
     poses : (S + 1, 4, 4) float64 T_world_cam, the start first.
     goto, lookat : (C, 2) float32 pixels commanded, NaN where the command had none.
     yaw_rad : (C,) float64 yaw turned (radians, + = left).
+    blocked : (C,) bool, the pilot was blocked (no valid move) at that command.
     new_voxels, new_surface, new_painted : (S + 1,) int64 per pose, the start first.
     policy_s, sim_s : (C,) float64 seconds: the pilot; the move, collision test, capture
         and map updates that followed. sim0_s: the start's capture and map update.
     target : (3,) float64 metres. surface_seen : flat ids of the surface voxels seen.
-    summary : the per-flight metrics (JSON-able).
+    summary : the per-flight metrics (JSON-able), ``end`` one of :data:`END_REASONS`.
     """
 
     poses: F64
     goto: np.ndarray
     lookat: np.ndarray
     yaw_rad: F64
+    blocked: np.ndarray
     new_voxels: np.ndarray
     new_surface: np.ndarray
     new_painted: np.ndarray
@@ -122,10 +97,12 @@ class Flight:
             "format": np.array(FLIGHT_FORMAT),
             "key": np.array(key),
             "summary": np.array(json.dumps(self.summary, sort_keys=True)),
+            "end": np.array(self.summary["end"]),
             "poses": self.poses,
             "goto": self.goto,
             "lookat": self.lookat,
             "yaw_rad": self.yaw_rad,
+            "blocked": self.blocked,
             "new_voxels": self.new_voxels,
             "new_surface": self.new_surface,
             "new_painted": self.new_painted,
@@ -144,100 +121,200 @@ def _nan2() -> np.ndarray:
     return np.full(2, np.nan, np.float32)
 
 
+def blocked_rule(cmd: Command, obs: Observation, fc: FlightsSection) -> Command:
+    """What is flown for ``cmd``: under ``[flights] blocked = "turn"`` a blocked pilot turns
+    in place (:func:`~datafactory.flights.motion.turn_toward_deeper_half`); otherwise the
+    command as given (a blocked pilot's fallback pixels)."""
+    if cmd.blocked and fc.blocked == "turn":
+        return turn_toward_deeper_half(obs.depth_m, obs.intr, fc.blocked_turn_deg)
+    return cmd
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one :meth:`FlightSim.step` did.
+
+    obs : the capture at the new pose (the old one when the move collided).
+    new_voxels, new_surface, new_painted : what the new capture saw first (0 on a collision).
+    end : why the flight ended at this step (:data:`END_REASONS`), or None.
+    bbox, contact : the move crossed an obstacle's box, touched the mesh.
+    commanded : the pose the command asked for (reached unless the move collided).
+    """
+
+    obs: Observation
+    new_voxels: int
+    new_surface: int
+    new_painted: int
+    end: str | None
+    bbox: bool
+    contact: bool
+    commanded: Pose
+
+
+class FlightSim:
+    """The world of one flight: its scene, start, target, voxel map, collision test and
+    paint probes; :meth:`step` applies one command. ``fly`` and the Gymnasium environment
+    both step this, so their trajectories are the same bytes.
+
+    The protocol (the paper's "Experimental settings"): the start is captured; each
+    command moves the camera (:func:`~datafactory.flights.motion.next_pose`); a move that
+    collides ends the flight where it was (the pose is not reached); otherwise the new pose
+    is captured and its rays update the voxel map. The flight also ends after ``max_steps``
+    moves, when fewer than ``stall_voxels`` new voxels were seen at each of the last
+    ``stall_steps`` poses, or when a pilot is still blocked after turning a full circle.
+    """
+
+    def __init__(self, plan: RunPlan, mode: str, index: int) -> None:
+        man = plan.manifest
+        self.man, self.fc, self.mode, self.index = man, man.flights, mode, index
+        self.intr = plan.intrinsics
+        self.scene_id = plan.scene_for_shard(index)
+        self.renderer = renderer_for(plan, self.scene_id)
+        self.level = mode == "2d"
+        self.pose = start_pose(self.renderer, man, mode, index)
+        self.target = target_point(self.renderer, man, mode, self.pose.t, index)
+        self.vox = scene_voxels(self.renderer.scene, self.fc.voxel_m)
+        self.vmap = VoxelMap(self.vox, self.fc.ray_stride)
+        self.collider = Collider.for_start(
+            self.renderer,
+            scene_boxes(self.renderer.scene),
+            self.pose.t,
+            self.fc.collision,
+            self.fc.collision_margin_m,
+        )
+        self.painter = None
+        if self.fc.painted_samples:
+            fc, scene_id, renderer = self.fc, self.scene_id, self.renderer
+            probes = per_scene(
+                renderer.scene,
+                ("probes", fc.painted_samples, man.run.seed, scene_id),
+                lambda: surface_probes(
+                    renderer,
+                    fc.painted_samples,
+                    rng_for(man.run.seed, Stage.FLIGHTS, scene_id, PROBE_SLOT),
+                ),
+            )
+            self.painter = PaintedSurface(renderer, probes, man.labels, self.intr)
+        self.steps = 0
+        self.stall = 0
+        self.turns_blocked = 0
+        self.end: str | None = None
+        self.bbox_crossings = 0
+        self.contacts = 0
+        # a blocked pilot that has turned this often in a row has looked all around
+        self.max_blocked_turns = math.ceil(360.0 / self.fc.blocked_turn_deg - 1e-9)
+        self.obs: Observation | None = None
+
+    def _capture(self) -> tuple[Observation, int, int, int]:
+        frame = self.renderer.render(self.intr, self.pose)
+        nv, ns = self.vmap.integrate(frame.depth_m, self.intr, self.pose)
+        npaint = self.painter.add(frame.depth_m, self.pose) if self.painter is not None else 0
+        obs = Observation(frame.rgb, frame.depth_m, self.pose.T_world_cam, self.intr, self.steps)
+        return obs, nv, ns, npaint
+
+    def reset(self) -> tuple[Observation, int, int, int]:
+        """Capture the start: (observation, new voxels, new surface voxels, new painted)."""
+        assert self.obs is None, "a FlightSim is reset once"
+        obs, nv, ns, npaint = self._capture()
+        self.obs = obs
+        return obs, nv, ns, npaint
+
+    def step(self, cmd: Command) -> StepResult:
+        """Fly ``cmd`` (as :func:`blocked_rule` resolved it) from the current pose."""
+        assert self.obs is not None and self.end is None, "step after reset, before the end"
+        nxt = next_pose(
+            self.pose, cmd, self.intr, self.fc.step_m, self.man.camera.fov_deg, self.level
+        )
+        bbox, contact = self.collider.check(self.pose.t, nxt.t)
+        self.bbox_crossings += bbox
+        self.contacts += contact
+        reason = self.collider.end_reason(bbox, contact)
+        if reason is not None:
+            self.end = reason
+            return StepResult(self.obs, 0, 0, 0, reason, bbox, contact, nxt)
+        self.pose = nxt
+        self.steps += 1
+        obs, nv, ns, npaint = self._capture()
+        self.obs = obs
+        self.stall = self.stall + 1 if nv < self.fc.stall_voxels else 0
+        self.turns_blocked = self.turns_blocked + 1 if cmd.blocked and cmd.goto_px is None else 0
+        if self.turns_blocked >= self.max_blocked_turns:
+            self.end = "blocked"
+        elif self.stall >= self.fc.stall_steps:
+            self.end = "stall"
+        elif self.steps >= self.fc.max_steps:
+            self.end = "max_steps"
+        return StepResult(obs, nv, ns, npaint, self.end, bbox, contact, nxt)
+
+
+def coverage_at(new_surface: np.ndarray, n_surface: int, steps: list[int]) -> dict[str, float]:
+    """Surface seen (percent of the scene's surface voxels) after each of ``steps`` moves;
+    a flight that ended before keeps its last value. ``new_surface`` : (S + 1,) per pose,
+    the start first."""
+    seen = np.cumsum(np.asarray(new_surface, np.int64))
+    pct = 100.0 * seen / n_surface if n_surface else np.zeros(len(seen))
+    return {str(k): float(pct[min(k, len(pct) - 1)]) for k in steps}
+
+
 def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
     """Fly flight ``index`` of ``policy`` in ``mode`` (``"3d"`` or ``"2d"``)."""
     man = plan.manifest
     fc = man.flights
-    intr = plan.intrinsics
-    scene_id = plan.scene_for_shard(index)
-    renderer = renderer_for(plan, scene_id)
-    level = mode == "2d"
-
-    pose = start_pose(renderer, man, mode, index)
-    target = target_point(renderer, man, mode, pose.t, index)
-    vox = scene_voxels(renderer.scene, fc.voxel_m)
-    vmap = VoxelMap(vox, fc.ray_stride)
-    collider = Collider.for_start(
-        renderer, scene_boxes(renderer.scene), pose.t, fc.collision, fc.collision_margin_m
-    )
-    painter = None
-    if fc.painted_samples:
-        probes = per_scene(
-            renderer.scene,
-            ("probes", fc.painted_samples, man.run.seed, scene_id),
-            lambda: surface_probes(
-                renderer,
-                fc.painted_samples,
-                rng_for(man.run.seed, Stage.FLIGHTS, scene_id, PROBE_SLOT),
-            ),
-        )
-        painter = PaintedSurface(renderer, probes, man.labels, intr)
+    sim = FlightSim(plan, mode, index)
     pilot = make_policy(
         policy,
         man,
-        renderer,
+        sim.renderer,
         rng_for(man.run.seed, Stage.FLIGHTS, index, policy_slot(policy)),
         mode,
     )
-
-    def observe(p: Pose) -> tuple[Observation, int, int, int]:
-        frame = renderer.render(intr, p)
-        nv, ns = vmap.integrate(frame.depth_m, intr, p)
-        npaint = painter.add(frame.depth_m, p) if painter is not None else 0
-        return Observation(frame.rgb, frame.depth_m, p.T_world_cam, intr, 0), nv, ns, npaint
-
     t0 = time.perf_counter()
-    obs, nv, ns, npaint = observe(pose)
+    obs, nv, ns, npaint = sim.reset()
     sim0 = time.perf_counter() - t0
-    poses, new_v, new_s, new_p = [pose.T_world_cam], [nv], [ns], [npaint]
-    gotos, lookats, yaws, pol_s, sim_s = [], [], [], [], []
-    end, bbox_crossings, contacts, stall = "max_steps", 0, 0, 0
-    for step in range(fc.max_steps):
-        obs = Observation(obs.rgb, obs.depth_m, obs.pose, intr, step)
+    poses, new_v, new_s, new_p = [sim.pose.T_world_cam], [nv], [ns], [npaint]
+    gotos, lookats, yaws, blocked, pol_s, sim_s = [], [], [], [], [], []
+    while sim.end is None:
         t0 = time.perf_counter()
-        cmd = pilot.command(obs)
+        cmd = blocked_rule(pilot.command(obs), obs, fc)
         t1 = time.perf_counter()
-        nxt = next_pose(pose, cmd, intr, fc.step_m, man.camera.fov_deg, level)
-        bbox, contact = collider.check(pose.t, nxt.t)
-        bbox_crossings += bbox
-        contacts += contact
+        before = sim.pose
+        r = sim.step(cmd)
+        sim_s.append(time.perf_counter() - t1)
+        pol_s.append(t1 - t0)
         gotos.append(cmd.goto_px if cmd.goto_px is not None else _nan2())
         lookats.append(cmd.lookat_px if cmd.lookat_px is not None else _nan2())
-        yaws.append(_yaw_between(pose, nxt))
-        pol_s.append(t1 - t0)
-        if collider.ends_flight(bbox, contact):
-            sim_s.append(time.perf_counter() - t1)
-            end = "collision"
+        blocked.append(cmd.blocked)
+        yaws.append(_yaw_between(before, r.commanded))
+        if r.end in COLLISION_ENDS:
             break
-        pose = nxt
-        obs, nv, ns, npaint = observe(pose)
-        sim_s.append(time.perf_counter() - t1)
-        poses.append(pose.T_world_cam)
-        new_v.append(nv)
-        new_s.append(ns)
-        new_p.append(npaint)
-        stall = stall + 1 if nv < fc.stall_voxels else 0
-        if stall >= fc.stall_steps:
-            end = "stall"
-            break
+        obs = r.obs
+        poses.append(sim.pose.T_world_cam)
+        new_v.append(r.new_voxels)
+        new_s.append(r.new_surface)
+        new_p.append(r.new_painted)
 
+    end = sim.end
+    assert end in END_REASONS, end
     P = np.stack(poses)
     pos = P[:, :3, 3]
     steps = len(P) - 1
     nvox = np.asarray(new_v, np.int64)
+    vmap, vox, painter, target = sim.vmap, sim.vox, sim.painter, sim.target
     summary = {
         "mode": mode,
         "policy": policy,
         "index": index,
-        "scene_id": scene_id,
+        "scene_id": sim.scene_id,
         "steps": steps,
         "end": end,
-        "collision": end == "collision",
-        "bbox_crossings": int(bbox_crossings),
-        "contacts": int(contacts),
+        "collision": end in COLLISION_ENDS,
+        "bbox_crossings": int(sim.bbox_crossings),
+        "contacts": int(sim.contacts),
+        "blocked_steps": int(np.sum(blocked)),
         "new_voxels_per_pose": float(nvox[1:].mean()) if steps else None,
         "new_surface_per_pose": float(np.mean(new_s[1:])) if steps else None,
         "surface_seen_pct": vmap.surface_seen_pct,
+        "surface_seen_pct_at": coverage_at(np.asarray(new_s), vox.n_surface, fc.coverage_at),
         "surface_voxels": vox.n_surface,
         "min_distance_to_target_m": float(np.linalg.norm(pos - target, axis=1).min()),
         "path_length_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()),
@@ -253,6 +330,7 @@ def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
         np.asarray(gotos, np.float32).reshape(-1, 2),
         np.asarray(lookats, np.float32).reshape(-1, 2),
         np.asarray(yaws, np.float64),
+        np.asarray(blocked, bool),
         nvox,
         np.asarray(new_s, np.int64),
         np.asarray(new_p, np.int64),

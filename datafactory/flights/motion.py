@@ -39,11 +39,14 @@ class Command:
     lookat_px : (2,) float32 pixel to yaw toward (clamped to the FOV), or None: then
         ``yaw_rad`` (radians, positive = to the left, counter-clockwise seen from above)
         is turned as given (the baseline's discrete rotations).
+    blocked : the pilot saw no valid move (its pixels are then its fallback).
     """
 
     goto_px: F32 | None
     lookat_px: F32 | None
     yaw_rad: float = 0.0
+    blocked: bool = False
+    """The pilot found no valid move here (what a flight does then: ``[flights] blocked``)."""
 
     @staticmethod
     def pixels(goto: F32, lookat: F32) -> Command:
@@ -188,5 +191,25 @@ class Collider:
             contact = bool(hits.t_m[0] <= length)
         return bbox, contact
 
+    def end_reason(self, bbox: bool, contact: bool) -> str | None:
+        """Why the move ends the flight (``"bbox"`` or ``"contact"``), or None. A move
+        through the mesh ends it under either rule: under ``bbox`` a wall of an enclosing
+        room has no box that counts, and flying through it is never allowed."""
+        if bbox and self.rule == "bbox":
+            return "bbox"
+        return "contact" if contact else None
+
     def ends_flight(self, bbox: bool, contact: bool) -> bool:
-        return bbox if self.rule == "bbox" else contact
+        return self.end_reason(bbox, contact) is not None
+
+
+def turn_toward_deeper_half(depth_m: F32, intr: Intrinsics, turn_deg: float) -> Command:
+    """A blocked pilot's turn in place: ``turn_deg`` toward the half of the view (left or
+    right of the principal point) whose mean depth is larger (no hit counts as 1 km; left
+    on a tie); positive yaw turns left."""
+    d = np.asarray(depth_m, np.float64)
+    d = np.where(d > 0, d, 1000.0)
+    split = int(np.clip(np.floor(intr.cx + 0.5), 1, d.shape[1] - 1))
+    left, right = float(d[:, :split].mean()), float(d[:, split:].mean())
+    sign = 1.0 if left >= right else -1.0
+    return Command(None, None, sign * math.radians(turn_deg), blocked=True)

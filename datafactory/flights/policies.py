@@ -31,13 +31,13 @@ import numpy as np
 from datafactory.camera import Intrinsics, Pose
 from datafactory.errors import DatafactoryError
 from datafactory.flights.config import FlightsSection
-from datafactory.flights.motion import Collider, Command, next_pose
+from datafactory.flights.motion import Collider, Command, next_pose, segment_crosses_boxes
 from datafactory.flights.scene import scene_boxes, scene_voxels
 from datafactory.flights.voxels import VoxelMap
 from datafactory.labels import LabelConfig, label_sample
-from datafactory.labels.weighting import deepest_pixel
+from datafactory.labels.weighting import fallback_pixel
 from datafactory.manifest import Manifest
-from datafactory.render.base import Renderer
+from datafactory.render.base import Renderer, Views
 from datafactory.stages.candidates import candidate_pixels, candidate_valid
 from datafactory.types import F32, F64, U8
 
@@ -87,31 +87,18 @@ class PixelPilot:
 # -- built-in policies ------------------------------------------------------------------
 class Teacher:
     """The factory's own labels at the current pose (what GoToNet imitates): the labeller
-    ``[labels] method`` names, its grid one row in the 2D mode.
+    ``[labels] method`` names, its grid one row in the 2D mode, its non-exposing fallback
+    on the centre row there (``[labels] fallback_2d = "centre_row"``, the line the 2D
+    labels lie on: the deepest pixel of the whole image is often a ceiling corner, whose
+    ray flown horizontally runs into whatever is ahead). Blocked when no candidate move
+    of the grid is valid (the dataset's ``blocked``)."""
 
-    In the 2D mode the labels lie on the centre row (the paper's 2D labels "lay on an 1D
-    line"), but the labeller's non-exposing fallback takes the deepest pixel of the whole
-    image, often a ceiling corner, whose ray flown horizontally runs into whatever is
-    ahead; there the teacher takes the deepest pixel of the centre row instead.
-    """
+    def __init__(self, renderer: Renderer, cfg: LabelConfig) -> None:
+        self.renderer, self.cfg = renderer, cfg
 
-    def __init__(self, renderer: Renderer, cfg: LabelConfig, level: bool) -> None:
-        self.renderer, self.cfg, self.level = renderer, cfg, level
-
-    def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, obs: Observation) -> Command:
         lab = label_sample(self.renderer, obs.intr, obs.depth_m, obs.pose, self.cfg)
-        if self.level and lab.non_exposing:
-            p = deepest_on_row(obs.depth_m, obs.intr.cy)
-            return p, p
-        return lab.goto, lab.lookat
-
-
-def deepest_on_row(depth_m: F32, y: float) -> F32:
-    """(2,) float32 (x, y): the deepest pixel of the row through ``y`` (rounded half up; no
-    hit is deepest), at height ``y`` itself."""
-    row = int(np.clip(np.floor(y + 0.5), 0, depth_m.shape[0] - 1))
-    x = deepest_pixel(depth_m[row : row + 1])[0]
-    return np.array([x, y], np.float32)
+        return Command(lab.goto, lab.lookat, blocked=lab.blocked)
 
 
 class RandomPixels:
@@ -128,17 +115,20 @@ class RandomPixels:
 
 class Forward:
     """The centre pixel; when that move would collide (its depth is under ``step_m`` plus
-    the clearance, the labeller's validity rule), Goto and Lookat go to the deepest pixel."""
+    the clearance, the labeller's validity rule), Goto and Lookat go to the deepest pixel
+    (of the centre row in the 2D mode, where a level flight goes). Blocked when that move
+    would collide too (the whole view, or row, is that close)."""
 
-    def __init__(self, step_m: float, clearance_m: float) -> None:
-        self.step_m, self.clearance_m = step_m, clearance_m
+    def __init__(self, step_m: float, clearance_m: float, level: bool) -> None:
+        self.step_m, self.clearance_m, self.level = step_m, clearance_m, level
 
-    def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]:
+    def command(self, obs: Observation) -> Command:
         centre = np.array([[obs.intr.cx, obs.intr.cy]], np.float32)
         if candidate_valid(obs.depth_m, centre, self.step_m, self.clearance_m)[0]:
-            return centre[0], centre[0]
-        p = deepest_pixel(obs.depth_m)
-        return p, p
+            return Command.pixels(centre[0], centre[0])
+        p = fallback_pixel(obs.depth_m, obs.intr.cy if self.level else None)
+        ok = bool(candidate_valid(obs.depth_m, p[None], self.step_m, self.clearance_m)[0])
+        return Command(p, p.copy(), blocked=not ok)
 
 
 class NextBestView:
@@ -169,7 +159,32 @@ class NextBestView:
         ]
 
     def scores(self, pose: Pose) -> np.ndarray:
-        """(A,) int64 new surface voxels of each action from ``pose``; -1 where it collides."""
+        """(A,) int64 new surface voxels of each action from ``pose``; -1 where it collides.
+
+        The actions' depths are rendered in batches of views that share an orientation
+        (the moves share the current one: one :meth:`Renderer.cast_t_shared` call for
+        them all, each view the same t as :meth:`Renderer.render_depth`) and counted by
+        the map's compiled traversal; :meth:`scores_reference` renders and counts them
+        one by one."""
+        if self.collider is None:
+            raise AssertionError("scores before the first observation")
+        out = np.full(len(self.actions), -1, np.int64)
+        nxt = [self._next(pose, cmd) for cmd in self.actions]
+        todo = [i for i, cmd in enumerate(self.actions) if not self._collides(pose, cmd, nxt[i])]
+        groups: dict[bytes, list[int]] = {}
+        for i in todo:
+            groups.setdefault(nxt[i].R.tobytes(), []).append(i)
+        for idx in groups.values():
+            views = Views(self.intr, nxt[idx[0]].R, np.stack([nxt[i].t for i in idx]))
+            t = self.renderer.cast_t_shared(views)
+            depth = np.where(np.isfinite(t), t, np.float32(0.0)).astype(np.float32)
+            for g, i in enumerate(idx):
+                out[i] = self.map.new_surface(depth[g].reshape(self.intr.shape), self.intr, nxt[i])
+        return out
+
+    def scores_reference(self, pose: Pose) -> np.ndarray:
+        """:meth:`scores` by definition: each action moved, checked, rendered by
+        :meth:`Renderer.render_depth` and counted by the map's numpy traversal."""
         if self.collider is None:
             raise AssertionError("scores before the first observation")
         out = np.full(len(self.actions), -1, np.int64)
@@ -180,8 +195,22 @@ class NextBestView:
             ):
                 continue
             depth = self.renderer.render_depth(self.intr, nxt)
-            out[i] = self.map.new_surface(depth, self.intr, nxt)
+            out[i] = self.map.new_surface_reference(depth, self.intr, nxt)
         return out
+
+    def _next(self, pose: Pose, cmd: Command) -> Pose:
+        return next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
+
+    def _collides(self, pose: Pose, cmd: Command, nxt: Pose) -> bool:
+        """Whether the move ends the flight (:meth:`Collider.check`'s answer, computing
+        only the test that decides under the flight's rule)."""
+        assert self.collider is not None
+        if cmd.goto_px is None:
+            return False
+        if self.collider.rule == "bbox":
+            boxes = self.collider.boxes
+            return bool(len(boxes)) and bool(segment_crosses_boxes(pose.t, nxt.t, boxes).any())
+        return self.collider.ends_flight(*self.collider.check(pose.t, nxt.t))
 
     def command(self, obs: Observation) -> Command:
         pose = Pose(obs.pose)
@@ -207,9 +236,7 @@ def _intr(man: Manifest) -> Intrinsics:
 
 
 def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return PixelPilot(
-        Teacher(renderer, LabelConfig.of(man).with_labels(mode=mode), level=mode == "2d")
-    )
+    return Teacher(renderer, LabelConfig.of(man).with_labels(mode=mode, fallback_2d="centre_row"))
 
 
 def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
@@ -224,7 +251,7 @@ def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: s
 
 
 def _forward(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return PixelPilot(Forward(man.flights.step_m, man.poses.clearance_m))
+    return Forward(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
 
 
 POLICIES: dict[str, PilotFactory] = {

@@ -107,10 +107,13 @@ class SampleLabels:
     """Labels of one capture (K candidates).
 
     goto, lookat : (2,) float32 pixels (x right, y down).
-    non_exposing : no candidate exposed enough; goto = lookat = deepest pixel.
+    non_exposing : no candidate exposed enough; goto = lookat = deepest pixel (of the
+        centre row for 2D labels, ``[labels] fallback_2d``).
     unseen_count : (K,) int32, 0 for invalid candidates.
     unseen_centroid : (K, 2) float32 (x, y), NaN where the count is 0.
     candidate_valid : (K,) bool.
+    blocked : no candidate is valid: every move of the grid would collide (the whole view
+        is closer than ``step_m + clearance_m`` there); then also non-exposing.
     candidate_rgb : (K, H, W, 3) uint8 candidate renders (black where invalid), or None.
     kept_triangles, culled_triangles, splat_points : from the painter.
     """
@@ -125,6 +128,10 @@ class SampleLabels:
     kept_triangles: int
     culled_triangles: int
     splat_points: int
+
+    @property
+    def blocked(self) -> bool:
+        return not bool(np.any(self.candidate_valid))
 
 
 def count_and_centroid(pix: np.ndarray, w: int) -> tuple[int, F32]:
@@ -168,7 +175,13 @@ def label_sample(
     for i, pix in zip(todo, u.pixels, strict=True):
         counts[i], centroids[i] = count_and_centroid(pix, intr.width)
     goto, lookat, non_exp = goto_lookat(
-        counts, centroids, cands.pixels, depth_m, intr.shape, cfg.labels.non_exposing_fraction
+        counts,
+        centroids,
+        cands.pixels,
+        depth_m,
+        intr.shape,
+        cfg.labels.non_exposing_fraction,
+        cfg.labels.fallback_row(intr.height),
     )
     return SampleLabels(
         goto,

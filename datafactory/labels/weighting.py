@@ -2,7 +2,8 @@
 
 Paper ("Inferring the Goto and Lookat pixels"): w = N^2 / sum N^2, Goto = sum w p,
 Lookat = sum w m; if no candidate exposes at least ``non_exposing_fraction`` of the
-image, both are the pixel of maximum depth. The density audit's dense label (the
+image, both are the pixel of maximum depth (in the 2D mode, of the centre row: the paper's
+2D labels lie on a 1 x k line, see ``[labels] fallback_2d``). The density audit's dense label (the
 candidate with the largest N) lives here too, beside the sparse one it is compared with.
 """
 
@@ -36,6 +37,22 @@ def deepest_pixel(depth_m: F32) -> F32:
     return np.array([c, r], np.float32)
 
 
+def deepest_on_row(depth_m: F32, y: float) -> F32:
+    """(2,) float32 (x, y): the deepest pixel of the row through ``y`` (rounded half up; no
+    hit is deepest), at height ``y`` itself."""
+    row = int(np.clip(np.floor(y + 0.5), 0, depth_m.shape[0] - 1))
+    x = deepest_pixel(np.asarray(depth_m)[row : row + 1])[0]
+    return np.array([x, y], np.float32)
+
+
+def fallback_pixel(depth_m: F32, fallback_row: float | None) -> F32:
+    """The non-exposing fallback: the deepest pixel of the image, or of the row through
+    ``fallback_row`` (the 2D mode's centre row) when it is given."""
+    if fallback_row is None:
+        return deepest_pixel(depth_m)
+    return deepest_on_row(depth_m, fallback_row)
+
+
 def goto_lookat(
     counts: np.ndarray,
     centroids: F32,
@@ -43,6 +60,7 @@ def goto_lookat(
     depth_m: F32,
     hw: tuple[int, int],
     non_exposing_fraction: float,
+    fallback_row: float | None = None,
 ) -> tuple[F32, F32, bool]:
     """Goto and Lookat pixels from the candidates' unseen counts.
 
@@ -54,6 +72,7 @@ def goto_lookat(
     depth_m : (H, W) capture depth, for the non-exposing fallback.
     hw : (H, W) of the candidate images.
     non_exposing_fraction : a candidate exposes when N / (H W) reaches this.
+    fallback_row : the fallback's row (y, pixels), or None for the whole image.
 
     Returns
     -------
@@ -62,7 +81,7 @@ def goto_lookat(
     n = np.asarray(counts, dtype=np.float64)
     exposing = n / float(hw[0] * hw[1]) >= non_exposing_fraction
     if not exposing.any() or n.sum() == 0:
-        p = deepest_pixel(depth_m)
+        p = fallback_pixel(depth_m, fallback_row)
         return p, p.copy(), True
     w = weights(n)
     m = np.where(w[:, None] > 0, np.asarray(centroids, np.float64), 0.0)
@@ -78,13 +97,14 @@ def dense_label(
     depth_m: F32,
     hw: tuple[int, int],
     non_exposing_fraction: float,
+    fallback_row: float | None = None,
 ) -> tuple[F32, F32, bool]:
     """The paper's dense label: the candidate with the largest N (first on ties), its pixel
     as Goto and its unseen centroid as Lookat; the deepest pixel when it does not expose."""
     n = np.asarray(counts)
     best = int(np.argmax(n))
     if n[best] == 0 or n[best] / float(hw[0] * hw[1]) < non_exposing_fraction:
-        p = deepest_pixel(depth_m)
+        p = fallback_pixel(depth_m, fallback_row)
         return p, p.copy(), True
     return (
         np.asarray(pixels[best], np.float32).copy(),

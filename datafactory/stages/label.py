@@ -31,7 +31,8 @@ def label_capture(
     -------
     arrays : ``goto`` (N, 2) f32, ``lookat`` (N, 2) f32, ``unseen_count`` (N, K) i32,
         ``unseen_centroid`` (N, K, 2) f32 (NaN where 0), ``candidate_valid`` (N, K) bool,
-        ``non_exposing`` (N,) bool, ``candidate_pixels`` (K, 2) f32, and
+        ``non_exposing`` (N,) bool, ``blocked`` (N,) bool (no candidate valid: every
+        move of the grid would collide), ``candidate_pixels`` (K, 2) f32, and
         ``candidate_rgb`` (N, K, H, W, 3) u8 when ``[labels].store_candidate_rgb``.
     stats : means of the painter's counts, the non-exposing rate and the Goto spread.
     """
@@ -52,6 +53,7 @@ def label_capture(
         ),
         "candidate_valid": np.array([s.candidate_valid for s in labels], bool).reshape(n, k),
         "non_exposing": np.array([s.non_exposing for s in labels], bool).reshape(n),
+        "blocked": np.array([s.blocked for s in labels], bool).reshape(n),
         "candidate_pixels": pixels,
     }
     if cfg.labels.store_candidate_rgb:
@@ -67,6 +69,7 @@ def label_capture(
         "mean_culled_triangles": mean([s.culled_triangles for s in labels]),
         "mean_splat_points": mean([s.splat_points for s in labels]),
         "non_exposing_rate": float(arrays["non_exposing"].mean()) if n else 0.0,
+        "blocked_rate": float(arrays["blocked"].mean()) if n else 0.0,
         "candidate_valid_rate": float(arrays["candidate_valid"].mean()) if n else 0.0,
         **goto_spread(arrays["goto"], intr),
     }

@@ -76,7 +76,7 @@ def test_every_policy_starts_from_the_same_pose_toward_the_same_target(plan_of):
 def test_a_flight_ends_on_the_move_that_collides(plan_of):
     f = fly_one(plan_of(max_steps=30), "3d", "random", 0)
     s = f.summary
-    assert s["end"] == "collision" and s["collision"] and s["bbox_crossings"] >= 1
+    assert s["end"] == "bbox" and s["collision"] and s["bbox_crossings"] >= 1
     assert len(f.goto) == s["steps"] + 1 == len(f.poses)  # the last command was not flown
 
 
@@ -170,7 +170,18 @@ def _manifest(folder: Path, **flights: object) -> Path:
     return p
 
 
-FLOWN = ("poses", "goto", "lookat", "yaw_rad", "new_voxels", "new_surface", "new_painted", "target")
+FLOWN = (
+    "poses",
+    "goto",
+    "lookat",
+    "yaw_rad",
+    "blocked",
+    "new_voxels",
+    "new_surface",
+    "new_painted",
+    "target",
+    "end",
+)
 
 
 def _arrays(out: Path, man, names) -> dict:
