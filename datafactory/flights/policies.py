@@ -170,7 +170,8 @@ class NextBestView:
             raise AssertionError("scores before the first observation")
         out = np.full(len(self.actions), -1, np.int64)
         nxt = [self._next(pose, cmd) for cmd in self.actions]
-        todo = [i for i, cmd in enumerate(self.actions) if not self._collides(pose, cmd, nxt[i])]
+        ends = self._ends_flight(pose, nxt)
+        todo = [i for i in range(len(self.actions)) if not ends[i]]
         groups: dict[bytes, list[int]] = {}
         for i in todo:
             groups.setdefault(nxt[i].R.tobytes(), []).append(i)
@@ -201,16 +202,34 @@ class NextBestView:
     def _next(self, pose: Pose, cmd: Command) -> Pose:
         return next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
 
-    def _collides(self, pose: Pose, cmd: Command, nxt: Pose) -> bool:
-        """Whether the move ends the flight (:meth:`Collider.check`'s answer, computing
-        only the test that decides under the flight's rule)."""
-        assert self.collider is not None
-        if cmd.goto_px is None:
-            return False
-        if self.collider.rule == "bbox":
-            boxes = self.collider.boxes
-            return bool(len(boxes)) and bool(segment_crosses_boxes(pose.t, nxt.t, boxes).any())
-        return self.collider.ends_flight(*self.collider.check(pose.t, nxt.t))
+    def _ends_flight(self, pose: Pose, nxt: list[Pose]) -> list[bool]:
+        """Per action, whether its move ends the flight: :meth:`Collider.check` and
+        :meth:`Collider.ends_flight`, with the contact rays of every move cast in one call
+        (each ray's hit is the same in any batch; the box test and each ray are computed
+        by ``check``'s own expressions)."""
+        c = self.collider
+        assert c is not None
+        moves = [i for i, cmd in enumerate(self.actions) if cmd.goto_px is not None]
+        bbox = {
+            i: bool(segment_crosses_boxes(pose.t, nxt[i].t, c.boxes).any())
+            if len(c.boxes)
+            else False
+            for i in moves
+        }
+        contact = dict.fromkeys(moves, False)
+        rays: list[tuple[int, float, F64]] = []
+        for i in moves:
+            d = np.asarray(nxt[i].t, np.float64) - np.asarray(pose.t, np.float64)
+            length = float(np.linalg.norm(d))
+            if length > 0:
+                rays.append((i, length, d / length))
+        if rays:
+            hits = c.renderer.cast(
+                np.asarray(pose.t, np.float64)[None], np.stack([r[2] for r in rays])
+            )
+            for k, (i, length, _) in enumerate(rays):
+                contact[i] = bool(hits.t_m[k] <= length)
+        return [i in bbox and c.ends_flight(bbox[i], contact[i]) for i in range(len(self.actions))]
 
     def command(self, obs: Observation) -> Command:
         pose = Pose(obs.pose)

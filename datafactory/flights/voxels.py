@@ -6,11 +6,14 @@ surface voxels are the occupied voxels with at least one unoccupied neighbour, a
 exposure of a flight is the share of them seen at its end.
 
 Why our own code: open3d's ``VoxelGrid`` stores occupied voxels only (no free-space
-state, no traversal), Octomap is not a dependency and does probabilistic updates the
-paper does not, and numba is not installed; the exact traversal below is a few numpy
-array operations over all rays at once (a Python loop per ray would take seconds per
-capture). :func:`ray_voxels_reference` is the plain per-ray definition it is tested
-against.
+state, no traversal), and Octomap is not a dependency and does probabilistic updates the
+paper does not. The exact traversal is written three times, each tested against the
+one before: :func:`ray_voxels_reference`, the plain per-ray definition;
+:func:`ray_voxels`, the same voxels from a few numpy array operations over all rays at
+once; and the numba kernel the map uses (:func:`distinct_ray_voxels`), which walks each
+ray's plane crossings with :func:`ray_voxels`'s very arithmetic (so the same voxels, bit
+for bit) and keeps each voxel once, with no (crossings,) arrays: at 224 x 224 a capture
+costs ~5 ms instead of ~70. :class:`VoxelMap` keeps its numpy methods as ``*_reference``.
 
 Grid convention: voxel (i, j, k) spans ``origin + voxel_m * [i, i + 1)`` (and so on)
 in world metres; flat ids are row-major over ``shape``. :meth:`VoxelGrid.around` puts
@@ -24,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
 from datafactory.types import F32, F64, I64, Bool
@@ -154,6 +158,21 @@ def clip_to_grid(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> F64:
     return np.minimum(np.asarray(t_end, np.float64), t_axis.min(axis=-1))
 
 
+def segments(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> tuple[F64, F64, F64]:
+    """The segments of :func:`ray_voxels` in voxel units: start ``s``, direction ``dv``
+    (voxel units per metre) and end ``e`` = ``s + dv t_end`` (``t_end`` clipped to the
+    grid), each (R, 3) float64. The compiled walk computes the same values in the same
+    operations, ray by ray."""
+    dirs = np.asarray(dirs, np.float64).reshape(-1, 3)
+    r = len(dirs)
+    origins = np.broadcast_to(np.asarray(origins, np.float64), (r, 3))
+    t_end = clip_to_grid(grid, origins, dirs, np.broadcast_to(t_end, (r,)))
+    s = (origins - grid.origin) / grid.voxel_m  # voxel units
+    dv = dirs / grid.voxel_m  # voxel units per metre
+    e = s + dv * t_end[:, None]
+    return np.ascontiguousarray(s), np.ascontiguousarray(dv), np.ascontiguousarray(e)
+
+
 def ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> I64:
     """Flat ids of every voxel the segments ``origins + t dirs``, t in [0, t_end], pass
     through (with repeats; in no particular order).
@@ -171,13 +190,8 @@ def ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> I64:
     dirs : (R, 3) float64 unit directions.
     t_end : (R,) float64 metres, inf = to the grid's edge.
     """
-    dirs = np.asarray(dirs, np.float64).reshape(-1, 3)
-    r = len(dirs)
-    origins = np.broadcast_to(np.asarray(origins, np.float64), (r, 3))
-    t_end = clip_to_grid(grid, origins, dirs, np.broadcast_to(t_end, (r,)))
-    s = (origins - grid.origin) / grid.voxel_m  # voxel units
-    dv = dirs / grid.voxel_m  # voxel units per metre
-    e = s + dv * t_end[:, None]
+    s, dv, e = segments(grid, origins, dirs, t_end)
+    r = len(s)
     n = np.asarray(grid.shape, np.int64)
     strides = np.array([n[1] * n[2], n[2], 1], np.int64)
     first = np.clip(_cell(s, dv), 0, n - 1).astype(np.int64)
@@ -237,6 +251,160 @@ def ray_voxels_reference(grid: VoxelGrid, origin: F64, direction: F64, t_end: fl
     return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _clip(i: int, n: int) -> int:
+    return 0 if i < 0 else (n - 1 if i > n - 1 else i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cross(  # noqa: PLR0913 - the axis and the other two, written out
+    sa: float,
+    da: float,
+    ea: float,
+    sb: float,
+    db: float,
+    sc: float,
+    dc: float,
+    na: int,
+    nb: int,
+    nc: int,
+    xa: int,
+    xb: int,
+    xc: int,
+    stamp: np.ndarray,
+    gen: int,
+    out: np.ndarray,
+    m: int,
+) -> int:
+    """The voxels one segment enters through the planes of axis ``a`` (``b``, ``c`` the
+    other two; ``n*`` sizes, ``x*`` strides), as :func:`ray_voxels` computes them."""
+    if da == 0:
+        return m
+    if da > 0:
+        k_first = math.floor(sa) + 1.0
+        count = int((math.ceil(ea) - 1.0) - k_first + 1.0)
+        sign, below = 1.0, 0.0
+    else:
+        k_first = math.ceil(sa) - 1.0
+        count = int(k_first - (math.floor(ea) + 1.0) + 1.0)
+        sign, below = -1.0, 1.0
+    for off in range(count):
+        k = k_first + sign * float(off)
+        t = (k - sa) / da
+        v = _clip(int(k - below), na) * xa
+        v += _clip(int(math.floor(sb + db * t)), nb) * xb
+        v += _clip(int(math.floor(sc + dc * t)), nc) * xc
+        if stamp[v] != gen:
+            stamp[v] = gen
+            out[m] = v
+            m += 1
+    return m
+
+
+@njit(cache=True, nogil=True)
+def _walk(  # noqa: PLR0913
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    t_end: np.ndarray,
+    grid_origin: np.ndarray,
+    voxel_m: float,
+    nx: int,
+    ny: int,
+    nz: int,
+    stamp: np.ndarray,
+    gen: int,
+    out: np.ndarray,
+) -> int:
+    """The voxels of :func:`ray_voxels` (``origins`` (R, 3) or (1, 3), ``dirs`` (R, 3),
+    ``t_end`` (R,)), each once, into ``out``; returns how many. ``stamp`` (int32, one per
+    voxel) holds ``gen`` where a voxel is listed (no other entry may hold it).
+
+    Every value is computed with :func:`segments`' and :func:`ray_voxels`' expressions,
+    operation by operation (IEEE float64, no contraction): the same voxels, not nearly
+    the same."""
+    sx, sy, sz = ny * nz, nz, 1
+    fx, fy, fz = float(nx), float(ny), float(nz)
+    one = origins.shape[0] == 1
+    m = 0
+    for r in range(dirs.shape[0]):
+        q = 0 if one else r
+        x0 = (origins[q, 0] - grid_origin[0]) / voxel_m
+        y0 = (origins[q, 1] - grid_origin[1]) / voxel_m
+        z0 = (origins[q, 2] - grid_origin[2]) / voxel_m
+        dx, dy, dz = dirs[r, 0] / voxel_m, dirs[r, 1] / voxel_m, dirs[r, 2] / voxel_m
+        # clip_to_grid: where the segment leaves the grid
+        t1 = t_end[r]
+        for sa, da, na in ((x0, dx, fx), (y0, dy, fy), (z0, dz, fz)):
+            if da > 0:
+                t1 = min(t1, (na - sa) / da)
+            elif da < 0:
+                t1 = min(t1, -sa / da)
+        v = _clip(int(math.floor(x0) if dx >= 0 else math.ceil(x0) - 1.0), nx) * sx
+        v += _clip(int(math.floor(y0) if dy >= 0 else math.ceil(y0) - 1.0), ny) * sy
+        v += _clip(int(math.floor(z0) if dz >= 0 else math.ceil(z0) - 1.0), nz) * sz
+        if stamp[v] != gen:
+            stamp[v] = gen
+            out[m] = v
+            m += 1
+        ex, ey, ez = x0 + dx * t1, y0 + dy * t1, z0 + dz * t1
+        m = _cross(x0, dx, ex, y0, dy, z0, dz, nx, ny, nz, sx, sy, sz, stamp, gen, out, m)
+        m = _cross(y0, dy, ey, x0, dx, z0, dz, ny, nx, nz, sy, sx, sz, stamp, gen, out, m)
+        m = _cross(z0, dz, ez, x0, dx, y0, dy, nz, nx, ny, sz, sx, sy, stamp, gen, out, m)
+    return m
+
+
+class RayWalker:
+    """The compiled traversal with its scratch: one voxel stamp per grid voxel and a list
+    of the voxels reached (reused across calls, so a call allocates nothing of the grid's
+    size). Not thread-safe: one per flight map."""
+
+    def __init__(self, grid: VoxelGrid) -> None:
+        self.grid = grid
+        self._stamp = np.zeros(grid.size, np.int32)
+        self._out = np.empty(grid.size, np.int64)
+        self._gen = 0
+
+    def distinct(self, origins: F64, dirs: F64, t_end: F64) -> I64:
+        """(M,) int64 the distinct flat ids of :func:`ray_voxels` (same arguments), in the
+        order the walk first reaches them; a view valid until the next call."""
+        d = np.ascontiguousarray(dirs, np.float64).reshape(-1, 3)
+        o = np.ascontiguousarray(origins, np.float64).reshape(-1, 3)
+        t = np.ascontiguousarray(np.broadcast_to(np.asarray(t_end, np.float64), (len(d),)))
+        assert len(o) in (1, len(d)), "one origin, or one per ray"
+        if self._gen >= np.iinfo(np.int32).max:
+            self._stamp[:] = 0
+            self._gen = 0
+        self._gen += 1
+        g = self.grid
+        nx, ny, nz = g.shape
+        m = _walk(
+            o,
+            d,
+            t,
+            np.asarray(g.origin, np.float64),
+            g.voxel_m,
+            nx,
+            ny,
+            nz,
+            self._stamp,
+            self._gen,
+            self._out,
+        )
+        return self._out[:m]
+
+
+def distinct_ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> I64:
+    """(M,) int64 sorted distinct flat ids of the voxels :func:`ray_voxels` lists, by the
+    compiled walk (:class:`RayWalker`)."""
+    return np.sort(RayWalker(grid).distinct(origins, dirs, t_end))
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile) the traversal kernel."""
+    g = VoxelGrid(np.zeros(3), 1.0, (2, 2, 2))
+    distinct_ray_voxels(g, np.full(3, 0.5), np.array([[0.6, 0.0, 0.8]]), np.array([np.inf]))
+
+
 def capture_rays(
     depth_m: F32, intr: Intrinsics, pose: Pose, stride: int = 1
 ) -> tuple[F64, F64, F64]:
@@ -264,21 +432,47 @@ class VoxelMap:
         self.vox = vox
         self.stride = stride
         self.seen = np.zeros(vox.grid.size, bool)
+        self._walker = RayWalker(vox.grid)
+
+    def touched(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> I64:
+        """(M,) int64 distinct flat ids of the voxels a capture's rays pass through or hit
+        (compiled walk; valid until the map's next call)."""
+        return self._walker.distinct(*capture_rays(depth_m, intr, pose, self.stride))
 
     def reached(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> Bool:
         """(nx * ny * nz,) bool: the voxels a capture's rays pass through or hit."""
+        mark = np.zeros(self.vox.grid.size, bool)
+        mark[self.touched(depth_m, intr, pose)] = True
+        return mark
+
+    def new_surface(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> int:
+        """Surface voxels a capture would see for the first time (the map is not changed)."""
+        ids = self.touched(depth_m, intr, pose)
+        return int(np.count_nonzero(self.vox.surface[ids] & ~self.seen[ids]))
+
+    def integrate(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> tuple[int, int]:
+        """Mark what a capture sees; returns (new voxels, new surface voxels)."""
+        ids = self.touched(depth_m, intr, pose)
+        new = ids[~self.seen[ids]]
+        self.seen[new] = True
+        return len(new), int(np.count_nonzero(self.vox.surface[new]))
+
+    # -- the same by the numpy traversal (:func:`ray_voxels`), kept to test against ----------
+    def reached_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> Bool:
+        """:meth:`reached` by :func:`ray_voxels`."""
         o, d, t = capture_rays(depth_m, intr, pose, self.stride)
         mark = np.zeros(self.vox.grid.size, bool)
         mark[ray_voxels(self.vox.grid, o, d, t)] = True
         return mark
 
-    def new_surface(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> int:
-        """Surface voxels a capture would see for the first time (the map is not changed)."""
-        return int((self.reached(depth_m, intr, pose) & ~self.seen & self.vox.surface).sum())
+    def new_surface_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> int:
+        """:meth:`new_surface` by :func:`ray_voxels`."""
+        mark = self.reached_reference(depth_m, intr, pose)
+        return int((mark & ~self.seen & self.vox.surface).sum())
 
-    def integrate(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> tuple[int, int]:
-        """Mark what a capture sees; returns (new voxels, new surface voxels)."""
-        new = self.reached(depth_m, intr, pose) & ~self.seen
+    def integrate_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> tuple[int, int]:
+        """:meth:`integrate` by :func:`ray_voxels`."""
+        new = self.reached_reference(depth_m, intr, pose) & ~self.seen
         self.seen |= new
         return int(new.sum()), int((new & self.vox.surface).sum())
 

@@ -7,17 +7,20 @@ import math
 
 import numpy as np
 import pytest
-from conftest import box_room, cam_pose
+from conftest import box_room, cam_pose, room_with_box
 
 from datafactory.flights.voxels import (
+    RayWalker,
     SceneVoxels,
     VoxelGrid,
     VoxelMap,
+    distinct_ray_voxels,
     ray_voxels,
     ray_voxels_reference,
     surface_voxels,
 )
 from datafactory.render import make_renderer
+from datafactory.types import F64
 
 
 def test_grid_puts_the_bounding_planes_at_voxel_centres():
@@ -116,3 +119,80 @@ def test_the_ray_stride_keeps_every_stride_th_pixel(tiny_intr, stride):
     o, d, t = capture_rays(depth, tiny_intr, cam_pose([1.0, 2.0, 1.5]), stride)
     assert len(d) == math.ceil(48 / stride) * math.ceil(64 / stride)
     assert np.isinf(t[0]) and np.allclose(t[1:], 2.001)
+
+
+def _tie_rays(g: VoxelGrid, rng: np.random.Generator, n: int) -> tuple[F64, F64, F64]:
+    """Rays made to hit the traversal's ties: origins on voxel planes, edges and corners,
+    directions along axes and diagonals, ends on planes, and misses (t = inf)."""
+    o = g.origin + g.voxel_m * rng.integers(1, np.array(g.shape) - 1, (n, 3)).astype(float)
+    half = rng.random((n, 3)) < 0.5
+    o = np.where(half, o + g.voxel_m * rng.random((n, 3)), o)  # some coordinates off-plane
+    d = rng.integers(-1, 2, (n, 3)).astype(float)
+    d[~d.any(axis=1)] = [1.0, 0.0, 0.0]
+    generic = rng.random(n) < 0.3
+    d[generic] = rng.normal(size=(int(generic.sum()), 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.where(rng.random(n) < 0.3, np.inf, g.voxel_m * rng.integers(0, 12, n))
+    t = np.where(rng.random(n) < 0.5, t, rng.uniform(0, 4, n))
+    return o, d, t
+
+
+def test_compiled_walk_lists_exactly_the_numpy_traversals_voxels():
+    """:func:`distinct_ray_voxels` against :func:`ray_voxels`, ray by ray and all at once,
+    on random rays and on rays along planes, edges and corners (the ties)."""
+    g = VoxelGrid(np.array([-1.0, -2.0, 0.5]), 0.25, (20, 17, 9))
+    rng = np.random.default_rng(5)
+    hi = g.origin + g.voxel_m * np.array(g.shape)
+    o = g.origin + rng.random((300, 3)) * (hi - g.origin)
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t = np.where(rng.random(300) < 0.3, np.inf, rng.uniform(0, 8, 300))
+    for oo, dd, tt in ((o, d, t), _tie_rays(g, rng, 600)):
+        for i in range(len(dd)):
+            fast = distinct_ray_voxels(g, oo[i], dd[i : i + 1], tt[i : i + 1])
+            assert np.array_equal(
+                fast, np.unique(ray_voxels(g, oo[i], dd[i : i + 1], tt[i : i + 1]))
+            ), i
+        assert np.array_equal(
+            distinct_ray_voxels(g, oo, dd, tt), np.unique(ray_voxels(g, oo, dd, tt))
+        )
+
+
+def test_a_walker_lists_each_voxel_once_across_many_calls():
+    g = VoxelGrid(np.zeros(3), 1.0, (6, 6, 6))
+    w = RayWalker(g)
+    o, d, t = np.full(3, 3.5), np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]]), np.full(2, np.inf)
+    for _ in range(3):  # the stamps of one call never hide a voxel from the next
+        ids = w.distinct(o, d, t)
+        assert sorted(ids.tolist()) == sorted(
+            g.flat(np.array([[i, 3, 3] for i in range(6)])).tolist()
+        )
+
+
+@pytest.mark.parametrize("backend", ["raster", "raycast"])
+def test_compiled_map_updates_equal_the_reference_ones(paper_intr, backend):
+    """A flight's map updates (integrate, new_surface, reached) by the compiled walk and by
+    the numpy traversal, over a sequence of captures in a furnished room: the same counts
+    and the same seen voxels, exactly."""
+    room = room_with_box()
+    r = make_renderer(backend, room, threads=1)
+    vox = SceneVoxels.of(room.vertices, room.faces, room.bounds, 0.2)
+    fast, ref = VoxelMap(vox), VoxelMap(vox, stride=1)
+    poses = [
+        cam_pose([1.0, 2.0, 1.5]),
+        cam_pose([1.2, 0.7, 1.0], yaw=0.7, pitch=-0.2),
+        cam_pose([5.0, 3.0, 2.0], yaw=3.5, pitch=0.3, roll=0.1),
+        cam_pose([2.0, 3.4, 0.6], yaw=-1.6),
+    ]
+    for pose in poses:
+        depth = r.render_depth(paper_intr, pose)
+        assert fast.new_surface(depth, paper_intr, pose) == ref.new_surface_reference(
+            depth, paper_intr, pose
+        )
+        assert np.array_equal(
+            fast.reached(depth, paper_intr, pose), ref.reached_reference(depth, paper_intr, pose)
+        )
+        got = fast.integrate(depth, paper_intr, pose)
+        assert got == ref.integrate_reference(depth, paper_intr, pose)
+        assert got[1] > 0
+        assert np.array_equal(fast.seen, ref.seen)

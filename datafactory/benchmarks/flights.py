@@ -1,0 +1,142 @@
+"""What one step of a test flight costs, per policy and mode (``python -m
+datafactory.benchmarks.flights``).
+
+Flies the first ``--flights`` flights of each policy and mode of a flights manifest
+(default ``manifests/flights-paper.toml``: 224 x 224, paint teacher labels, rays at every
+pixel) for at most ``--steps`` steps, in this process with one render thread, the stall
+rule off (so a flight ends at the cap or by collision), and reports the median over
+every step of its wall seconds: the whole step, the policy's part (``policy_s``) and
+the simulation's (``sim_s``: the move, the collision test, the capture, the voxel map
+and the paint metric); and the process's CPU seconds per step over those flights (their
+start included; the scenes' renderers, voxels and probes are loaded by an untimed
+one-step flight first). The teacher is flown twice, with ``[labels] method = "paint"`` and
+``"geometric"``. Run it with ``NUMBA_NUM_THREADS=1`` for one core.
+
+Each flight's poses are hashed (sha256 of the float64 bytes, first 12 hex digits) into
+the JSON, so two versions of the code can be compared for unchanged trajectories.
+
+It imports only :func:`~datafactory.flights.fly.fly_one` and the plan helpers, so the
+same file runs against an older checkout (``PYTHONPATH=OLD python THIS_FILE``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+VARIANTS: dict[str, tuple[str, str | None]] = {
+    "teacher-paint": ("teacher", "paint"),
+    "teacher-geometric": ("teacher", "geometric"),
+    "nbv": ("nbv", None),
+    "random": ("random", None),
+    "forward": ("forward", None),
+}
+"""Row name -> (policy, ``[labels] method`` override)."""
+
+
+def _say(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def measure(
+    manifest: Path, work: Path, flights: int, steps: int, variants: list[str], modes: list[str]
+) -> list[dict]:
+    """One row per (mode, variant): median seconds per step and the flights' pose hashes."""
+    from datafactory.flights.fly import fly_one
+    from datafactory.manifest import load_manifest
+    from datafactory.pipeline import make_plan, prepare_scenes
+
+    base = load_manifest(manifest)
+    fc = base.flights.model_copy(update={"max_steps": steps, "stall_voxels": 0})
+    base = base.model_copy(update={"flights": fc})
+    scenes = prepare_scenes(base, work)
+    rows = []
+    for mode in modes:
+        for name in variants:
+            policy, method = VARIANTS[name]
+            man = base
+            if method is not None:
+                man = base.model_copy(
+                    update={"labels": base.labels.model_copy(update={"method": method})}
+                )
+            plan = make_plan(man, work, scenes, render_threads=1)
+            short = man.model_copy(
+                update={"flights": man.flights.model_copy(update={"max_steps": 1})}
+            )
+            for i in range(flights):  # the scenes' renderers, voxels and probes, untimed
+                fly_one(make_plan(short, work, scenes, render_threads=1), mode, policy, i)
+            step_s: list[float] = []
+            policy_s: list[float] = []
+            sim_s: list[float] = []
+            hashes, lengths = [], []
+            t0, c0 = time.perf_counter(), time.process_time()
+            for i in range(flights):
+                f = fly_one(plan, mode, policy, i)
+                policy_s += f.policy_s.tolist()
+                sim_s += f.sim_s.tolist()
+                step_s += (f.policy_s + f.sim_s).tolist()
+                hashes.append(hashlib.sha256(f.poses.tobytes()).hexdigest()[:12])
+                lengths.append(int(f.summary["steps"]))
+            row = {
+                "mode": mode,
+                "policy": name,
+                "steps_measured": len(step_s),
+                "step_s": statistics.median(step_s) if step_s else None,
+                "policy_s": statistics.median(policy_s) if policy_s else None,
+                "sim_s": statistics.median(sim_s) if sim_s else None,
+                "flight_steps": lengths,
+                "pose_sha": hashes,
+                "wall_s": time.perf_counter() - t0,
+                # this process's CPU seconds over the flights (start poses and captures
+                # included) per step: less bent by other tenants than the wall clock
+                "cpu_s_per_step": (time.process_time() - c0) / max(1, len(step_s)),
+            }
+            rows.append(row)
+            _say(
+                f"{mode}  {name:18s} step {row['step_s']:.4f}  policy {row['policy_s']:.4f}"
+                f"  sim {row['sim_s']:.4f}  cpu {row['cpu_s_per_step']:.4f}"
+                f"  steps {len(step_s):4d}  poses {' '.join(hashes)}"
+            )
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("manifest", nargs="?", default="manifests/flights-paper.toml", type=Path)
+    ap.add_argument("--work", default=Path("out/bench/flights"), type=Path, help="scenes here")
+    ap.add_argument("--flights", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--policy", action="append", choices=list(VARIANTS))
+    ap.add_argument("--mode", action="append", choices=["3d", "2d"])
+    ap.add_argument("--json", default=Path("out/bench/flights.json"), type=Path)
+    a = ap.parse_args(argv)
+    threads = os.environ.get("NUMBA_NUM_THREADS")
+    if threads != "1":
+        _say(f"note: NUMBA_NUM_THREADS={threads} (one core: NUMBA_NUM_THREADS=1)")
+    load = os.getloadavg()
+    rows = measure(
+        a.manifest, a.work, a.flights, a.steps, a.policy or list(VARIANTS), a.mode or ["3d", "2d"]
+    )
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    rec = {
+        "manifest": str(a.manifest),
+        "flights": a.flights,
+        "steps": a.steps,
+        "numba_threads": threads,
+        "loadavg_at_start": [round(x, 2) for x in load],
+        "loadavg_at_end": [round(x, 2) for x in os.getloadavg()],
+        "rows": rows,
+    }
+    a.json.write_text(json.dumps(rec, indent=1))
+    _say(f"wrote {a.json}")
+
+
+if __name__ == "__main__":
+    main()
