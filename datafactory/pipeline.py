@@ -27,6 +27,7 @@ from datafactory.io.location import (
     version_key,
     write_bytes_atomic,
 )
+from datafactory.io.schema import group_attrs
 from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
 from datafactory.labels import LabelConfig
 from datafactory.manifest import Manifest
@@ -388,7 +389,7 @@ def make_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None) -
     t1 = time.perf_counter()
     meta["timings"]["compute_s"] = t1 - t0
     meta["worker"] = worker_stats()
-    record = write_shard(plan.shards_dir, shard_id, arrays, meta)
+    record = write_shard(plan.shards_dir, shard_id, arrays, meta, group_attrs(plan.manifest))
     record["timings"]["write_s"] = time.perf_counter() - t1
     return record
 
@@ -415,7 +416,7 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     meta = {k: v for k, v in rec.items() if k not in ("format", "shard_id", "path", "arrays")}
     meta["counts"] = {**meta.get("counts", {}), **stats}
     meta["stages"] = sorted({*meta.get("stages", ["capture"]), "label"})
-    return write_shard(plan.shards_dir, shard_id, arrays, meta)
+    return write_shard(plan.shards_dir, shard_id, arrays, meta, group_attrs(plan.manifest))
 
 
 def write_dataset_index(plan: RunPlan, records: list[dict]) -> Location:

@@ -11,6 +11,7 @@ import zarr
 from datafactory.errors import ShardError
 from datafactory.io.atomic import replace_dir, tmp_name, write_json
 from datafactory.io.location import Location, is_remote, remove_tree, zarr_store
+from datafactory.io.schema import spec
 
 SHARD_FORMAT = 2
 """2: per-sample arrays are Zarr v3 *sharded* (one file per array per shard); 1 had a
@@ -67,14 +68,25 @@ def _sharding(arr: np.ndarray, chunks: tuple[int, ...]) -> tuple[int, ...] | Non
 
 
 def write_shard(
-    shards_dir: Location, shard_id: int, arrays: dict[str, np.ndarray], meta: dict
+    shards_dir: Location,
+    shard_id: int,
+    arrays: dict[str, np.ndarray],
+    meta: dict,
+    attrs: dict | None = None,
 ) -> dict:
     """Write a shard atomically and return its manifest.
+
+    Every array is written with the ``dimension_names`` and attributes (units, frame,
+    meaning) of :data:`datafactory.io.schema.ARRAYS`, and the group with ``attrs``
+    (:func:`datafactory.io.schema.group_attrs`: the camera model, the label method);
+    neither changes an array's bytes or checksum. An array the schema does not describe
+    is refused (:class:`ShardError`) before anything is written.
 
     The group is written under a temporary name and renamed (on an object store: in
     place, see :mod:`datafactory.io.location`); the manifest (with a checksum per
     array), the completion marker, is written last and atomically.
     """
+    specs = {name: spec(name) for name in arrays}
     shards_dir.mkdir(parents=True, exist_ok=True)
     final, manifest_path = shard_paths(shards_dir, shard_id)
     manifest_path.unlink(missing_ok=True)  # from here on the shard is not complete
@@ -84,12 +96,25 @@ def write_shard(
         tmp = final
     else:
         tmp = tmp_name(final)
-    group = zarr.open_group(store=zarr_store(tmp, read_only=False), mode="w", zarr_format=3)
+    group = zarr.open_group(
+        store=zarr_store(tmp, read_only=False),
+        mode="w",
+        zarr_format=3,
+        attributes={"datafactory_shard_format": SHARD_FORMAT, **(attrs or {})},
+    )
     entries = {}
     for name in sorted(arrays):
         arr = np.asarray(arrays[name])
         chunks = _chunks(arr)
-        group.create_array(name, data=arr, chunks=chunks, shards=_sharding(arr, chunks))
+        sp = specs[name]
+        group.create_array(
+            name,
+            data=arr,
+            chunks=chunks,
+            shards=_sharding(arr, chunks),
+            dimension_names=sp.dims if len(sp.dims) == arr.ndim else None,
+            attributes=sp.attrs(),
+        )
         entries[name] = {
             "shape": list(arr.shape),
             "dtype": arr.dtype.str,
