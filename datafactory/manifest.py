@@ -197,6 +197,24 @@ class PosesSection(_Strict):
     roll_deg: tuple[Float, Float] = (-5.0, 5.0)
     max_attempts: Annotated[int, Strict(), Field(ge=1, le=10_000_000)] = 20000
     """Rejected draws allowed per shard before the scene is declared unusable."""
+    body_radius_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.0
+    """A pose is also at least this far from every surface: a sphere body of this radius
+    around it is free (:func:`datafactory.stages.poses.body_clear`, the check a pybullet
+    flight's start passes with ``[flights] drone_radius_m``). 0 = a point camera; a value up
+    to ``clearance_m`` changes no pose."""
+
+    @property
+    def free_m(self) -> float:
+        """The distance (metres) a pose keeps from every surface: the clearance, or the
+        body's radius when that is larger."""
+        return max(self.clearance_m, self.body_radius_m)
+
+    def with_body(self, radius_m: float) -> PosesSection:
+        """These settings for a body of ``radius_m`` (the larger of it and
+        ``body_radius_m``); ``self`` when that changes nothing."""
+        if radius_m <= self.body_radius_m:
+            return self
+        return self.model_copy(update={"body_radius_m": float(radius_m)})
 
     @model_validator(mode="after")
     def _bounds(self) -> PosesSection:
@@ -281,6 +299,7 @@ HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
     ("scenes", "allow_outside_paths"): False,
     ("scenes", "max_triangles"): 5_000_000,
     ("scenes", "draw"): "cycle",
+    ("poses", "body_radius_m"): 0.0,
     ("scenes.procedural", "storeys"): [1, 1],
     ("scenes.procedural", "stair_width_m"): 0.8,
     ("scenes.procedural", "atrium_probability"): 0.0,

@@ -88,6 +88,17 @@ class FlightsSection(BaseModel):
     painted_samples: Annotated[int, Strict(), Field(ge=0, le=10_000_000)] = 20000
     """Points on the scene surface (area-weighted) whose paint the pixel-based exposure
     metric tracks; 0 turns the metric off."""
+    dynamics: Literal["kinematic", "pybullet"] = "kinematic"
+    """How a command is flown (:mod:`datafactory.flights.dynamics`). ``kinematic``: the
+    camera jumps to the commanded pose and a move is tested as a segment (the paper's
+    tables). ``pybullet``: a sphere body of ``drone_radius_m`` with a small quadrotor's mass
+    and thrust limit is flown there by a PID controller at 240 Hz in a pybullet world of the
+    scene mesh; the camera rides on the body (it shows the tilt of acceleration), and a
+    pybullet contact with the mesh ends the flight as ``contact``. Starts then keep
+    ``drone_radius_m`` from every surface (``[poses] body_radius_m``)."""
+    drone_radius_m: Annotated[float, Strict(), Field(gt=0, le=5.0)] = 0.1
+    """Radius of the drone's body under ``dynamics = "pybullet"`` (a Crazyflie's collision
+    cylinder is 0.06 m; 0.1 m leaves room for a prop guard)."""
 
     @model_validator(mode="after")
     def _unique(self) -> FlightsSection:

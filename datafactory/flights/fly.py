@@ -26,6 +26,7 @@ import numpy as np
 
 from datafactory.camera import Pose
 from datafactory.flights.config import FlightsSection
+from datafactory.flights.dynamics import make_dynamics
 from datafactory.flights.motion import Collider, Command, next_pose, turn_toward_deeper_half
 from datafactory.flights.painted import PaintedSurface, surface_probes
 from datafactory.flights.policies import Observation, make_policy, model_spec
@@ -157,11 +158,14 @@ class FlightSim:
     both step this, so their trajectories are the same bytes.
 
     The protocol (the paper's "Experimental settings"): the start is captured; each
-    command moves the camera (:func:`~datafactory.flights.motion.next_pose`); a move that
-    collides ends the flight where it was (the pose is not reached); otherwise the new pose
-    is captured and its rays update the voxel map. The flight also ends after ``max_steps``
-    moves, when fewer than ``stall_voxels`` new voxels were seen at each of the last
-    ``stall_steps`` poses, or when a pilot is still blocked after turning a full circle.
+    command asks for a pose (:func:`~datafactory.flights.motion.next_pose`) that the
+    flight's dynamics (``[flights] dynamics``, :mod:`datafactory.flights.dynamics`) fly to;
+    a move that collides ends the flight where it was (the pose is not reached); otherwise
+    the pose reached is captured and its rays update the voxel map. The flight also ends
+    after ``max_steps`` moves, when fewer than ``stall_voxels`` new voxels were seen at each
+    of the last ``stall_steps`` poses, or when a pilot is still blocked after turning a full
+    circle. Each step is recorded; :meth:`flight` is the record, :meth:`close` frees the
+    dynamics (a pybullet world).
     """
 
     def __init__(self, plan: RunPlan, mode: str, index: int) -> None:
@@ -171,7 +175,11 @@ class FlightSim:
         self.scene_id = plan.scene_for_shard(index)
         self.renderer = renderer_for(plan, self.scene_id)
         self.level = mode == "2d"
-        self.pose = start_pose(self.renderer, man, mode, index)
+        self.dynamics = make_dynamics(self.renderer, self.fc)
+        # a body's start keeps its radius from every surface (the pose sampler's check)
+        poses = man.poses.with_body(self.dynamics.body_radius_m)
+        starts = man if poses is man.poses else man.model_copy(update={"poses": poses})
+        self.pose = start_pose(self.renderer, starts, mode, index)
         self.target = target_point(self.renderer, man, mode, self.pose.t, index)
         self.vox = scene_voxels(self.renderer.scene, self.fc.voxel_m)
         self.vmap = VoxelMap(self.vox, self.fc.ray_stride)
@@ -182,6 +190,7 @@ class FlightSim:
             self.fc.collision,
             self.fc.collision_margin_m,
         )
+        self.dynamics.start(self.pose, self.collider)
         self.painter = None
         if self.fc.painted_samples:
             fc, scene_id, renderer = self.fc, self.scene_id, self.renderer
@@ -204,6 +213,19 @@ class FlightSim:
         # a blocked pilot that has turned this often in a row has looked all around
         self.max_blocked_turns = math.ceil(360.0 / self.fc.blocked_turn_deg - 1e-9)
         self.obs: Observation | None = None
+        # the record (:class:`Flight`): per pose, the start first; per command
+        self.poses: list[F64] = [self.pose.T_world_cam]
+        self.new_v: list[int] = []
+        self.new_s: list[int] = []
+        self.new_p: list[int] = []
+        self.gotos: list[np.ndarray] = []
+        self.lookats: list[np.ndarray] = []
+        self.yaws: list[float] = []
+        self.blocked: list[bool] = []
+        self.policy_s: list[float] = []
+        self.sim_s: list[float] = []
+        self.sim0_s = 0.0
+        self.physics_steps = 0
 
     def _capture(self) -> tuple[Observation, int, int, int]:
         frame = self.renderer.render(self.intr, self.pose)
@@ -215,27 +237,47 @@ class FlightSim:
     def reset(self) -> tuple[Observation, int, int, int]:
         """Capture the start: (observation, new voxels, new surface voxels, new painted)."""
         assert self.obs is None, "a FlightSim is reset once"
+        t0 = time.perf_counter()
         obs, nv, ns, npaint = self._capture()
+        self.sim0_s = time.perf_counter() - t0
         self.obs = obs
+        self.new_v.append(nv)
+        self.new_s.append(ns)
+        self.new_p.append(npaint)
         return obs, nv, ns, npaint
 
-    def step(self, cmd: Command) -> StepResult:
-        """Fly ``cmd`` (as :func:`blocked_rule` resolved it) from the current pose."""
+    def step(self, cmd: Command, policy_s: float = 0.0) -> StepResult:
+        """Fly ``cmd`` (as :func:`blocked_rule` resolved it) from the current pose;
+        ``policy_s`` : the seconds the pilot took to give it (recorded)."""
         assert self.obs is not None and self.end is None, "step after reset, before the end"
+        t0 = time.perf_counter()
+        before = self.pose
         nxt = next_pose(
             self.pose, cmd, self.intr, self.fc.step_m, self.man.camera.fov_deg, self.level
         )
-        bbox, contact = self.collider.check(self.pose.t, nxt.t)
+        self.gotos.append(cmd.goto_px if cmd.goto_px is not None else _nan2())
+        self.lookats.append(cmd.lookat_px if cmd.lookat_px is not None else _nan2())
+        self.blocked.append(cmd.blocked)
+        self.yaws.append(_yaw_between(before, nxt))
+        self.policy_s.append(policy_s)
+        move = self.dynamics.move(self.pose, nxt)
+        self.physics_steps += move.physics_steps
+        bbox, contact = move.bbox, move.contact
         self.bbox_crossings += bbox
         self.contacts += contact
         reason = self.collider.end_reason(bbox, contact)
         if reason is not None:
             self.end = reason
+            self.sim_s.append(time.perf_counter() - t0)
             return StepResult(self.obs, 0, 0, 0, reason, bbox, contact, nxt)
-        self.pose = nxt
+        self.pose = move.pose
         self.steps += 1
         obs, nv, ns, npaint = self._capture()
         self.obs = obs
+        self.poses.append(self.pose.T_world_cam)
+        self.new_v.append(nv)
+        self.new_s.append(ns)
+        self.new_p.append(npaint)
         self.stall = self.stall + 1 if nv < self.fc.stall_voxels else 0
         self.turns_blocked = self.turns_blocked + 1 if cmd.blocked and cmd.goto_px is None else 0
         if self.turns_blocked >= self.max_blocked_turns:
@@ -244,7 +286,68 @@ class FlightSim:
             self.end = "stall"
         elif self.steps >= self.fc.max_steps:
             self.end = "max_steps"
+        self.sim_s.append(time.perf_counter() - t0)
         return StepResult(obs, nv, ns, npaint, self.end, bbox, contact, nxt)
+
+    def close(self) -> None:
+        """Free the dynamics (a pybullet world); the record stays readable."""
+        self.dynamics.close()
+
+    def flight(self, policy: str) -> Flight:
+        """The record of this flight so far, flown by ``policy`` (a name for its summary)."""
+        fc, mode, index = self.fc, self.mode, self.index
+        end = self.end
+        assert end in END_REASONS, end
+        P = np.stack(self.poses)
+        pos = P[:, :3, 3]
+        steps = len(P) - 1
+        nvox = np.asarray(self.new_v, np.int64)
+        new_s, blocked, pol_s, sim_s = self.new_s, self.blocked, self.policy_s, self.sim_s
+        vmap, vox, painter, target = self.vmap, self.vox, self.painter, self.target
+        summary = {
+            "mode": mode,
+            "policy": policy,
+            "index": index,
+            "scene_id": self.scene_id,
+            "steps": steps,
+            "end": end,
+            "collision": end in COLLISION_ENDS,
+            "bbox_crossings": int(self.bbox_crossings),
+            "contacts": int(self.contacts),
+            "blocked_steps": int(np.sum(blocked)),
+            "new_voxels_per_pose": float(nvox[1:].mean()) if steps else None,
+            "new_surface_per_pose": float(np.mean(new_s[1:])) if steps else None,
+            "surface_seen_pct": vmap.surface_seen_pct,
+            "surface_seen_pct_at": coverage_at(np.asarray(new_s), vox.n_surface, fc.coverage_at),
+            "surface_voxels": vox.n_surface,
+            "min_distance_to_target_m": float(np.linalg.norm(pos - target, axis=1).min()),
+            "path_length_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()),
+            "painted_pct": painter.painted_pct if painter is not None else None,
+            "policy_s": float(np.mean(pol_s)),
+            "sim_s": float(np.mean(sim_s)),
+            "step_s": float(np.mean(np.add(pol_s, sim_s))),
+            "start": pos[0].tolist(),
+            "target": target.tolist(),
+        }
+        return Flight(
+            P,
+            np.asarray(self.gotos, np.float32).reshape(-1, 2),
+            np.asarray(self.lookats, np.float32).reshape(-1, 2),
+            np.asarray(self.yaws, np.float64),
+            np.asarray(blocked, bool),
+            nvox,
+            np.asarray(new_s, np.int64),
+            np.asarray(self.new_p, np.int64),
+            np.asarray(pol_s, np.float64),
+            np.asarray(sim_s, np.float64),
+            self.sim0_s,
+            target,
+            vmap.surface_seen,
+            vox.grid.origin,
+            np.asarray(vox.grid.shape, np.int64),
+            vox.grid.voxel_m,
+            summary,
+        )
 
 
 def coverage_at(new_surface: np.ndarray, n_surface: int, steps: list[int]) -> dict[str, float]:
@@ -259,91 +362,23 @@ def coverage_at(new_surface: np.ndarray, n_surface: int, steps: list[int]) -> di
 def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
     """Fly flight ``index`` of ``policy`` in ``mode`` (``"3d"`` or ``"2d"``)."""
     man = plan.manifest
-    fc = man.flights
     sim = FlightSim(plan, mode, index)
-    pilot = make_policy(
-        policy,
-        man,
-        sim.renderer,
-        rng_for(man.run.seed, Stage.FLIGHTS, index, policy_slot(policy)),
-        mode,
-    )
-    t0 = time.perf_counter()
-    obs, nv, ns, npaint = sim.reset()
-    sim0 = time.perf_counter() - t0
-    poses, new_v, new_s, new_p = [sim.pose.T_world_cam], [nv], [ns], [npaint]
-    gotos, lookats, yaws, blocked, pol_s, sim_s = [], [], [], [], [], []
-    while sim.end is None:
-        t0 = time.perf_counter()
-        cmd = blocked_rule(pilot.command(obs), obs, fc)
-        t1 = time.perf_counter()
-        before = sim.pose
-        r = sim.step(cmd)
-        sim_s.append(time.perf_counter() - t1)
-        pol_s.append(t1 - t0)
-        gotos.append(cmd.goto_px if cmd.goto_px is not None else _nan2())
-        lookats.append(cmd.lookat_px if cmd.lookat_px is not None else _nan2())
-        blocked.append(cmd.blocked)
-        yaws.append(_yaw_between(before, r.commanded))
-        if r.end in COLLISION_ENDS:
-            break
-        obs = r.obs
-        poses.append(sim.pose.T_world_cam)
-        new_v.append(r.new_voxels)
-        new_s.append(r.new_surface)
-        new_p.append(r.new_painted)
-
-    end = sim.end
-    assert end in END_REASONS, end
-    P = np.stack(poses)
-    pos = P[:, :3, 3]
-    steps = len(P) - 1
-    nvox = np.asarray(new_v, np.int64)
-    vmap, vox, painter, target = sim.vmap, sim.vox, sim.painter, sim.target
-    summary = {
-        "mode": mode,
-        "policy": policy,
-        "index": index,
-        "scene_id": sim.scene_id,
-        "steps": steps,
-        "end": end,
-        "collision": end in COLLISION_ENDS,
-        "bbox_crossings": int(sim.bbox_crossings),
-        "contacts": int(sim.contacts),
-        "blocked_steps": int(np.sum(blocked)),
-        "new_voxels_per_pose": float(nvox[1:].mean()) if steps else None,
-        "new_surface_per_pose": float(np.mean(new_s[1:])) if steps else None,
-        "surface_seen_pct": vmap.surface_seen_pct,
-        "surface_seen_pct_at": coverage_at(np.asarray(new_s), vox.n_surface, fc.coverage_at),
-        "surface_voxels": vox.n_surface,
-        "min_distance_to_target_m": float(np.linalg.norm(pos - target, axis=1).min()),
-        "path_length_m": float(np.linalg.norm(np.diff(pos, axis=0), axis=1).sum()),
-        "painted_pct": painter.painted_pct if painter is not None else None,
-        "policy_s": float(np.mean(pol_s)),
-        "sim_s": float(np.mean(sim_s)),
-        "step_s": float(np.mean(np.add(pol_s, sim_s))),
-        "start": pos[0].tolist(),
-        "target": target.tolist(),
-    }
-    return Flight(
-        P,
-        np.asarray(gotos, np.float32).reshape(-1, 2),
-        np.asarray(lookats, np.float32).reshape(-1, 2),
-        np.asarray(yaws, np.float64),
-        np.asarray(blocked, bool),
-        nvox,
-        np.asarray(new_s, np.int64),
-        np.asarray(new_p, np.int64),
-        np.asarray(pol_s, np.float64),
-        np.asarray(sim_s, np.float64),
-        sim0,
-        target,
-        vmap.surface_seen,
-        vox.grid.origin,
-        np.asarray(vox.grid.shape, np.int64),
-        vox.grid.voxel_m,
-        summary,
-    )
+    try:
+        pilot = make_policy(
+            policy,
+            man,
+            sim.renderer,
+            rng_for(man.run.seed, Stage.FLIGHTS, index, policy_slot(policy)),
+            mode,
+        )
+        obs = sim.reset()[0]
+        while sim.end is None:
+            t0 = time.perf_counter()
+            cmd = blocked_rule(pilot.command(obs), obs, man.flights)
+            obs = sim.step(cmd, policy_s=time.perf_counter() - t0).obs
+        return sim.flight(policy)
+    finally:
+        sim.close()
 
 
 def _yaw_between(a: Pose, b: Pose) -> float:

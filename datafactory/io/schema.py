@@ -14,7 +14,7 @@ the checksums in a shard manifest are over the data alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from datafactory.camera import Intrinsics
 from datafactory.errors import ShardError
@@ -54,9 +54,9 @@ class ArraySpec:
     def per_sample(self) -> bool:
         return bool(self.shape) and self.shape[0] == "N"
 
-    def attrs(self) -> dict[str, str]:
+    def attrs(self) -> dict[str, Any]:
         """The array's Zarr attributes."""
-        out = {"long_name": self.long_name, "description": self.description}
+        out: dict[str, Any] = {"long_name": self.long_name, "description": self.description}
         if self.units is not None:
             out["units"] = self.units
         if self.frame is not None:

@@ -39,6 +39,14 @@ class PoseDraws:
         }
 
 
+def body_clear(renderer: Renderer, points: F64, radius_m: float) -> np.ndarray:
+    """(N,) bool: a sphere body of ``radius_m`` centred at each point (N, 3) touches no
+    surface (the distance to the mesh is at least the radius). The pose sampler keeps
+    poses this clear of ``[poses] free_m``; a pybullet flight's start passes it with
+    ``[flights] drone_radius_m``."""
+    return renderer.distance(np.asarray(points, dtype=np.float64)) >= radius_m
+
+
 def free_space_mask(
     renderer: Renderer,
     points: F64,
@@ -60,7 +68,7 @@ def free_space_mask(
     """
     dirs = sphere_directions() if dirs is None else dirs
     points = np.asarray(points, dtype=np.float64)
-    clear = renderer.distance(points) >= clearance_m
+    clear = body_clear(renderer, points, clearance_m)
     free = clear.copy()
     idx = np.flatnonzero(clear)
     if len(idx):
@@ -85,14 +93,14 @@ def sample_poses(
     rng: np.random.Generator,
     batch: int = 128,
 ) -> PoseDraws:
-    """Draw ``n`` poses: uniform position in ``bounds``, rejected until free; random yaw,
+    """Draw ``n`` poses: uniform position in ``bounds``, rejected until free (at least
+    ``cfg.free_m``, the clearance or the body's radius, from every surface); random yaw,
     pitch and roll uniform within the manifest's bounds."""
-    lo = np.asarray(bounds[0], dtype=np.float64) + cfg.clearance_m
-    hi = np.asarray(bounds[1], dtype=np.float64) - cfg.clearance_m
+    free_m = cfg.free_m
+    lo = np.asarray(bounds[0], dtype=np.float64) + free_m
+    hi = np.asarray(bounds[1], dtype=np.float64) - free_m
     if np.any(hi <= lo):
-        raise SceneError(
-            f"scene bounds {bounds.tolist()} leave no room for clearance {cfg.clearance_m} m"
-        )
+        raise SceneError(f"scene bounds {bounds.tolist()} leave no room for clearance {free_m} m")
     accepted: list[F64] = []
     rej_clear = rej_out = 0
     while len(accepted) < n:
@@ -104,7 +112,7 @@ def sample_poses(
             )
         pts = lo + rng.random((batch, 3)) * (hi - lo)
         ang = rng.random((batch, 3))
-        clear, free = free_space_mask(renderer, pts, cfg.clearance_m)
+        clear, free = free_space_mask(renderer, pts, free_m)
         for k in range(batch):
             if len(accepted) == n:
                 break

@@ -1,0 +1,304 @@
+"""How a commanded pose is flown (``[flights] dynamics``): the seam between a pilot's
+command and where the camera gets.
+
+A :class:`Dynamics` takes the current pose and the pose a command asks for
+(:func:`~datafactory.flights.motion.next_pose`) and returns a :class:`Move`: where the
+camera got, and whether the way there crossed an obstacle's bounding box or touched the
+mesh. :data:`DYNAMICS` maps the setting's name to a factory; a new model is one class plus
+one line there.
+
+- ``kinematic`` (:class:`Kinematic`, the default and the paper's tables): the camera is
+  at the commanded pose, and the move is the straight segment the
+  :class:`~datafactory.flights.motion.Collider` tests.
+- ``pybullet`` (:class:`PybulletDrone`): the scene mesh is a static concave triangle
+  mesh in a pybullet world (``p.DIRECT``, one per flight, so a flight's physics depend on
+  nothing flown before it in the process), the drone a sphere body of ``[flights]
+  drone_radius_m`` with a Crazyflie's mass and thrust limit (:class:`Quadrotor`, after
+  gym-pybullet-drones' CF2X model and its DSL PID gains). A PID position controller and a
+  P yaw controller fly the body toward the commanded point at a fixed 240 Hz until it
+  arrives (:attr:`Quadrotor.arrive_m`, ``arrive_mps``, ``arrive_deg``), times out
+  (:attr:`Quadrotor.timeout_s`: the move ends where the body is) or touches the scene (a
+  pybullet contact point at distance <= 0: ``contact``). A path point inside an
+  obstacle's box is a ``bbox`` crossing. The camera rides on the body: its orientation is
+  the body's attitude (thrust along body z, the commanded yaw) times the start's mount
+  (its pitch and roll), so a capture shows the tilt of the acceleration it was taken in.
+
+Attitude is not integrated by pybullet: a quadrotor's attitude loop is an order of
+magnitude faster than its position loop (gym-pybullet-drones' DSL controller), so the
+body's z axis is taken to be the commanded thrust's direction at each physics step.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from datafactory.camera import Pose
+from datafactory.flights.config import FlightsSection
+from datafactory.flights.motion import Collider, heading_yaw, yaw_matrix
+from datafactory.render.base import Renderer
+from datafactory.types import F64
+
+
+@dataclass(frozen=True)
+class Move:
+    """One command flown.
+
+    pose : where the camera is after the move (the commanded pose under ``kinematic``;
+        where the body stopped under ``pybullet``: arrived, timed out, or at the contact).
+    bbox, contact : the way there crossed an obstacle's box; touched the mesh.
+    path_m : (K + 1, 3) float64 the positions flown through, the start first.
+    arrived : within the tolerances of the commanded pose (always, under ``kinematic``).
+    physics_steps : physics steps taken (0 under ``kinematic``).
+    """
+
+    pose: Pose
+    bbox: bool
+    contact: bool
+    path_m: F64
+    arrived: bool
+    physics_steps: int
+
+
+class Dynamics(Protocol):
+    """How a flight's commands are flown; one object per flight.
+
+    ``body_radius_m`` is known before the start is drawn (the start keeps that far from
+    every surface); :meth:`start` is called once with the start pose and the flight's
+    collision test, then :meth:`move` per command, and :meth:`close` at the end.
+    """
+
+    body_radius_m: float
+
+    def start(self, pose: Pose, collider: Collider) -> None: ...
+
+    def move(self, pose: Pose, commanded: Pose) -> Move: ...
+
+    def close(self) -> None: ...
+
+
+class Kinematic:
+    """The camera jumps to the commanded pose; the move is the straight segment."""
+
+    body_radius_m = 0.0
+
+    def __init__(self, renderer: Renderer, fc: FlightsSection) -> None:
+        self.collider: Collider | None = None
+
+    def start(self, pose: Pose, collider: Collider) -> None:
+        self.collider = collider
+
+    def move(self, pose: Pose, commanded: Pose) -> Move:
+        assert self.collider is not None, "move before start"
+        bbox, contact = self.collider.check(pose.t, commanded.t)
+        return Move(commanded, bbox, contact, np.stack([pose.t, commanded.t]), True, 0)
+
+    def close(self) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class Quadrotor:
+    """The pybullet drone: a small quadrotor (gym-pybullet-drones' Crazyflie 2.x, CF2X)
+    and its controller. SI units; gains act on the position error in newtons.
+
+    The position gains are the DSL PID controller's: per unit mass they are 14.8 s^-2 and
+    7.4 s^-1 horizontally (natural frequency 3.8 rad/s, damping 0.96) and 46 s^-2 and
+    18.5 s^-1 vertically (6.8 rad/s, 1.36): a 1 m move settles in about 1.3 s.
+    """
+
+    mass_kg: float = 0.027
+    thrust_to_weight: float = 2.25
+    """Maximum total thrust over weight; the vertical component is served first."""
+    gravity_mps2: float = 9.8
+    rate_hz: int = 240
+    """Physics (and controller) rate."""
+    kp_n_per_m: tuple[float, float, float] = (0.4, 0.4, 1.25)
+    ki_n_per_ms: tuple[float, float, float] = (0.05, 0.05, 0.05)
+    kd_ns_per_m: tuple[float, float, float] = (0.2, 0.2, 0.5)
+    integral_limit_ms: tuple[float, float, float] = (2.0, 2.0, 0.15)
+    """The integral of the position error is clipped to this (metre-seconds), per axis."""
+    yaw_gain_per_s: float = 4.0
+    """Yaw rate commanded per radian of yaw error."""
+    max_yaw_rate_dps: float = 180.0
+    arrive_m: float = 0.05
+    arrive_mps: float = 0.1
+    arrive_deg: float = 1.0
+    """A move has arrived when the body is within ``arrive_m`` of the commanded point,
+    slower than ``arrive_mps`` and within ``arrive_deg`` of the commanded yaw."""
+    timeout_s: float = 5.0
+    """A move that has not arrived after this long ends where the body is."""
+
+    @property
+    def max_thrust_n(self) -> float:
+        return self.thrust_to_weight * self.mass_kg * self.gravity_mps2
+
+
+CRAZYFLIE = Quadrotor()
+
+
+def body_rotation(thrust_dir: F64, yaw_rad: float) -> F64:
+    """(3, 3) float64 R_world_body of a quadrotor whose body z is ``thrust_dir`` (unit) and
+    whose heading is ``yaw_rad`` (body x projected on the horizontal plane, as near as the
+    tilt allows); ``yaw_matrix(yaw_rad)`` when the thrust is vertical."""
+    z = np.asarray(thrust_dir, np.float64)
+    xc = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0])
+    y = np.cross(z, xc)
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=1)
+
+
+def limit_thrust(force_n: F64, max_n: float) -> F64:
+    """(3,) float64 the commanded force within a quadrotor's reach: its vertical part in
+    [0, max_n] (rotors only push), its horizontal part scaled to what is left of max_n."""
+    fz = min(max(float(force_n[2]), 0.0), max_n)
+    h = math.hypot(float(force_n[0]), float(force_n[1]))
+    h_max = math.sqrt(max(max_n * max_n - fz * fz, 0.0))
+    s = h_max / h if h > h_max else 1.0
+    return np.array([force_n[0] * s, force_n[1] * s, fz])
+
+
+class PybulletDrone:
+    """A sphere body flown through the scene by a PID controller (the module doc)."""
+
+    def __init__(
+        self, renderer: Renderer, fc: FlightsSection, model: Quadrotor = CRAZYFLIE
+    ) -> None:
+        self.renderer, self.model = renderer, model
+        self.body_radius_m = fc.drone_radius_m
+        self.client: int | None = None
+        self.boxes = np.zeros((0, 2, 3))
+
+    def start(self, pose: Pose, collider: Collider) -> None:
+        import pybullet as p  # imported here: only this model needs it
+
+        assert self.client is None, "a PybulletDrone flies one flight"
+        self.p = p
+        self.boxes = collider.boxes
+        c = self.client = p.connect(p.DIRECT)
+        m = self.model
+        p.setGravity(0.0, 0.0, -m.gravity_mps2, physicsClientId=c)
+        p.setTimeStep(1.0 / m.rate_hz, physicsClientId=c)
+        scene = self.renderer.scene
+        shape = p.createCollisionShape(
+            p.GEOM_MESH,
+            vertices=np.asarray(scene.vertices, np.float64).tolist(),
+            indices=np.asarray(scene.faces, np.int64).ravel().tolist(),
+            flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
+            physicsClientId=c,
+        )
+        self.scene_body = p.createMultiBody(0.0, shape, physicsClientId=c)
+        sphere = p.createCollisionShape(p.GEOM_SPHERE, radius=self.body_radius_m, physicsClientId=c)
+        self.body = p.createMultiBody(
+            m.mass_kg, sphere, basePosition=pose.t.tolist(), physicsClientId=c
+        )
+        # no air drag (pybullet damps every body by default); no spin from grazing contacts
+        p.changeDynamics(
+            self.body,
+            -1,
+            linearDamping=0.0,
+            angularDamping=0.0,
+            lateralFriction=0.0,
+            physicsClientId=c,
+        )
+        fwd = heading_yaw(pose.R[:, 2])
+        self.yaw = 0.0 if fwd is None else fwd
+        # the camera's mount on a level body heading `yaw` (the start's pitch and roll)
+        self.mount = yaw_matrix(-self.yaw) @ pose.R
+        self.thrust_dir = np.array([0.0, 0.0, 1.0])
+
+    def camera_pose(self, position: F64) -> Pose:
+        T = np.eye(4)
+        T[:3, :3] = body_rotation(self.thrust_dir, self.yaw) @ self.mount
+        T[:3, 3] = position
+        return Pose(T)
+
+    def move(self, pose: Pose, commanded: Pose) -> Move:
+        assert self.client is not None, "move before start"
+        p, c, m = self.p, self.client, self.model
+        fa, fb = heading_yaw(pose.R[:, 2]), heading_yaw(commanded.R[:, 2])
+        delta = 0.0 if fa is None or fb is None else math.remainder(fb - fa, 2 * math.pi)
+        yaw_goal = self.yaw + delta
+        dt = 1.0 / m.rate_hz
+        kp, ki, kd = (
+            np.asarray(g, np.float64) for g in (m.kp_n_per_m, m.ki_n_per_ms, m.kd_ns_per_m)
+        )
+        ilim = np.asarray(m.integral_limit_ms, np.float64)
+        weight = np.array([0.0, 0.0, m.mass_kg * m.gravity_mps2])
+        max_rate = math.radians(m.max_yaw_rate_dps) * dt
+        arrive_yaw = math.radians(m.arrive_deg)
+        goal = commanded.t
+        integral = np.zeros(3)
+        pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
+        path = [pos]
+        contact = arrived = False
+        n = 0
+        for n in range(1, int(round(m.timeout_s * m.rate_hz)) + 1):  # noqa: B007 - n is the count
+            vel = np.asarray(p.getBaseVelocity(self.body, physicsClientId=c)[0])
+            err = goal - pos
+            integral = np.clip(integral + err * dt, -ilim, ilim)
+            force = limit_thrust(kp * err + ki * integral - kd * vel + weight, m.max_thrust_n)
+            norm = float(np.linalg.norm(force))
+            if norm > 1e-9:
+                self.thrust_dir = force / norm
+            yaw_err = yaw_goal - self.yaw
+            self.yaw += max(-max_rate, min(max_rate, m.yaw_gain_per_s * yaw_err * dt))
+            p.applyExternalForce(
+                self.body, -1, force.tolist(), pos.tolist(), p.WORLD_FRAME, physicsClientId=c
+            )
+            p.stepSimulation(physicsClientId=c)
+            pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
+            path.append(pos)
+            touching = p.getContactPoints(self.body, self.scene_body, physicsClientId=c)
+            if any(cp[8] <= 0.0 for cp in touching):
+                contact = True
+                break
+            speed = float(np.linalg.norm(p.getBaseVelocity(self.body, physicsClientId=c)[0]))
+            if (
+                float(np.linalg.norm(goal - pos)) < m.arrive_m
+                and speed < m.arrive_mps
+                and abs(yaw_goal - self.yaw) < arrive_yaw
+            ):
+                arrived = True
+                break
+        P = np.stack(path)
+        bbox = bool(_points_in_boxes(P, self.boxes))
+        return Move(self.camera_pose(pos), bbox, contact, P, arrived, n)
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.p.disconnect(physicsClientId=self.client)
+            self.client = None
+
+    def __del__(self) -> None:  # a flight that raised still frees its pybullet world
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001, S110 - at interpreter exit pybullet may be gone
+            pass
+
+
+def _points_in_boxes(points: F64, boxes: F64) -> bool:
+    """Whether any of ``points`` (K, 3) lies in any closed box (B, 2, 3)."""
+    if not len(boxes):
+        return False
+    inside = (boxes[None, :, 0] <= points[:, None]) & (points[:, None] <= boxes[None, :, 1])
+    return bool(inside.all(axis=2).any())
+
+
+DynamicsFactory = Callable[[Renderer, FlightsSection], Dynamics]
+
+DYNAMICS: dict[str, DynamicsFactory] = {
+    "kinematic": Kinematic,
+    "pybullet": PybulletDrone,
+}
+"""``[flights] dynamics`` -> ``factory(renderer, fc) -> Dynamics``."""
+
+
+def make_dynamics(renderer: Renderer, fc: FlightsSection) -> Dynamics:
+    """The :class:`Dynamics` of one flight under ``fc.dynamics``."""
+    return DYNAMICS[fc.dynamics](renderer, fc)
