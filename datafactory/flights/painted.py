@@ -12,13 +12,23 @@ normal from 5 cm in front, is at the point within the compositing tolerance of
 :func:`datafactory.render.base.paint_wins`. Only the probes that the capture frames,
 that face it and that are not painted yet are cast, so a step costs one painting and a
 few thousand rays.
+
+Only the paint near those rays is put in the ray caster's BVH (:func:`near_segments`):
+a probe's answer depends on the paint its ray meets within ``PROBE_M`` plus the
+tolerance (a nearer hit hides the paint, a farther one paints nothing), and a triangle
+whose bounding box misses that segment's (widened by :data:`NEAR_PAD_M`) cannot be met
+there. Building the BVH of the ~100k triangles of a
+224 x 224 capture's paint cost ~45 ms a step; of the few thousand near the probes, ~1 ms.
+:meth:`PaintedSurface.add_reference` casts at the whole paint (tested equal).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from datafactory.camera import Intrinsics, Pose, project
 from datafactory.manifest import LabelsSection
@@ -29,6 +39,113 @@ from datafactory.types import F32, F64, Bool
 
 PROBE_M = 0.05
 """Distance in front of a probe point that its paint test starts from (metres)."""
+NEAR_PAD_M = 1e-3
+"""Widening of the probe segments' and the triangles' boxes in :func:`near_segments`, far
+above the float32 rounding of rays and vertices (~1e-6 m in a scene of tens of metres)."""
+NEAR_CELL_M = 0.25
+"""Cell edge of the hash grid :func:`near_segments` bins the segments' boxes in."""
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cell(x: float, origin: float, cell_m: float, n: int) -> int:
+    return min(max(int(math.floor((x - origin) / cell_m)), 0), n - 1)
+
+
+@njit(cache=True, nogil=True)
+def _near(  # noqa: PLR0913, C901 - a hash grid, written out
+    verts: np.ndarray,
+    faces: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    origin: np.ndarray,
+    cell_m: float,
+    nx: int,
+    ny: int,
+    nz: int,
+    pad_m: float,
+) -> np.ndarray:
+    """Per triangle, whether its box (widened by ``pad_m``) overlaps a box ``lo[j]``,
+    ``hi[j]``: the boxes are listed per cell they cover, and a triangle is tested against
+    the boxes of its own cells only."""
+    n = (nx, ny, nz)
+    ns = lo.shape[0]
+    c0 = np.empty((ns, 3), np.int64)
+    c1 = np.empty((ns, 3), np.int64)
+    start = np.zeros(nx * ny * nz + 1, np.int64)
+    for j in range(ns):
+        for a in range(3):
+            c0[j, a] = _cell(lo[j, a], origin[a], cell_m, n[a])
+            c1[j, a] = _cell(hi[j, a], origin[a], cell_m, n[a])
+        for i in range(c0[j, 0], c1[j, 0] + 1):
+            for k in range(c0[j, 1], c1[j, 1] + 1):
+                for m in range(c0[j, 2], c1[j, 2] + 1):
+                    start[(i * ny + k) * nz + m + 1] += 1
+    for c in range(nx * ny * nz):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    boxes = np.empty(start[-1], np.int64)
+    for j in range(ns):
+        for i in range(c0[j, 0], c1[j, 0] + 1):
+            for k in range(c0[j, 1], c1[j, 1] + 1):
+                for m in range(c0[j, 2], c1[j, 2] + 1):
+                    c = (i * ny + k) * nz + m
+                    boxes[fill[c]] = j
+                    fill[c] += 1
+    keep = np.zeros(faces.shape[0], np.bool_)
+    t_lo = np.empty(3)
+    t_hi = np.empty(3)
+    f0 = np.empty(3, np.int64)
+    f1 = np.empty(3, np.int64)
+    for f in range(faces.shape[0]):
+        for a in range(3):
+            v0, v1, v2 = verts[faces[f, 0], a], verts[faces[f, 1], a], verts[faces[f, 2], a]
+            t_lo[a] = min(v0, min(v1, v2)) - pad_m
+            t_hi[a] = max(v0, max(v1, v2)) + pad_m
+            f0[a] = _cell(t_lo[a], origin[a], cell_m, n[a])
+            f1[a] = _cell(t_hi[a], origin[a], cell_m, n[a])
+        hit = False
+        for i in range(f0[0], f1[0] + 1):
+            for k in range(f0[1], f1[1] + 1):
+                for m in range(f0[2], f1[2] + 1):
+                    c = (i * ny + k) * nz + m
+                    for q in range(start[c], start[c + 1]):
+                        j = boxes[q]
+                        if (
+                            t_lo[0] <= hi[j, 0]
+                            and lo[j, 0] <= t_hi[0]
+                            and t_lo[1] <= hi[j, 1]
+                            and lo[j, 1] <= t_hi[1]
+                            and t_lo[2] <= hi[j, 2]
+                            and lo[j, 2] <= t_hi[2]
+                        ):
+                            hit = True
+                            break
+                    if hit:
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        keep[f] = hit
+    return keep
+
+
+def near_segments(vertices: F64, faces: np.ndarray, a: F64, b: F64, bounds: F64) -> Bool:
+    """(F,) bool: the triangles that may meet a segment ``a[j]`` -> ``b[j]`` (each (S, 3)
+    float64 world metres): those whose box overlaps a segment's box widened by
+    :data:`NEAR_PAD_M` (a hash grid of :data:`NEAR_CELL_M` cells over ``bounds`` (2, 3),
+    clipped to them, finds the pairs to test; clipping keeps every overlap). Never drops
+    a triangle that meets a segment; keeps some that do not."""
+    f = np.ascontiguousarray(faces, np.int64)
+    if len(f) == 0 or len(a) == 0:
+        return np.zeros(len(f), bool)
+    lo = np.ascontiguousarray(np.minimum(a, b) - NEAR_PAD_M)
+    hi = np.ascontiguousarray(np.maximum(a, b) + NEAR_PAD_M)
+    origin = np.asarray(bounds[0], np.float64) - 1.0
+    shape = np.ceil((np.asarray(bounds[1]) - bounds[0] + 2.0) / NEAR_CELL_M).astype(int) + 1
+    v = np.ascontiguousarray(vertices, np.float64)
+    nx, ny, nz = (int(x) for x in shape)
+    return _near(v, f, lo, hi, origin, NEAR_CELL_M, nx, ny, nz, 0.0)
 
 
 @dataclass(frozen=True)
@@ -86,18 +203,31 @@ class PaintedSurface:
 
     def add(self, depth_m: F32, pose: Pose) -> int:
         """Paint one capture (depth (H, W) float32 metres, 0 = no hit); returns the probe
-        points it painted for the first time."""
+        points it painted for the first time. The probes' rays are cast at the paint near
+        them only (module doc); :meth:`add_reference` casts at all of it."""
+        return self._add(depth_m, pose, near_only=True)
+
+    def add_reference(self, depth_m: F32, pose: Pose) -> int:
+        """:meth:`add` with the whole capture's paint in the BVH."""
+        return self._add(depth_m, pose, near_only=False)
+
+    def _add(self, depth_m: F32, pose: Pose, near_only: bool) -> int:
         cand = self.candidates(pose)
         if cand.size == 0:
             return 0
         pm = paint_reference(depth_m, self.intr, pose, self.labels)
         if len(pm.faces) == 0:
             return 0
-        overlay = self.renderer.make_overlay(pm.vertices, pm.faces)
         p, nrm = self.probes.points[cand], self.probes.normals[cand]
-        t = overlay.cast_t(p + PROBE_M * nrm, -nrm).astype(np.float64)
         dist = np.linalg.norm(p - pose.t, axis=1)
         tol = self.renderer.paint_tol_m + self.renderer.paint_tol_rel * dist
+        start = p + PROBE_M * nrm
+        faces = pm.faces
+        if near_only:  # a hit beyond PROBE_M + tol paints nothing, nor hides a nearer one
+            bounds = self.renderer.scene.bounds
+            faces = faces[near_segments(pm.vertices, faces, start, p - tol[:, None] * nrm, bounds)]
+        overlay = self.renderer.make_overlay(pm.vertices, faces)
+        t = overlay.cast_t(start, -nrm).astype(np.float64)
         hit = np.abs(t - PROBE_M) <= tol
         self.painted[cand[hit]] = True
         return int(hit.sum())
