@@ -19,6 +19,7 @@ import numpy as np
 from datafactory.camera import Intrinsics
 from datafactory.errors import SceneError, ShardError
 from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.card import scene_split, write_card
 from datafactory.io.location import (
     Location,
     as_location,
@@ -420,7 +421,8 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
 
 
 def write_dataset_index(plan: RunPlan, records: list[dict]) -> Location:
-    """``OUT/dataset.json``: the resolved manifest, the scenes and the shards."""
+    """``OUT/dataset.json``: the resolved manifest, the scenes, the shards and the seeded
+    scene split; then the dataset card, ``OUT/README.md`` (:mod:`datafactory.io.card`)."""
     out = plan.out_dir
     index = {
         "name": plan.manifest.run.name,
@@ -439,6 +441,10 @@ def write_dataset_index(plan: RunPlan, records: list[dict]) -> Location:
         ],
         "samples": int(sum(r["samples"] for r in records)),
     }
+    split = scene_split(plan.manifest.run.seed, list(range(len(plan.scene_files))))
+    if split is not None:
+        index["split"] = split
     path = out / "dataset.json"
     write_json(path, index)
+    write_card(out, index, records)  # the card lists what the index lists
     return path

@@ -3,7 +3,8 @@
 An OUT is *ours* when it holds a ``run.json`` that datafactory wrote (a manifest hash
 and the resolved manifest). ``--force`` only ever removes, from an OUT that is ours,
 the files whose names datafactory itself gives (``shards/shard-NNNNN.*``,
-``scenes/scene-NNNNN.*``, ``report/index.html``, ``audit/{density,visibility}.*``, the
+``scenes/scene-NNNNN.*``, ``report/index.html``, the dataset card (``README.md``,
+``preview.png``), ``audit/{density,visibility}.*``, the
 index, the run state and the leftovers of interrupted writes of those): a user's own
 file that happens to sit inside is kept. An OUT that is not ours and not empty is
 refused, with or without ``--force``, before anything is written into it; so is an OUT
@@ -25,7 +26,15 @@ LOCK = ".lock"
 
 OWNED: dict[str, tuple[str, ...]] = {
     # folder of OUT ('' = OUT itself) -> regular expressions of the names datafactory gives
-    "": (r"dataset\.json", r"run\.json", r"\.lock", r"\.(dataset|run)\.json\.tmp-.*"),
+    "": (
+        r"dataset\.json",
+        r"run\.json",
+        r"\.lock",
+        r"\.(dataset|run)\.json\.tmp-.*",
+        r"README\.md",  # the dataset card (io/card.py) and its picture
+        r"preview\.png",
+        r"\.(README\.md|preview\.png)\.tmp-.*",
+    ),
     "shards": (
         r"shard-\d{5}\.zarr",
         r"shard-\d{5}\.manifest\.json",
