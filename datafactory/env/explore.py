@@ -146,7 +146,8 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         w, h = man.camera.width, man.camera.height
         hi = [w - 0.5, h - 0.5, w - 0.5, h - 0.5] + ([1.0] if blocked_action else [])
         lo = [-0.5] * 4 + ([0.0] if blocked_action else [])
-        self.action_space = spaces.Box(np.array(lo, np.float32), np.array(hi, np.float32))
+        self.action_box = spaces.Box(np.array(lo, np.float32), np.array(hi, np.float32))
+        self.action_space = self.action_box
         self.observation_space = spaces.Dict(
             {
                 "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
@@ -227,7 +228,7 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         sim = self.sim
         if sim is None or sim.obs is None or sim.end is not None:
             raise RuntimeError("step() before reset() or after the episode ended")
-        a = np.clip(np.asarray(action, np.float32), self.action_space.low, self.action_space.high)
+        a = np.clip(np.asarray(action, np.float32), self.action_box.low, self.action_box.high)
         blocked = bool(self.blocked_action and a[4] >= 0.5)
         cmd = Command(a[0:2].copy(), a[2:4].copy(), blocked=blocked)
         r = sim.step(blocked_rule(cmd, sim.obs, self.man.flights))
@@ -251,7 +252,7 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         truncated = r.end is not None and not terminated
         return self._obs(), REWARDS[self.reward_name](r), terminated, truncated, info
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]  # rgb_array only
+    def render(self) -> np.ndarray | None:  # rgb_array only
         if self.render_mode is None or self.sim is None or self.sim.obs is None:
             return None
         return self.sim.obs.rgb.copy()
