@@ -28,19 +28,22 @@ def bench_size(
     set_threads(cfg)
     dev = pick_device(cfg)
     model = build_model(cfg).to(dev).channels_last().train()
-    opt_d = torch.optim.SGD(model.depth_net.parameters(), lr=cfg.lr, momentum=cfg.momentum)
-    opt_p = torch.optim.SGD(model.pixel_net.parameters(), lr=cfg.lr, momentum=cfg.momentum)
+    opts = {
+        "depth": torch.optim.SGD(model.depth_net.parameters(), lr=cfg.lr, momentum=cfg.momentum),
+        "pixel": torch.optim.SGD(model.pixel_net.parameters(), lr=cfg.lr, momentum=cfg.momentum),
+    }
     w, h = SIZES[size].input_wh
     g = torch.Generator().manual_seed(0)
     rgb = as_input(torch.rand(batch, 3, h, w, generator=g), dev)
     depth = as_input(torch.rand(batch, 1, h, w, generator=g) * 8 + 0.5, dev)
     target = (torch.rand(batch, 4, generator=g) * 2 - 1).to(dev)
+    blocked = (torch.rand(batch, generator=g) < 0.1).float().to(dev)
     times = []
     for i in range(warmup + steps):
         if dev.type == "cuda":
             torch.cuda.synchronize()
         t = time.perf_counter()
-        train_step(model, rgb, depth, target, cfg, opt_d, opt_p)
+        train_step(model, rgb, depth, target, blocked, cfg, opts)
         if dev.type == "cuda":
             torch.cuda.synchronize()
         if i >= warmup:

@@ -47,8 +47,13 @@ def load_file(path: str | Path) -> dict[str, Any]:
         obj = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as exc:  # a foreign or truncated file: say which
         raise ShardError(f"{p}: not a datafactory model file ({type(exc).__name__})") from None
+    return check_record(obj, p)
+
+
+def check_record(obj: Any, path: str | Path) -> dict[str, Any]:
+    """``obj`` if it is one of our model or checkpoint files, else one clear error."""
     if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
-        raise ShardError(f"{p}: not a datafactory model file (format {MODEL_FORMAT} expected)")
+        raise ShardError(f"{path}: not a datafactory model file (format {MODEL_FORMAT} expected)")
     return obj
 
 

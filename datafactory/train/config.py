@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 SizeName = Literal["paper", "lite"]
-Stages = Literal["depth", "pixel", "both"]
+Stages = Literal["depth", "pixel", "both", "end-to-end"]
 DepthSource = Literal["gt", "predicted"]
 
 
@@ -27,7 +27,12 @@ class TrainSection(BaseModel):
     """``paper``: 224 x 224 input, VGG16 widths, a DenseNet-161 encoder. ``lite``: the same
     code at 112 x 112 with narrow layers (``datafactory/train/nets.py`` lists both)."""
     stages: Stages = "both"
-    """Which networks to train: the RGB-to-depth net, the gradients-to-pixels net, or both."""
+    """Which networks to train: the RGB-to-depth net, the gradients-to-pixels net, or both
+    (each from its own loss, the pixel net's input detached: the two-stage training).
+    ``end-to-end``: both nets as one model, the pixel net fed the depth net's prediction
+    and its loss back-propagated through the gradient maps into the depth net (the paper's
+    final "whole model" fine-tuning); starts from ``depth_weights`` and ``pixel_weights``
+    (a two-stage run's model.pt), which it needs."""
     pixel_input: DepthSource = "gt"
     """The depth whose Sobel-Feldman gradients feed the pixel net during training:
     ground truth, or the depth net's prediction (then the depth net must be trained in
@@ -56,12 +61,31 @@ class TrainSection(BaseModel):
     """DenseDepth's range: depth is clipped to [min, max] before 1000 / depth (in cm);
     a ray that hits nothing (depth 0) counts as ``depth_max_m``."""
     ssim_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """DenseDepth's loss (its original Keras release, ``loss.py``): ssim_weight x
+    clip((1 - SSIM) / 2, 0, 1) + edge_weight x the image-gradient term + l1_weight x L1,
+    all on 1000 / depth[cm]; DenseDepth's weights are 1, 1 and 0.1 (its ``theta``)."""
+    edge_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """The edge term: mean |dy_pred - dy_true| + |dx_pred - dx_true| of forward differences
+    (``tf.image.image_gradients``: the last row / column 0)."""
     l1_weight: Annotated[float, Field(ge=0, le=1000)] = 0.1
+    blocked_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """Weight of the blocked head's loss (binary cross-entropy on the dataset's per-sample
+    ``blocked`` flag: no candidate move valid), beside the pixel MSE."""
+    e2e_depth_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """``stages = "end-to-end"``: the depth loss's weight beside the pixel loss (it keeps
+    the prediction a depth image while the pixel loss shapes its gradients)."""
+    train_samples: Annotated[int, Field(ge=1, le=100_000_000)] | None = None
+    """Train on a seeded subset of this many of the training scenes' samples (the same
+    held-out scenes); None = all. For measuring RMSE against the dataset's size."""
     depth_weights: str | None = None
-    """A local model file (a train OUT's model.pt) whose depth net initialises this run's;
-    relative to the manifest that sets it."""
+    """A local model file whose depth net initialises this run's, relative to the manifest
+    that sets it: a train OUT's model.pt (or checkpoint), or a torchvision state dict of a
+    DenseNet-161 (``torch.save(torchvision.models.densenet161(...).state_dict(), f)``),
+    whose encoder it loads at ``paper`` size (:mod:`datafactory.train.pretrained`)."""
     pixel_weights: str | None = None
-    """A local model file whose pixel net initialises this run's (relative likewise)."""
+    """A local model file whose pixel net initialises this run's (relative likewise): a
+    train OUT's model.pt, or a torchvision VGG16 (or VGG16-BN) state dict, whose first
+    five convolutions it loads at ``paper`` size."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """``auto``: CUDA when available, else the CPU."""
     threads: Annotated[int, Field(ge=0, le=1024)] = 0

@@ -28,10 +28,11 @@ from datafactory.train.transforms import NetSample, make_net_sample, random_crop
 SPLIT_KEY = 1
 """Spawn-key prefixes of this module's generators (apart from everything else's)."""
 AUGMENT_KEY = 2
+SUBSET_KEY = 4
 IMAGE_ARRAYS = ("rgb", "depth")
 """Read one sample at a time (one chunk of the shard's file)."""
-SMALL_ARRAYS = ("goto", "lookat", "scene_id")
-"""Read whole, once per shard and process."""
+SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
+"""Read whole, once per shard and process (``blocked`` by :func:`read_blocked`)."""
 
 
 def read_index(run_dir: str | Path) -> dict:
@@ -60,6 +61,65 @@ def scene_ids(run_dir: str | Path) -> np.ndarray:
     return np.concatenate(parts).astype(np.int32) if parts else np.zeros(0, np.int32)
 
 
+def read_blocked(group: zarr.Group) -> np.ndarray:
+    """(N,) bool: no candidate move of the sample is valid. The shard's ``blocked`` array
+    where it has one; else derived from ``candidate_valid`` (N, K) bool as
+    ``~candidate_valid.any(axis=1)``, the same definition, for datasets made before it."""
+    if "blocked" in group:
+        return read_array(group, "blocked").astype(bool)
+    if "candidate_valid" not in group:
+        raise ShardError(
+            f"{group.store_path}: has neither 'blocked' nor 'candidate_valid' (a shard of "
+            "`datafactory run` has both)"
+        )
+    return ~read_array(group, "candidate_valid").astype(bool).any(axis=1)
+
+
+def blocked_flags(run_dir: str | Path) -> np.ndarray:
+    """(N,) bool :func:`read_blocked` of every sample, in dataset order."""
+    root = Path(run_dir)
+    index = read_index(root)
+    parts = [
+        read_blocked(zarr.open_group(str(root / s["path"]), mode="r")) for s in index["shards"]
+    ]
+    return np.concatenate(parts) if parts else np.zeros(0, bool)
+
+
+def run_split(
+    index: dict, scenes: np.ndarray, val_fraction: float, seed: int
+) -> tuple[list[int], list[int], str]:
+    """(train scene ids, validation scene ids, where the split came from): the run's own
+    seeded split (``dataset.json``'s ``"split": {"train": [...], "validation": [...]}``,
+    scene ids) when it has one, else :func:`split_scenes`."""
+    split = index.get("split")
+    if isinstance(split, dict) and "train" in split and "validation" in split:
+        present = set(int(s) for s in np.unique(scenes))
+        train = sorted(int(s) for s in split["train"] if int(s) in present)
+        val = sorted(int(s) for s in split["validation"] if int(s) in present)
+        if set(train) & set(val):
+            raise ShardError(
+                f"dataset.json split: scenes {sorted(set(train) & set(val))} are in both "
+                "train and validation"
+            )
+        if not train or not val:
+            raise ShardError(
+                f"dataset.json split: {len(train)} train and {len(val)} validation scenes "
+                "have samples; both need at least one"
+            )
+        return train, val, "dataset.json split"
+    train, val = split_scenes(scenes, val_fraction, seed)
+    return train, val, f"seeded by [train] seed, val_fraction = {val_fraction}"
+
+
+def subset(indices: np.ndarray, n: int | None, seed: int) -> np.ndarray:
+    """A seeded subset of ``n`` of ``indices`` (in their order; all when n is None or
+    not smaller): the training pool for a dataset-size curve."""
+    if n is None or n >= indices.size:
+        return indices
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SUBSET_KEY,)))
+    return np.sort(rng.choice(indices, size=n, replace=False))
+
+
 def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """(train scene ids, validation scene ids), both sorted: round(val_fraction x n) of the
     n distinct scenes (at least 1, at most n - 1) drawn from a generator of ``seed``."""
@@ -83,7 +143,7 @@ def split_by_scene(
     """(train sample indices, validation sample indices), int64 in dataset order: every
     sample of a scene lies on the same side (:func:`split_scenes`)."""
     sid = scene_ids(run_dir)
-    _, val = split_scenes(sid, val_fraction, seed)
+    _, val, _ = run_split(read_index(run_dir), sid, val_fraction, seed)
     is_val = np.isin(sid, np.asarray(val))
     return np.flatnonzero(~is_val).astype(np.int64), np.flatnonzero(is_val).astype(np.int64)
 
@@ -100,6 +160,7 @@ class RunSamples(Dataset):
     An item is a dict of tensors: ``rgb`` (3, H', W') float32 in [0, 1]; ``depth``
     (1, H', W') float32 metres along the ray, 0 = no hit; ``target`` (4,) float32
     (goto, lookat) in [-1, 1] of the input (:func:`~datafactory.train.transforms.to_unit`);
+    ``blocked`` float32 () 1 where no candidate move is valid (:func:`read_blocked`);
     ``index`` int64, the sample's index in the run. (W', H') = ``input_wh``.
 
     With ``augment``, each item is cropped (a side fraction in [crop_min, 1]) and, with
@@ -158,12 +219,14 @@ class RunSamples(Dataset):
                 if not isinstance(a, zarr.Array):
                     raise ShardError(f"{self._paths[shard]}: {name!r} is not an array")
                 arrays[name] = a
-            self._small[shard] = {name: read_array(g, name) for name in SMALL_ARRAYS}
+            small = {name: read_array(g, name) for name in SMALL_ARRAYS if name != "blocked"}
+            small["blocked"] = read_blocked(g)
+            self._small[shard] = small
         return arrays, self._small[shard]
 
     def raw(self, k: int) -> dict[str, np.ndarray]:
         """Item ``k``'s arrays exactly as its shard holds them (rgb, depth, goto, lookat,
-        scene_id)."""
+        scene_id; and blocked, :func:`read_blocked`)."""
         i = int(self.indices[k])
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         j = i - int(self._offsets[s])
@@ -171,6 +234,11 @@ class RunSamples(Dataset):
         out = {name: np.asarray(arrays[name][j]) for name in IMAGE_ARRAYS}
         out.update({name: small[name][j] for name in SMALL_ARRAYS})
         return out
+
+    def raw_blocked(self, k: int) -> bool:
+        i = int(self.indices[k])
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        return bool(self._shard(s)[1]["blocked"][i - int(self._offsets[s])])
 
     def net_sample(self, k: int) -> NetSample:
         """Item ``k`` cropped, rescaled and mirrored as this epoch draws it (numpy)."""
@@ -191,5 +259,6 @@ class RunSamples(Dataset):
             "rgb": torch.from_numpy(s.rgb).permute(2, 0, 1).float().div_(255.0),
             "depth": torch.from_numpy(s.depth_m)[None],
             "target": torch.from_numpy(s.target),
+            "blocked": torch.tensor(float(self.raw_blocked(k)), dtype=torch.float32),
             "index": torch.tensor(int(self.indices[k]), dtype=torch.int64),
         }

@@ -8,13 +8,16 @@ section of the paper).
 3. :class:`PixelNet`: the gradients-to-pixels network, 7 CBR layers (convolution, batch
    norm, ReLU): 5 shaped like VGG16's conv1_1 to conv3_1 (with 2 input channels), 2 new,
    then a fully convolutional head (a convolution over the whole last map, as FCNs turn
-   a fully connected layer into one) to (goto_u, goto_v, lookat_u, lookat_v) in [-1, 1].
+   a fully connected layer into one) to (goto_u, goto_v, lookat_u, lookat_v) in [-1, 1],
+   and a second such head to the logit of "blocked" (no candidate move is valid: the
+   flights turn in place, as the teacher does).
 
 Sizes (:data:`SIZES`): ``paper`` is 224 x 224 input, VGG16 widths and a DenseNet-161
 encoder; ``lite`` is 112 x 112 with half of VGG's widths and a small DenseNet (growth
-16, blocks 2-4-6-4), to train in minutes per epoch on two CPU cores. No pretrained weights are downloaded
-(none can be here): the networks start from a seeded initialisation, or from a local
-file (``[train] depth_weights`` / ``pixel_weights``).
+16, blocks 2-4-6-4), to train in minutes per epoch on two CPU cores. No pretrained weights
+are downloaded (none can be here): the networks start from a seeded initialisation, or
+from a local file (``[train] depth_weights`` / ``pixel_weights``: a model file of ours, or
+a torchvision DenseNet-161 / VGG16 state dict, :mod:`datafactory.train.pretrained`).
 
 Depth conventions: a ray that hits nothing (depth 0) is treated as ``depth_max_m``
 (1000 / depth clipped to DenseDepth's [1, 100] makes infinity the far limit anyway);
@@ -24,6 +27,7 @@ every depth is clipped to [depth_min_m, depth_max_m].
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
@@ -107,24 +111,48 @@ def ssim(a: Tensor, b: Tensor, val_range: float, window: int = 11, sigma: float 
     return s.mean()
 
 
+def image_gradients(x: Tensor) -> tuple[Tensor, Tensor]:
+    """(dy, dx) of (B, C, H, W) images as ``tf.image.image_gradients`` (which DenseDepth's
+    edge term uses): forward differences x[i + 1] - x[i], the last row (dy) and the last
+    column (dx) 0, so both keep the input's shape."""
+    dy = F.pad(x[..., 1:, :] - x[..., :-1, :], (0, 0, 0, 1))
+    dx = F.pad(x[..., :, 1:] - x[..., :, :-1], (0, 1, 0, 0))
+    return dy, dx
+
+
+def depth_loss_terms(
+    pred_norm: Tensor, depth_m: Tensor, depth_min_m: float, depth_max_m: float
+) -> dict[str, Tensor]:
+    """The three terms of DenseDepth's loss (its original release, ``loss.py``), each a
+    scalar on 1000 / depth[cm]: ``ssim`` clip((1 - SSIM) / 2, 0, 1), ``edge`` mean
+    |dy_pred - dy_true| + |dx_pred - dx_true| (:func:`image_gradients`), ``l1`` mean
+    |pred - true|. The ground truth (B, 1, H, W) metres is area-averaged (in 1 / depth)
+    to the prediction's (half) resolution."""
+    target = depth_to_norm(depth_m, depth_min_m, depth_max_m)
+    if target.shape[-2:] != pred_norm.shape[-2:]:
+        target = F.interpolate(target, size=pred_norm.shape[-2:], mode="area")
+    l1 = (pred_norm - target).abs().mean()
+    dy_p, dx_p = image_gradients(pred_norm)
+    dy_t, dx_t = image_gradients(target)
+    edge = ((dy_p - dy_t).abs() + (dx_p - dx_t).abs()).mean()
+    val_range = 10.0 / depth_min_m - 10.0 / depth_max_m
+    l_ssim = ((1.0 - ssim(pred_norm, target, val_range)) * 0.5).clamp(0.0, 1.0)
+    return {"ssim": l_ssim, "edge": edge, "l1": l1}
+
+
 def depth_loss(
     pred_norm: Tensor,
     depth_m: Tensor,
     depth_min_m: float,
     depth_max_m: float,
     ssim_weight: float = 1.0,
+    edge_weight: float = 1.0,
     l1_weight: float = 0.1,
 ) -> Tensor:
-    """DenseDepth's loss: ssim_weight clamp((1 - SSIM) / 2, 0, 1) + l1_weight L1, both on
-    1000 / depth[cm]; the ground truth (B, 1, H, W) metres is area-averaged (in 1 / depth)
-    to the prediction's (half) resolution."""
-    target = depth_to_norm(depth_m, depth_min_m, depth_max_m)
-    if target.shape[-2:] != pred_norm.shape[-2:]:
-        target = F.interpolate(target, size=pred_norm.shape[-2:], mode="area")
-    l1 = (pred_norm - target).abs().mean()
-    val_range = 10.0 / depth_min_m - 10.0 / depth_max_m
-    l_ssim = ((1.0 - ssim(pred_norm, target, val_range)) * 0.5).clamp(0.0, 1.0)
-    return ssim_weight * l_ssim + l1_weight * l1
+    """DenseDepth's loss: ssim_weight SSIM term + edge_weight edge term + l1_weight L1
+    (:func:`depth_loss_terms`; DenseDepth's weights 1, 1, 0.1 are the defaults)."""
+    t = depth_loss_terms(pred_norm, depth_m, depth_min_m, depth_max_m)
+    return ssim_weight * t["ssim"] + edge_weight * t["edge"] + l1_weight * t["l1"]
 
 
 class _DenseLayer(nn.Module):
@@ -277,13 +305,24 @@ def cbr(c_in: int, c_out: int) -> nn.Sequential:
     )
 
 
+class PixelOut(NamedTuple):
+    """The pixel net's two heads: ``pixels`` (B, 4) (goto_u, goto_v, lookat_u, lookat_v)
+    in [-1, 1]; ``blocked_logit`` (B,) the logit of "no candidate move is valid"."""
+
+    pixels: Tensor
+    blocked_logit: Tensor
+
+
 class PixelNet(nn.Module):
-    """Gradient maps (B, 2, H, W) -> (B, 4) (goto_u, goto_v, lookat_u, lookat_v) in
-    [-1, 1] of the input (:func:`datafactory.train.transforms.to_unit`).
+    """Gradient maps (B, 2, H, W) -> :class:`PixelOut`: (goto_u, goto_v, lookat_u,
+    lookat_v) in [-1, 1] of the input (:func:`datafactory.train.transforms.to_unit`) and
+    the blocked logit.
 
     Layers: CBR 2->w1, CBR w1->w1, pool, CBR w1->w2, CBR w2->w2, pool, CBR w2->w3 (VGG16's
     conv1_1..conv3_1 with their widths at ``paper`` size), pool, CBR w3->n1, pool,
-    CBR n1->n2 (the two new ones), average-pool to g x g, then a g x g convolution to 4.
+    CBR n1->n2 (the two new ones), average-pool to g x g, then two g x g convolutions over
+    the same map: ``head`` to 4 numbers, ``blocked_head`` to 1 (a model file written
+    before the blocked head loads without it: :func:`load_pixel_state`).
     """
 
     def __init__(self, size: NetSize) -> None:
@@ -306,18 +345,42 @@ class PixelNet(nn.Module):
             nn.AdaptiveAvgPool2d(g),
         )
         self.head = nn.Conv2d(n2, 4, g, bias=True)
-        # start at the image centre (0, 0): a default-initialised head over g x g x n
-        # features starts tens of units off and the first SGD steps overshoot
+        self.blocked_head = nn.Conv2d(n2, 1, g, bias=True)
+        # start at the image centre (0, 0) and at p(blocked) = 1/2: a default-initialised
+        # head over g x g x n features starts tens of units off and the first SGD steps
+        # overshoot
         with torch.no_grad():
-            self.head.weight.zero_()
-            self.head.bias.zero_()  # type: ignore[union-attr]  # bias=True
+            for h in (self.head, self.blocked_head):
+                h.weight.zero_()
+                h.bias.zero_()  # type: ignore[union-attr]  # bias=True
 
-    def forward(self, grads: Tensor) -> Tensor:
-        return self.head(self.features(grads)).flatten(1)
+    def forward(self, grads: Tensor) -> PixelOut:
+        f = self.features(grads)
+        return PixelOut(self.head(f).flatten(1), self.blocked_head(f).flatten())
+
+
+VGG_CONV_INDICES = (0, 1, 3, 4, 6)
+"""Positions in :attr:`PixelNet.features` of the five VGG16-shaped CBR layers."""
+
+
+def load_pixel_state(net: PixelNet, state: dict[str, Tensor]) -> bool:
+    """Load a pixel net's weights; one written before the blocked head (no
+    ``blocked_head.*``) loads too, its blocked head left at p = 1/2. Returns whether the
+    state had a blocked head."""
+    has_blocked = any(k.startswith("blocked_head.") for k in state)
+    missing, unexpected = net.load_state_dict(state, strict=False)
+    allowed = {"blocked_head.weight", "blocked_head.bias"} if not has_blocked else set()
+    bad = [k for k in missing if k not in allowed]
+    if bad or unexpected:
+        raise RuntimeError(  # load_state_dict's own strict complaint, for the same mistake
+            f"pixel net state: missing {bad[:3]}, unexpected {list(unexpected)[:3]}"
+        )
+    return has_blocked
 
 
 class GoToNet(nn.Module):
-    """The whole model: RGB (or a depth image) -> Goto and Lookat in [-1, 1].
+    """The whole model: RGB (or a depth image) -> Goto and Lookat in [-1, 1] and the
+    blocked logit (:class:`PixelOut`).
 
     ``forward(rgb)`` predicts depth, takes its gradients and regresses the pixels;
     ``forward(rgb, depth_m)`` uses the given (ground-truth) depth instead.
@@ -338,12 +401,12 @@ class GoToNet(nn.Module):
         """(B, 1, H/2, W/2) metres from (B, 3, H, W) RGB in [0, 1]."""
         return norm_to_depth(self.depth_net(rgb), self.depth_min_m, self.depth_max_m)
 
-    def pixels_from_depth(self, depth_m: Tensor) -> Tensor:
+    def pixels_from_depth(self, depth_m: Tensor) -> PixelOut:
         w, h = self.size.input_wh
         grads = sobel_gradients(depth_m, self.depth_min_m, self.depth_max_m, out_hw=(h, w))
         return self.pixel_net(grads)
 
-    def forward(self, rgb: Tensor, depth_m: Tensor | None = None) -> Tensor:
+    def forward(self, rgb: Tensor, depth_m: Tensor | None = None) -> PixelOut:
         if depth_m is None:
             depth_m = self.predict_depth_m(rgb)
         return self.pixels_from_depth(depth_m)

@@ -1,7 +1,9 @@
 """A trained GoToNet as a flight policy (``datafactory fly --policy model:PATH``).
 
 :class:`ModelPolicy` implements ``datafactory.flights.policies.Policy``: an observation
-in, the Goto and Lookat pixels out, in the observation's own pixel frame. The flights
+in, the Goto and Lookat pixels out, in the observation's own pixel frame; and
+:meth:`ModelPolicy.blocked`, whether the model's blocked head fires for that
+observation (no candidate move valid: the teacher turns in place there). The flights
 registry imports this module only for a ``model:`` or ``model-gt-depth:`` policy, so the
 factory flies its other policies without torch.
 """
@@ -16,7 +18,7 @@ import torch
 
 from datafactory.errors import ShardError
 from datafactory.train.checkpoint import load_file
-from datafactory.train.nets import SIZES, GoToNet, as_input
+from datafactory.train.nets import SIZES, GoToNet, PixelOut, as_input, load_pixel_state
 from datafactory.train.transforms import CropBox, crop_resize, from_unit
 
 
@@ -40,7 +42,9 @@ class _Obs(Protocol):
 
 def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[GoToNet, dict]:
     """GoToNet from ``OUT/model.pt``, a train OUT folder, or a ``checkpoints/last.pt``, in
-    eval mode; and the file's record (size, input size, which nets it holds)."""
+    eval mode; and the file's record (size, input size, which nets it holds, and
+    ``has["blocked_head"]``: whether its blocked head was trained; a file written before
+    the head has none)."""
     rec = load_file(path)
     train = rec.get("train") or {}
     size = rec.get("size", train.get("size"))
@@ -50,18 +54,26 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Go
     hi = float(rec.get("depth_max_m", train.get("depth_max_m", 10.0)))
     model = GoToNet(SIZES[size], lo, hi)
     if "model" in rec:  # a full checkpoint: both nets, as trained so far
-        model.load_state_dict(rec["model"])
+        state = rec["model"]
+        model.depth_net.load_state_dict(
+            {k[10:]: v for k, v in state.items() if k.startswith("depth_net.")}
+        )
+        in_file = load_pixel_state(
+            model.pixel_net, {k[10:]: v for k, v in state.items() if k.startswith("pixel_net.")}
+        )
         stages = train.get("stages", "both")
         has = {
             "depth_net": stages != "pixel" or train.get("depth_weights") is not None,
             "pixel_net": stages != "depth" or train.get("pixel_weights") is not None,
         }
+        has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
     else:
-        has = {}
-        for key, net in (("depth_net", model.depth_net), ("pixel_net", model.pixel_net)):
-            has[key] = rec.get(key) is not None
-            if has[key]:
-                net.load_state_dict(rec[key])
+        has = {"depth_net": rec.get("depth_net") is not None}
+        if has["depth_net"]:
+            model.depth_net.load_state_dict(rec["depth_net"])
+        has["pixel_net"] = rec.get("pixel_net") is not None
+        in_file = has["pixel_net"] and load_pixel_state(model.pixel_net, rec["pixel_net"])
+        has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
     model.to(device).channels_last().eval()
     return model, {"size": size, "has": has, "epoch": rec.get("epoch")}
 
@@ -91,14 +103,16 @@ class ModelPolicy:
             )
         self.depth = depth
         self.input_wh = self.model.size.input_wh
+        self.has_blocked_head = bool(info["has"]["blocked_head"])
+        """False for a model file written before the blocked head: :meth:`blocked` then
+        never fires."""
+        self._last: tuple[_Obs, PixelOut] | None = None
 
-    def act(self, obs: _Obs) -> tuple[np.ndarray, np.ndarray]:
-        """Goto and Lookat, each (2,) float32 pixels (x right, y down) of ``obs``'s image.
-
-        The observation is rescaled to the model's input size as in training (the whole
-        image, :func:`~datafactory.train.transforms.crop_resize`); the prediction, in
-        [-1, 1] of the image, is mapped back to ``obs.intr``'s width and height.
-        """
+    def _run(self, obs: _Obs) -> PixelOut:
+        """The model on ``obs``, once per observation (``act`` then ``blocked`` on the
+        same object share one forward pass; the object is kept, so its id is not reused)."""
+        if self._last is not None and self._last[0] is obs:
+            return self._last[1]
         w, h = int(obs.intr.width), int(obs.intr.height)
         box = CropBox.whole(w, h)
         with torch.no_grad():
@@ -111,5 +125,29 @@ class ModelPolicy:
                 rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
                 x = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None]
                 out = self.model(as_input(x, self.device))
-        p = from_unit(out.cpu().numpy().reshape(2, 2), w, h)
+        res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu())
+        self._last = (obs, res)
+        return res
+
+    def act(self, obs: _Obs) -> tuple[np.ndarray, np.ndarray]:
+        """Goto and Lookat, each (2,) float32 pixels (x right, y down) of ``obs``'s image.
+
+        The observation is rescaled to the model's input size as in training (the whole
+        image, :func:`~datafactory.train.transforms.crop_resize`); the prediction, in
+        [-1, 1] of the image, is mapped back to ``obs.intr``'s width and height.
+        """
+        w, h = int(obs.intr.width), int(obs.intr.height)
+        p = from_unit(self._run(obs).pixels.numpy().reshape(2, 2), w, h)
         return p[0].astype(np.float32), p[1].astype(np.float32)
+
+    def blocked_probability(self, obs: _Obs) -> float:
+        """The blocked head's p(no candidate move is valid) for ``obs`` (0 without a
+        trained head)."""
+        if not self.has_blocked_head:
+            return 0.0
+        return float(torch.sigmoid(self._run(obs).blocked_logit)[0])
+
+    def blocked(self, obs: _Obs) -> bool:
+        """Whether the blocked head fires (p > 1/2) for ``obs``: the model sees no valid
+        move, where its teacher turns in place."""
+        return self.blocked_probability(obs) > 0.5

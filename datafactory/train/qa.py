@@ -81,9 +81,15 @@ def loss_curves(metrics: dict) -> np.ndarray:
     charts = [
         line_chart(
             {"train depth loss": col("train_depth_loss"), "val depth loss": col("val_depth_loss")},
-            "depth net: SSIM + 0.1 L1 on 1000/depth",
+            "depth net: SSIM + edges + 0.1 L1 on 1000/depth",
         ),
-        line_chart({"train pixel MSE": col("train_pixel_loss")}, "pixel net: MSE, [-1, 1] units"),
+        line_chart(
+            {
+                "train pixel MSE": col("train_pixel_loss"),
+                "train blocked BCE": col("train_blocked_loss"),
+            },
+            "pixel net: MSE ([-1, 1] units), blocked BCE",
+        ),
         line_chart(
             {
                 "val RMSE, gt depth": col("val_rmse_px_gt_depth"),
@@ -116,17 +122,19 @@ def _samples(
             raw, item = ds.raw(int(k)), ds[int(k)]
             rgb = as_input(item["rgb"][None], dev)
             cells = [crosshairs(raw["rgb"], raw["goto"], raw["lookat"])]
-            tags = ["labels"]
+            tags = ["labels" + (" (blocked)" if raw["blocked"] else "")]
             pred_m = model.predict_depth_m(rgb) if has_depth else None
             if cfg.stages != "depth":
                 sources = [("prediction (gt depth)", as_input(item["depth"][None], dev))]
                 if pred_m is not None:
                     sources.append(("prediction (predicted depth)", pred_m))
                 for tag, src in sources:
-                    out = model.pixels_from_depth(src).cpu().numpy().reshape(2, 2)
+                    res = model.pixels_from_depth(src)
+                    out = res.pixels.cpu().numpy().reshape(2, 2)
                     p = from_unit(np.clip(np.nan_to_num(out), -3.0, 3.0), *cam_wh)  # drawable
                     cells.append(crosshairs(raw["rgb"], p[0], p[1]))
-                    tags.append(tag)
+                    pb = float(torch.sigmoid(res.blocked_logit)[0])
+                    tags.append(f"{tag}, p(blocked) {pb:.2f}")
             if pred_m is not None:
                 d = pred_m[0, 0].cpu().numpy()
                 big = cv2.resize(d, cells[0].shape[1::-1], interpolation=cv2.INTER_LINEAR)

@@ -34,10 +34,32 @@ from torch.utils.data import DataLoader
 from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.lock import RunLock
-from datafactory.train.checkpoint import MODEL_FORMAT, load_file, net_state, save_atomic
+from datafactory.train.checkpoint import MODEL_FORMAT, check_record, net_state, save_atomic
 from datafactory.train.config import TrainSection
-from datafactory.train.data import RunSamples, read_index, scene_ids, split_scenes
-from datafactory.train.nets import SIZES, GoToNet, as_input, depth_loss, norm_to_depth
+from datafactory.train.data import (
+    RunSamples,
+    blocked_flags,
+    read_index,
+    run_split,
+    scene_ids,
+    subset,
+)
+from datafactory.train.nets import (
+    SIZES,
+    GoToNet,
+    PixelOut,
+    as_input,
+    depth_loss,
+    load_pixel_state,
+    norm_to_depth,
+)
+from datafactory.train.pretrained import (
+    WeightsError,
+    is_state_dict,
+    load_densenet161,
+    load_vgg16,
+    read_state_file,
+)
 from datafactory.train.transforms import from_unit
 
 ORDER_KEY = 3
@@ -56,6 +78,7 @@ class StepInfo:
     steps: int
     depth_loss: float | None
     pixel_loss: float | None
+    blocked_loss: float | None = None
 
 
 Progress = Callable[[StepInfo], None]
@@ -76,11 +99,15 @@ def set_threads(cfg: TrainSection) -> int:
 
 
 def trains_depth(cfg: TrainSection) -> bool:
-    return cfg.stages in ("depth", "both")
+    return cfg.stages in ("depth", "both", "end-to-end")
 
 
 def trains_pixels(cfg: TrainSection) -> bool:
-    return cfg.stages in ("pixel", "both")
+    return cfg.stages in ("pixel", "both", "end-to-end")
+
+
+def end_to_end(cfg: TrainSection) -> bool:
+    return cfg.stages == "end-to-end"
 
 
 def epoch_order(n: int, seed: int, epoch: int, limit: int | None) -> np.ndarray:
@@ -94,26 +121,51 @@ def _sgd(params: Any, cfg: TrainSection) -> torch.optim.SGD:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
-def build_model(cfg: TrainSection) -> GoToNet:
-    """GoToNet of ``cfg.size``, seeded, with any local weights the config names."""
+def build_model(cfg: TrainSection, loaded: dict[str, str] | None = None) -> GoToNet:
+    """GoToNet of ``cfg.size``, seeded, with any local weights the config names: a model
+    file or checkpoint of ours, or a torchvision DenseNet-161 / VGG16 state dict
+    (:mod:`datafactory.train.pretrained`, ``paper`` size). ``loaded`` (if given) hears
+    what each file was read as."""
     torch.manual_seed(cfg.seed)
     model = GoToNet(SIZES[cfg.size], cfg.depth_min_m, cfg.depth_max_m)
-    for key, part, where in (
-        ("depth_net", model.depth_net, cfg.depth_weights),
-        ("pixel_net", model.pixel_net, cfg.pixel_weights),
-    ):
+    for key, where in (("depth_net", cfg.depth_weights), ("pixel_net", cfg.pixel_weights)):
         if where is None:
             continue
-        src = load_file(where)
+        setting = f"[train] {key.replace('_net', '')}_weights = {where!r}"
+        p = Path(where)
+        obj = read_state_file(p / "model.pt" if p.is_dir() else p)
+        if is_state_dict(obj):  # a torchvision file
+            if cfg.size != "paper":
+                raise WeightsError(
+                    f"{setting}: a torchvision state dict fits size 'paper' only "
+                    f"(DenseNet-161, VGG16's widths), not {cfg.size!r}"
+                )
+            if key == "depth_net":
+                load_densenet161(model.depth_net, obj, where)
+                what = "torchvision DenseNet-161 encoder"
+            else:
+                load_vgg16(model.pixel_net, obj, where)
+                what = "torchvision VGG16 conv1_1..conv3_1"
+            if loaded is not None:
+                loaded[key] = what
+            continue
+        src = check_record(obj, where)
         size = src.get("size", (src.get("train") or {}).get("size"))
         state = net_state(src, key)
         if size != cfg.size or state is None:
             raise ManifestError(
-                f"[train] {key.replace('_net', '')}_weights = {where!r}: holds "
+                f"{setting}: holds "
                 f"{'no ' + key if state is None else 'size ' + str(size)}; "
                 f"need a {key} of size {cfg.size!r}"
             )
-        part.load_state_dict(state)
+        if key == "depth_net":
+            model.depth_net.load_state_dict(state)
+            what = "datafactory model"
+        else:
+            has_blocked = load_pixel_state(model.pixel_net, state)
+            what = "datafactory model" + ("" if has_blocked else " (no blocked head)")
+        if loaded is not None:
+            loaded[key] = what
     return model
 
 
@@ -131,10 +183,27 @@ def _check(cfg: TrainSection) -> None:
             '[train] stages = "pixel" with pixel_input = "predicted" needs a trained depth '
             "net: set [train] depth_weights to a model file, or train both stages"
         )
+    if end_to_end(cfg) and (cfg.depth_weights is None or cfg.pixel_weights is None):
+        raise ManifestError(
+            '[train] stages = "end-to-end" fine-tunes the two-stage model as a whole: set '
+            "[train] depth_weights and pixel_weights (a two-stage run's model.pt)"
+        )
 
 
 def _mean_or_none(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
+
+
+def _blocked_scores(prob: np.ndarray, truth: np.ndarray) -> dict[str, float | None]:
+    """Precision and recall of ``prob > 0.5`` against ``truth`` (None where undefined:
+    no sample called blocked, or none blocked)."""
+    call = prob > 0.5
+    tp = int((call & truth).sum())
+    return {
+        "precision": tp / int(call.sum()) if call.any() else None,
+        "recall": tp / int(truth.sum()) if truth.any() else None,
+        "called": float(call.mean()) if call.size else None,
+    }
 
 
 def evaluate(
@@ -146,14 +215,20 @@ def evaluate(
 ) -> dict[str, float | None]:
     """Validation figures: Goto / Lookat RMSE in camera pixels with ground-truth depth
     (``*_gt_depth``) and with predicted depth (``*_pred_depth``, when a depth net is
-    trained or loaded), and the depth net's errors on pixels that hit something.
+    trained or loaded), the depth net's errors on pixels that hit something, and the
+    blocked head's precision and recall (a call is p > 1/2).
 
     RMSE over samples and both coordinates, sqrt(mean((pred - label)^2)); ``rmse_px`` over
-    all four numbers (the paper's figure: 29.23 px on 224 x 224).
+    all four numbers (the paper's figure: 29.23 px on 224 x 224); ``rmse_224px`` the same
+    error in pixels of a 224 x 224 image (the normalised error x 112), to set beside the
+    paper's whatever the camera.
     """
     model.eval()
     has_depth, has_pixels = _needs_depth_net(cfg), _has_pixel_net(cfg)
     sq: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    sq_unit: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    probs: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    truth: list[np.ndarray] = []
     d_abs_rel: list[float] = []
     d_sq: list[float] = []
     d_delta1: list[float] = []
@@ -162,22 +237,12 @@ def evaluate(
         for batch in loader:
             rgb, depth = as_input(batch["rgb"], device), as_input(batch["depth"], device)
             target = batch["target"].numpy()
+            truth.append(batch["blocked"].numpy() > 0.5)
             label = from_unit(target.reshape(-1, 2, 2), *cam_wh)
             sources: list[tuple[str, Tensor]] = [("gt", depth)]
             if has_depth:
                 norm = model.depth_net(rgb)
-                d_loss.append(
-                    float(
-                        depth_loss(
-                            norm,
-                            depth,
-                            cfg.depth_min_m,
-                            cfg.depth_max_m,
-                            cfg.ssim_weight,
-                            cfg.l1_weight,
-                        )
-                    )
-                )
+                d_loss.append(float(_depth_loss(norm, depth, cfg)))
                 pred_m = norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m)
                 up = nn.functional.interpolate(
                     pred_m, size=depth.shape[-2:], mode="bilinear", align_corners=False
@@ -191,10 +256,14 @@ def evaluate(
                     d_delta1.append(float((torch.maximum(pr / gt, gt / pr) < 1.25).float().mean()))
                 sources.append(("pred", pred_m))
             for name, dm in sources if has_pixels else []:
-                out = model.pixels_from_depth(dm).cpu().numpy()
+                res_out = model.pixels_from_depth(dm)
+                out = res_out.pixels.cpu().numpy()
                 pred = from_unit(out.reshape(-1, 2, 2), *cam_wh)
                 sq[name].append((pred - label) ** 2)
+                sq_unit[name].append((out - target) ** 2)
+                probs[name].append(torch.sigmoid(res_out.blocked_logit).cpu().numpy())
     res: dict[str, float | None] = {}
+    blocked = np.concatenate(truth) if truth else np.zeros(0, bool)
     for name in ("gt", "pred"):
         if not sq[name]:
             continue
@@ -202,6 +271,15 @@ def evaluate(
         res[f"goto_rmse_px_{name}_depth"] = float(np.sqrt(e[:, 0].mean()))
         res[f"lookat_rmse_px_{name}_depth"] = float(np.sqrt(e[:, 1].mean()))
         res[f"rmse_px_{name}_depth"] = float(np.sqrt(e.mean()))
+        res[f"rmse_224px_{name}_depth"] = float(
+            112.0 * np.sqrt(np.concatenate(sq_unit[name]).mean())
+        )
+        b = _blocked_scores(np.concatenate(probs[name]), blocked)
+        res[f"blocked_precision_{name}_depth"] = b["precision"]
+        res[f"blocked_recall_{name}_depth"] = b["recall"]
+        res[f"blocked_called_{name}_depth"] = b["called"]
+    if has_pixels:
+        res["blocked_rate"] = float(blocked.mean()) if blocked.size else None
     if has_depth:
         res["depth_loss"] = _mean_or_none(d_loss)
         res["depth_abs_rel"] = _mean_or_none(d_abs_rel)
@@ -229,17 +307,26 @@ def constant_baselines(
     val = lab[val_idx]
     centre = np.array([(cam_wh[0] - 1) / 2.0, (cam_wh[1] - 1) / 2.0])
     mean = lab[train_idx].mean(axis=0)
+    to_224 = 224.0 / np.array(cam_wh, np.float64)  # pixels of a 224 x 224 image, per axis
     out = {}
     for name, pred in (("centre", centre[None, None]), ("mean_label", mean[None])):
         e = (val - pred) ** 2
         out[f"{name}_goto_rmse_px"] = float(np.sqrt(e[:, 0].mean()))
         out[f"{name}_lookat_rmse_px"] = float(np.sqrt(e[:, 1].mean()))
         out[f"{name}_rmse_px"] = float(np.sqrt(e.mean()))
+        out[f"{name}_rmse_224px"] = float(np.sqrt((e * to_224**2).mean()))
     return out
 
 
-def model_file(model: GoToNet, cfg: TrainSection, cam_wh: tuple[int, int], epoch: int) -> dict:
-    """What inference needs (``OUT/model.pt``)."""
+def model_file(
+    model: GoToNet,
+    cfg: TrainSection,
+    cam_wh: tuple[int, int],
+    epoch: int,
+    blocked_head: bool | None = None,
+) -> dict:
+    """What inference needs (``OUT/model.pt``); ``blocked_head``: whether the pixel net's
+    blocked head was trained (default: when the pixel net is)."""
     return {
         "format": MODEL_FORMAT,
         "size": cfg.size,
@@ -249,6 +336,7 @@ def model_file(model: GoToNet, cfg: TrainSection, cam_wh: tuple[int, int], epoch
         "depth_max_m": cfg.depth_max_m,
         "depth_net": model.depth_net.state_dict() if _needs_depth_net(cfg) else None,
         "pixel_net": model.pixel_net.state_dict() if _has_pixel_net(cfg) else None,
+        "blocked_head": trains_pixels(cfg) if blocked_head is None else blocked_head,
         "epoch": epoch,
         "train": cfg.model_dump(mode="json"),
     }
@@ -311,6 +399,30 @@ def train(
         return _train(run_dir, out, cfg, index, ckpt_path, progress, say)
 
 
+def _depth_loss(norm: Tensor, depth: Tensor, cfg: TrainSection) -> Tensor:
+    return depth_loss(
+        norm,
+        depth,
+        cfg.depth_min_m,
+        cfg.depth_max_m,
+        cfg.ssim_weight,
+        cfg.edge_weight,
+        cfg.l1_weight,
+    )
+
+
+def _optimisers(model: GoToNet, cfg: TrainSection) -> dict[str, torch.optim.SGD]:
+    """``depth`` and / or ``pixel`` (one per net, two-stage), or ``all`` (end-to-end)."""
+    if end_to_end(cfg):
+        return {"all": _sgd(model.parameters(), cfg)}
+    opts = {}
+    if trains_depth(cfg):
+        opts["depth"] = _sgd(model.depth_net.parameters(), cfg)
+    if trains_pixels(cfg):
+        opts["pixel"] = _sgd(model.pixel_net.parameters(), cfg)
+    return opts
+
+
 def _train(
     run_dir: Path,
     out: Path,
@@ -326,40 +438,45 @@ def _train(
     device = pick_device(cfg)
 
     sid = scene_ids(run_dir)
-    train_scenes, val_scenes = split_scenes(sid, cfg.val_fraction, cfg.seed)
+    train_scenes, val_scenes, split_from = run_split(index, sid, cfg.val_fraction, cfg.seed)
     is_val = np.isin(sid, np.asarray(val_scenes))
-    train_idx = np.flatnonzero(~is_val).astype(np.int64)
+    is_train = np.isin(sid, np.asarray(train_scenes))
+    train_idx = subset(np.flatnonzero(is_train).astype(np.int64), cfg.train_samples, cfg.seed)
     val_idx = np.flatnonzero(is_val).astype(np.int64)
     if cfg.val_samples is not None:
         val_idx = val_idx[: cfg.val_samples]
 
-    model = build_model(cfg).to(device).channels_last()
-    opt_d = _sgd(model.depth_net.parameters(), cfg) if trains_depth(cfg) else None
-    opt_p = _sgd(model.pixel_net.parameters(), cfg) if trains_pixels(cfg) else None
+    loaded: dict[str, str] = {}
+    model = build_model(cfg, loaded).to(device).channels_last()
+    blocked_head = trains_pixels(cfg) or "no blocked head" not in loaded.get("pixel_net", "no")
+    opts = _optimisers(model, cfg)
     history: list[dict] = []
     start_epoch = 1
     if ckpt_path is not None:
         ck = torch.load(ckpt_path, map_location="cpu", weights_only=True)
         _check_resume(ck, cfg, index["manifest_hash"], ckpt_path)
         model.load_state_dict(ck["model"])
-        if opt_d is not None:
-            opt_d.load_state_dict(ck["opt_depth"])
-        if opt_p is not None:
-            opt_p.load_state_dict(ck["opt_pixel"])
+        for name, opt in opts.items():
+            opt.load_state_dict(ck["optimisers"][name])
         torch.set_rng_state(ck["torch_rng"])
         history = list(ck["history"])
         start_epoch = int(ck["epoch"]) + 1
         say(f"resuming {out} after epoch {ck['epoch']}")
     out.mkdir(parents=True, exist_ok=True)
+    blocked = blocked_flags(run_dir)
     info = {
         "run_dir": str(run_dir.resolve()),
         "dataset_hash": index["manifest_hash"],
         "samples": int(len(sid)),
         "camera_wh": list(cam_wh),
+        "split": split_from,
         "train_scenes": train_scenes,
         "val_scenes": val_scenes,
         "train_samples": int(train_idx.size),
         "val_samples": int(val_idx.size),
+        "train_blocked_rate": float(blocked[train_idx].mean()) if train_idx.size else None,
+        "val_blocked_rate": float(blocked[val_idx].mean()) if val_idx.size else None,
+        "weights_loaded": loaded,
         "train": cfg.model_dump(mode="json"),
         "device": str(device),
         "threads": threads,
@@ -368,6 +485,9 @@ def _train(
     }
     write_json(out / "train.json", info)
     baselines = constant_baselines(run_dir, train_idx, val_idx, cam_wh)
+    for key, what in loaded.items():
+        say(f"{key}: initialised from a {what}")
+    say(baseline_line(baselines, cam_wh))
 
     wh = SIZES[cfg.size].input_wh
     train_ds = RunSamples(run_dir, train_idx, wh, True, cfg.crop_min, cfg.flip, cfg.seed)
@@ -387,15 +507,16 @@ def _train(
             drop_last=False,
         )
         t0 = time.perf_counter()
-        losses_d, losses_p = _train_epoch(model, loader, cfg, opt_d, opt_p, device, epoch, progress)
+        losses = _train_epoch(model, loader, cfg, opts, device, epoch, progress)
         train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         val = evaluate(model, val_loader, cfg, cam_wh, device)
         val_s = time.perf_counter() - t1
         rec = {
             "epoch": epoch,
-            "train_depth_loss": _mean_or_none(losses_d),
-            "train_pixel_loss": _mean_or_none(losses_p),
+            "train_depth_loss": _mean_or_none(losses["depth"]),
+            "train_pixel_loss": _mean_or_none(losses["pixel"]),
+            "train_blocked_loss": _mean_or_none(losses["blocked"]),
             "train_samples": int(order.size),
             "train_s": train_s,
             "val_s": val_s,
@@ -409,21 +530,28 @@ def _train(
                 "train": cfg.model_dump(mode="json"),
                 "dataset_hash": index["manifest_hash"],
                 "model": model.state_dict(),
-                "opt_depth": opt_d.state_dict() if opt_d is not None else None,
-                "opt_pixel": opt_p.state_dict() if opt_p is not None else None,
+                "optimisers": {name: opt.state_dict() for name, opt in opts.items()},
+                "blocked_head": blocked_head,
                 "torch_rng": torch.get_rng_state(),
                 "history": history,
             },
             out / "checkpoints" / "last.pt",
         )
-        save_atomic(model_file(model, cfg, cam_wh, epoch), out / "model.pt")
+        save_atomic(model_file(model, cfg, cam_wh, epoch, blocked_head), out / "model.pt")
         metrics = _metrics(info, history, baselines)
         write_json(out / "metrics.json", metrics)
-        say(_epoch_line(rec))
+        say(epoch_line(rec, baselines))
         from datafactory.train.qa import write_qa
 
         write_qa(out, metrics, model, val_ds, cfg, cam_wh, device)
     return _metrics(info, history, baselines)
+
+
+def _pixel_losses(out: PixelOut, target: Tensor, blocked: Tensor) -> tuple[Tensor, Tensor]:
+    """(MSE of the pixels in [-1, 1] units, binary cross-entropy of the blocked head)."""
+    mse = nn.functional.mse_loss(out.pixels, target)
+    bce = nn.functional.binary_cross_entropy_with_logits(out.blocked_logit, blocked)
+    return mse, bce
 
 
 def train_step(
@@ -431,31 +559,49 @@ def train_step(
     rgb: Tensor,
     depth: Tensor,
     target: Tensor,
+    blocked: Tensor,
     cfg: TrainSection,
-    opt_d: torch.optim.Optimizer | None,
-    opt_p: torch.optim.Optimizer | None,
-) -> tuple[float | None, float | None]:
-    """One batch: a depth step (``opt_d``) and/or a pixel step (``opt_p``); returns their
-    losses. The pixel net takes ground-truth or predicted depth, detached: each loss
-    trains its own net.
+    opts: dict[str, torch.optim.Optimizer],
+) -> dict[str, float]:
+    """One batch; returns its losses (``depth``, ``pixel`` (MSE), ``blocked`` (BCE)).
+
+    Two-stage (``opts`` has ``depth`` and / or ``pixel``): a depth step on DenseDepth's
+    loss, and a pixel step on MSE + blocked_weight x BCE, the pixel net fed ground-truth
+    or predicted depth, detached: each loss trains its own net. End-to-end (``opts`` has
+    ``all``): one step on e2e_depth_weight x depth loss + MSE + blocked_weight x BCE, the
+    pixel net fed the prediction, not detached, so the pixel loss reaches the depth net
+    through the gradient maps.
 
     Parameters
     ----------
     rgb : (B, 3, H, W) in [0, 1]; depth : (B, 1, H, W) metres, 0 = no hit;
-    target : (B, 4) Goto and Lookat in [-1, 1] (:func:`~datafactory.train.transforms.to_unit`).
+    target : (B, 4) Goto and Lookat in [-1, 1] (:func:`~datafactory.train.transforms.to_unit`);
+    blocked : (B,) float32, 1 where no candidate move is valid.
     """
-    norm = None
-    ld = lp = None
-    if opt_d is not None:
+    res: dict[str, float] = {}
+    if "all" in opts:
         norm = model.depth_net(rgb)
-        loss = depth_loss(
-            norm, depth, cfg.depth_min_m, cfg.depth_max_m, cfg.ssim_weight, cfg.l1_weight
-        )
-        opt_d.zero_grad(set_to_none=True)
+        ld = _depth_loss(norm, depth, cfg)
+        out = model.pixels_from_depth(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m))
+        mse, bce = _pixel_losses(out, target, blocked)
+        loss = cfg.e2e_depth_weight * ld + mse + cfg.blocked_weight * bce
+        opts["all"].zero_grad(set_to_none=True)
         loss.backward()
-        opt_d.step()
-        ld = float(loss.detach())
-    if opt_p is not None:
+        opts["all"].step()
+        return {
+            "depth": float(ld.detach()),
+            "pixel": float(mse.detach()),
+            "blocked": float(bce.detach()),
+        }
+    norm = None
+    if "depth" in opts:
+        norm = model.depth_net(rgb)
+        loss = _depth_loss(norm, depth, cfg)
+        opts["depth"].zero_grad(set_to_none=True)
+        loss.backward()
+        opts["depth"].step()
+        res["depth"] = float(loss.detach())
+    if "pixel" in opts:
         if cfg.pixel_input == "gt":
             depth_in = depth
         else:
@@ -463,53 +609,53 @@ def train_step(
                 with torch.no_grad():
                     norm = model.depth_net(rgb)
             depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
-        pred = model.pixels_from_depth(depth_in)
-        loss = nn.functional.mse_loss(pred, target)
-        opt_p.zero_grad(set_to_none=True)
+        mse, bce = _pixel_losses(model.pixels_from_depth(depth_in), target, blocked)
+        loss = mse + cfg.blocked_weight * bce
+        opts["pixel"].zero_grad(set_to_none=True)
         loss.backward()
-        opt_p.step()
-        lp = float(loss.detach())
-    return ld, lp
+        opts["pixel"].step()
+        res["pixel"], res["blocked"] = float(mse.detach()), float(bce.detach())
+    return res
 
 
 def _train_epoch(
     model: GoToNet,
     loader: DataLoader,
     cfg: TrainSection,
-    opt_d: torch.optim.Optimizer | None,
-    opt_p: torch.optim.Optimizer | None,
+    opts: dict[str, torch.optim.Optimizer],
     device: torch.device,
     epoch: int,
     progress: Progress | None,
-) -> tuple[list[float], list[float]]:
-    """One pass over ``loader`` (:func:`train_step` per batch)."""
+) -> dict[str, list[float]]:
+    """One pass over ``loader`` (:func:`train_step` per batch); each loss per batch."""
     model.train()
-    if opt_d is None:
+    if not ({"depth", "all"} & set(opts)):
         model.depth_net.eval()  # a loaded depth net that only feeds the pixel net
-    if opt_p is None:
+    if not ({"pixel", "all"} & set(opts)):
         model.pixel_net.eval()
-    losses_d: list[float] = []
-    losses_p: list[float] = []
+    losses: dict[str, list[float]] = {"depth": [], "pixel": [], "blocked": []}
     steps = len(loader)
     for step, batch in enumerate(loader, 1):
         rgb, depth = as_input(batch["rgb"], device), as_input(batch["depth"], device)
-        ld, lp = train_step(model, rgb, depth, batch["target"].to(device), cfg, opt_d, opt_p)
-        if ld is not None:
-            losses_d.append(ld)
-        if lp is not None:
-            losses_p.append(lp)
+        got = train_step(
+            model,
+            rgb,
+            depth,
+            batch["target"].to(device),
+            batch["blocked"].to(device),
+            cfg,
+            opts,
+        )
+        for k, v in got.items():
+            losses[k].append(v)
         if progress is not None:
+            last = {k: (v[-1] if v else None) for k, v in losses.items()}
             progress(
                 StepInfo(
-                    epoch,
-                    cfg.epochs,
-                    step,
-                    steps,
-                    losses_d[-1] if losses_d else None,
-                    losses_p[-1] if losses_p else None,
+                    epoch, cfg.epochs, step, steps, last["depth"], last["pixel"], last["blocked"]
                 )
             )
-    return losses_d, losses_p
+    return losses
 
 
 def _metrics(info: dict, history: list[dict], baselines: dict) -> dict:
@@ -522,11 +668,13 @@ def _metrics(info: dict, history: list[dict], baselines: dict) -> dict:
         "final": final,
         "epochs_done": last.get("epoch", 0),
         "epoch_train_s_mean": float(np.mean(times)) if times else None,
+        "train_s_total": float(np.sum(times)) if times else None,
         "train_s_per_sample_mean": float(np.mean(per_sample)) if per_sample else None,
         "full_epoch_train_s_estimate": (
             float(np.mean(per_sample)) * info["train_samples"] if per_sample else None
         ),
         "baselines": baselines,
+        "best_blind_rmse_px": best_blind(baselines),
         "paper_rmse_px": 29.23,
         "history": history,
         "info": info,
@@ -537,20 +685,53 @@ def _fmt(v: float | None, f: str = ".3f") -> str:
     return "-" if v is None else format(v, f)
 
 
-def _epoch_line(rec: dict) -> str:
+def best_blind(baselines: dict) -> float:
+    """The lower RMSE (camera px) of the two image-blind predictors."""
+    return min(float(baselines["centre_rmse_px"]), float(baselines["mean_label_rmse_px"]))
+
+
+def baseline_line(baselines: dict, cam_wh: tuple[int, int]) -> str:
+    """What a model must beat: the blind predictors' validation RMSE."""
+    return (
+        f"image-blind baselines on the held-out scenes ({cam_wh[0]} x {cam_wh[1]} px): "
+        f"the image centre {baselines['centre_rmse_px']:.1f} px, the mean training label "
+        f"{baselines['mean_label_rmse_px']:.1f} px (the paper: 29.23 px on 224 x 224)"
+    )
+
+
+def epoch_line(rec: dict, baselines: dict | None = None) -> str:
+    """One epoch's summary: losses, validation RMSE beside the blind baselines (and a
+    warning where the model is no better than the best of them), depth and blocked
+    figures."""
     parts = [f"epoch {rec['epoch']}: {rec['train_s']:.0f} s"]
     if rec.get("train_depth_loss") is not None:
         parts.append(f"depth loss {_fmt(rec['train_depth_loss'])}")
     if rec.get("train_pixel_loss") is not None:
         parts.append(f"pixel loss {_fmt(rec['train_pixel_loss'], '.4f')}")
+    blind = best_blind(baselines) if baselines else None
     for src in ("gt", "pred"):
         k = f"val_rmse_px_{src}_depth"
         if rec.get(k) is not None:
-            parts.append(
+            txt = (
                 f"val RMSE ({src} depth) goto {_fmt(rec[f'val_goto_rmse_px_{src}_depth'], '.1f')}"
                 f" / lookat {_fmt(rec[f'val_lookat_rmse_px_{src}_depth'], '.1f')}"
                 f" / all {_fmt(rec[k], '.1f')} px"
             )
+            if blind is not None and baselines is not None:
+                txt += (
+                    f" (blind: centre {baselines['centre_rmse_px']:.1f}, mean label "
+                    f"{baselines['mean_label_rmse_px']:.1f} px)"
+                )
+                if rec[k] >= blind:
+                    txt += f": no better than the best blind guess ({blind:.1f} px)"
+            parts.append(txt)
     if rec.get("val_depth_abs_rel") is not None:
         parts.append(f"depth abs rel {_fmt(rec['val_depth_abs_rel'])}")
+    src = "pred" if "val_blocked_recall_pred_depth" in rec else "gt"
+    if f"val_blocked_recall_{src}_depth" in rec:
+        parts.append(
+            f"blocked ({src} depth) precision {_fmt(rec[f'val_blocked_precision_{src}_depth'], '.2f')}"
+            f" recall {_fmt(rec[f'val_blocked_recall_{src}_depth'], '.2f')}"
+            f" (rate {_fmt(rec.get('val_blocked_rate'), '.2f')})"
+        )
     return "; ".join(parts)

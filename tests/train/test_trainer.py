@@ -91,9 +91,11 @@ def test_resume_continues_bit_identically(fake_run, tmp_path):
     assert a["epoch"] == b["epoch"] == 2
     for k, v in a["model"].items():
         assert torch.equal(v, b["model"][k]), k
-    for opt in ("opt_depth", "opt_pixel"):
-        for pid, st in a[opt]["state"].items():
-            assert torch.equal(st["momentum_buffer"], b[opt]["state"][pid]["momentum_buffer"])
+    assert set(a["optimisers"]) == {"depth", "pixel"}
+    for opt in ("depth", "pixel"):
+        for pid, st in a["optimisers"][opt]["state"].items():
+            want = b["optimisers"][opt]["state"][pid]["momentum_buffer"]
+            assert torch.equal(st["momentum_buffer"], want)
     drop = ("train_s", "val_s")
     strip = [{k: v for k, v in h.items() if k not in drop} for h in a["history"]]
     assert strip == [{k: v for k, v in h.items() if k not in drop} for h in b["history"]]
@@ -118,7 +120,10 @@ def test_the_model_acts_as_a_policy_in_the_observations_frame(trained, fake_run,
     for w, h in ((64, 48), (128, 96)):  # the training camera, and a camera twice as big
         rgb = np.repeat(np.repeat(s["rgb"], w // 64, 0), w // 64, 1)
         dep = np.repeat(np.repeat(s["depth"], w // 64, 0), w // 64, 1)
-        goto, lookat = pol.act(Obs(rgb, dep, np.eye(4), Intrinsics.from_fov(w, h, 90.0)))
+        obs = Obs(rgb, dep, np.eye(4), Intrinsics.from_fov(w, h, 90.0))
+        goto, lookat = pol.act(obs)
+        assert isinstance(pol.blocked(obs), bool) and pol.has_blocked_head
+        assert 0.0 <= pol.blocked_probability(obs) <= 1.0
         for p in (goto, lookat):
             assert p.shape == (2,) and p.dtype == np.float32 and np.isfinite(p).all()
         if w == 64:
@@ -164,3 +169,119 @@ def test_fine_tune_the_pixel_net_on_predicted_depth_from_local_weights(trained, 
     assert ModelPolicy(tmp_path / "ft" / "model.pt").depth == "predicted"
     with pytest.raises(DatafactoryError, match="size"):
         train(fake_run, tmp_path / "y", c.model_copy(update={"size": "paper"}))
+
+
+def test_metrics_report_the_blocked_heads_precision_and_recall(trained, fake_run):
+    """Precision and recall against the held-out scenes' blocked flags (every 4th fake
+    sample is a wall with no opening and no valid candidate), recomputed here from the
+    model's own calls."""
+    from datafactory.train.data import RunSamples
+
+    out, m = trained
+    f = m["final"]
+    info = m["info"]
+    pol = ModelPolicy(out / "model.pt", depth="gt")
+    val = RunSamples(
+        fake_run, np.flatnonzero(np.isin(scene_of(fake_run), info["val_scenes"])), (64, 48)
+    )
+    calls, truth = [], []
+    for k in range(len(val)):
+        raw = val.raw(k)
+        calls.append(
+            pol.blocked(Obs(raw["rgb"], raw["depth"], np.eye(4), Intrinsics.from_fov(64, 48, 90.0)))
+        )
+        truth.append(bool(raw["blocked"]))
+    calls_a, truth_a = np.array(calls), np.array(truth)
+    assert truth_a.any() and f["blocked_rate"] == pytest.approx(truth_a.mean())
+    tp = int((calls_a & truth_a).sum())
+    want_recall = tp / truth_a.sum()
+    assert f["blocked_recall_gt_depth"] == pytest.approx(want_recall)
+    if calls_a.any():
+        assert f["blocked_precision_gt_depth"] == pytest.approx(tp / calls_a.sum())
+    else:
+        assert f["blocked_precision_gt_depth"] is None
+    assert "blocked_recall_pred_depth" in f
+
+
+def scene_of(run: Path) -> np.ndarray:
+    from datafactory.train.data import scene_ids
+
+    return scene_ids(run)
+
+
+def test_the_blocked_head_learns_the_flag(tmp_path):
+    """A wall with no opening has no depth edge: from ground-truth gradients the blocked
+    head separates it within a few epochs: the training loss (from log 2, p = 1/2) falls
+    well below the entropy of the base rate (what a head that learnt only the rate of
+    blocked samples, 1 in 4, would reach)."""
+    run = make_fake_run(tmp_path / "run", scenes=3, per_scene=8)
+    c = cfg(epochs=8, stages="pixel", lr=0.01, crop_min=1.0, flip=False, val_fraction=0.34)
+    h = train(run, tmp_path / "b", c)["history"]
+    rate = 0.25
+    base = -(rate * np.log(rate) + (1 - rate) * np.log(1 - rate))
+    assert h[-1]["train_blocked_loss"] < 0.7 * base, [r["train_blocked_loss"] for r in h]
+
+
+def test_end_to_end_starts_from_the_two_stage_weights_and_trains_both_nets(
+    trained, fake_run, tmp_path
+):
+    out, _ = trained
+    with pytest.raises(DatafactoryError, match="end-to-end"):
+        train(fake_run, tmp_path / "x", cfg(stages="end-to-end"))
+    src = torch.load(out / "model.pt", weights_only=True)
+    c = cfg(
+        epochs=1,
+        stages="end-to-end",
+        depth_weights=str(out / "model.pt"),
+        pixel_weights=str(out / "model.pt"),
+        samples_per_epoch=6,
+        val_samples=2,
+    )
+    m = train(fake_run, tmp_path / "e2e", c)
+    assert m["info"]["weights_loaded"] == {
+        "depth_net": "datafactory model",
+        "pixel_net": "datafactory model",
+    }
+    h = m["history"][0]
+    assert h["train_depth_loss"] is not None and h["train_pixel_loss"] is not None
+    e2e = torch.load(tmp_path / "e2e" / "model.pt", weights_only=True)
+    ck = torch.load(tmp_path / "e2e" / "checkpoints" / "last.pt", weights_only=True)
+    assert set(ck["optimisers"]) == {"all"}  # one optimiser over both nets
+    for net in ("depth_net", "pixel_net"):  # both moved from where they started
+        assert any(
+            not torch.equal(v, e2e[net][k]) for k, v in src[net].items() if v.is_floating_point()
+        ), net
+    assert "rmse_px_pred_depth" in m["final"]
+
+
+def test_the_pixel_loss_reaches_the_depth_net_only_end_to_end():
+    """Two-stage, the pixel loss leaves the depth net's gradients at zero (detached input);
+    end-to-end it reaches them through the gradient maps."""
+    from datafactory.train.nets import SIZES, GoToNet, norm_to_depth
+
+    torch.manual_seed(0)
+    model = GoToNet(SIZES["lite"])
+    with torch.no_grad():  # a head that reads its features (it starts at zero), and a
+        # depth inside [0.1, 10] m (outside, norm_to_depth's clamp passes no gradient)
+        model.pixel_net.head.weight.normal_(0, 0.01)
+        model.depth_net.conv3.bias.fill_(10.0)
+    rgb = torch.rand(2, 3, 112, 112)
+    target = torch.zeros(2, 4)
+    for detach, want_grad in ((True, False), (False, True)):
+        model.zero_grad(set_to_none=True)
+        norm = model.depth_net(rgb)
+        d = norm_to_depth(norm.detach() if detach else norm, 0.1, 10.0)
+        torch.nn.functional.mse_loss(model.pixels_from_depth(d).pixels, target).backward()
+        g = model.depth_net.conv3.weight.grad
+        assert (g is not None and float(g.abs().sum()) > 0) == want_grad
+
+
+def test_a_split_in_dataset_json_is_used_and_a_subset_draws_from_its_train_scenes(tmp_path):
+    run = make_fake_run(
+        tmp_path / "run", scenes=4, per_scene=4, split={"train": [0, 2, 3], "validation": [1]}
+    )
+    m = train(run, tmp_path / "o", cfg(epochs=1, train_samples=5, samples_per_epoch=4))
+    info = m["info"]
+    assert info["split"] == "dataset.json split"
+    assert (info["train_scenes"], info["val_scenes"]) == ([0, 2, 3], [1])
+    assert info["train_samples"] == 5 and info["val_samples"] == 4
