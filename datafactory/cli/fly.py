@@ -53,6 +53,7 @@ def fly(
 
     from datafactory.errors import OutDirError
     from datafactory.flights.driver import run_flights
+    from datafactory.flights.metrics import versus
     from datafactory.io.location import is_url
 
     man = load(manifest)
@@ -90,8 +91,11 @@ def fly(
                 f"{mode} {name}: {s['flights']} flights, new voxels/pose "
                 f"{_f(nv['mean'], '.1f')}, surface seen {_f(sp['mean'], '.2f')}%, steps "
                 f"{_f(s['steps']['mean'], '.1f')}, collisions {s['collisions']}, step "
-                f"{_f(s['step_s']['median'], '.4f')} s"
+                f"{_f(s['step_s']['median'], '.4f')} s; ends: "
+                + ", ".join(f"{k} {v}" for k, v in s["ends"].items())
             )
+        for line in versus(rec["policies"]):
+            typer.echo(f"{mode}: {line}")
     typer.echo(
         f"{res['made']} flights flown, {res['kept']} kept -> {o / 'flights.json'}; "
         f"QA page: {res['report']}"

@@ -62,9 +62,14 @@ class FlightsSection(BaseModel):
     toward the deepest pixel (which then usually collides). A flight that is still blocked
     after turning a full circle ends as ``blocked``. The teacher, ``forward`` and models
     with a blocked head say when they are blocked; ``random`` never does (it is blind)."""
-    blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 180.0
-    """The turn in place of ``blocked = "turn"``: 180 degrees faces where the flight came
-    from, which was free (BENCHMARKS.md compares 90)."""
+    teacher_checks_moves: Annotated[bool, Strict()] = True
+    """The teacher tests its move with the flight's collision rule (as ``nbv`` does) and
+    takes its best safe candidate instead of a move that would end the flight
+    (:class:`~datafactory.flights.policies.Teacher`); false: the plain labels."""
+    blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
+    """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
+    degrees (a quarter turn toward the freer side) explored more than 180 (back where the
+    flight came from) on the smoke flights: BENCHMARKS.md, "Flights: the blocked case"."""
     start_height_m: tuple[
         Annotated[float, Strict(), Field(ge=0, le=100.0)],
         Annotated[float, Strict(), Field(ge=0, le=100.0)],

@@ -67,11 +67,16 @@ def summarise(flights: list[dict]) -> dict:
     pose); step times: over every step of every flight.
     """
     steps_t = [t for f in flights for t in f["step_times"]]
+    at = sorted({k for f in flights for k in f.get("surface_seen_pct_at", {})}, key=int)
     return {
         "flights": len(flights),
         "new_voxels_per_pose": stat([f["new_voxels_per_pose"] for f in flights]),
         "new_surface_voxels_per_pose": stat([f["new_surface_per_pose"] for f in flights]),
         "surface_seen_pct": stat([f["surface_seen_pct"] for f in flights]),
+        "surface_seen_pct_at": {
+            k: stat([f.get("surface_seen_pct_at", {}).get(k) for f in flights]) for k in at
+        },
+        "blocked_steps": stat([f.get("blocked_steps") for f in flights]),
         "painted_pct": stat([f["painted_pct"] for f in flights]),
         "min_distance_to_target_m": stat([f["min_distance_to_target_m"] for f in flights]),
         "path_length_m": stat([f["path_length_m"] for f in flights]),
@@ -83,3 +88,27 @@ def summarise(flights: list[dict]) -> dict:
         "contacts": sum(f["contacts"] > 0 for f in flights),
         "ends": dict(sorted(Counter(f["end"] for f in flights).items())),
     }
+
+
+def versus(rows: dict[str, dict], policy: str = "teacher") -> list[str]:
+    """Lines that put ``policy``'s surface seen beside the oracle's (``nbv``: the share of
+    it) and the baselines' (``random``, ``forward``: the margin in their standard
+    deviations), for the policies present in ``rows`` (one mode's table)."""
+    me = rows.get(policy, {}).get("surface_seen_pct", {})
+    if me.get("mean") is None:
+        return []
+    out = []
+    nbv = rows.get("nbv", {}).get("surface_seen_pct", {})
+    if nbv.get("mean"):
+        out.append(
+            f"{policy} sees {100 * me['mean'] / nbv['mean']:.0f}% of what nbv (the oracle) sees"
+        )
+    for base in ("random", "forward"):
+        b = rows.get(base, {}).get("surface_seen_pct", {})
+        if b.get("mean") is None:
+            continue
+        gap = me["mean"] - b["mean"]
+        sd = b["std"] or 0.0
+        how = f"{gap / sd:+.1f} of its std" if sd > 0 else "its std is 0"
+        out.append(f"{policy} {gap:+.2f} points over {base} ({how})")
+    return out

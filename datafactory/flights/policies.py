@@ -85,20 +85,78 @@ class PixelPilot:
 
 
 # -- built-in policies ------------------------------------------------------------------
+class MoveCheck:
+    """The flight's own collision test of a pilot's candidate move: ``[flights] collision``
+    with the start's enclosures left out (built at the first pose a pilot sees, which is
+    the flight's start), as :class:`~datafactory.flights.fly.FlightSim` applies it."""
+
+    def __init__(
+        self, renderer: Renderer, intr: Intrinsics, fc: FlightsSection, fov_deg: float, level: bool
+    ) -> None:
+        self.renderer, self.intr, self.fc, self.fov_deg, self.level = (
+            renderer,
+            intr,
+            fc,
+            fov_deg,
+            level,
+        )
+        self.collider: Collider | None = None
+
+    def ends_flight(self, pose: Pose, cmd: Command) -> bool:
+        if self.collider is None:
+            self.collider = Collider.for_start(
+                self.renderer,
+                scene_boxes(self.renderer.scene),
+                pose.t,
+                self.fc.collision,
+                self.fc.collision_margin_m,
+            )
+        nxt = next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
+        return self.collider.ends_flight(*self.collider.check(pose.t, nxt.t))
+
+
 class Teacher:
     """The factory's own labels at the current pose (what GoToNet imitates): the labeller
     ``[labels] method`` names, its grid one row in the 2D mode, its non-exposing fallback
     on the centre row there (``[labels] fallback_2d = "centre_row"``, the line the 2D
     labels lie on: the deepest pixel of the whole image is often a ceiling corner, whose
     ray flown horizontally runs into whatever is ahead). Blocked when no candidate move
-    of the grid is valid (the dataset's ``blocked``)."""
+    of the grid is valid (the dataset's ``blocked``).
 
-    def __init__(self, renderer: Renderer, cfg: LabelConfig) -> None:
-        self.renderer, self.cfg = renderer, cfg
+    With ``check`` (``[flights] teacher_checks_moves``), a move that would end the flight
+    is never commanded: the labels' validity is the depth at each candidate's pixel, but
+    the N^2-weighted Goto pixel lies between candidates (its ray may meet a surface
+    within a step) and the test rule ends a flight on an object's *bounding box* (the
+    space under a table, in front of a shelf), which no depth shows. The teacher then
+    takes the label grid's best candidate whose move is safe (most unseen pixels; its
+    pixel as Goto, its unseen centroid as Lookat), and is blocked when none is. The
+    oracle ``nbv`` tests its moves the same way.
+    """
+
+    def __init__(
+        self, renderer: Renderer, cfg: LabelConfig, check: MoveCheck | None = None
+    ) -> None:
+        self.renderer, self.cfg, self.check = renderer, cfg, check
 
     def command(self, obs: Observation) -> Command:
         lab = label_sample(self.renderer, obs.intr, obs.depth_m, obs.pose, self.cfg)
-        return Command(lab.goto, lab.lookat, blocked=lab.blocked)
+        cmd = Command(lab.goto, lab.lookat, blocked=lab.blocked)
+        if self.check is None or lab.blocked:
+            return cmd
+        pose = Pose(obs.pose)
+        if not self.check.ends_flight(pose, cmd):
+            return cmd
+        pixels = candidate_pixels(obs.intr, *self.cfg.labels.grid)
+        order = np.argsort(-lab.unseen_count.astype(np.int64), kind="stable")
+        for k in order:
+            if not lab.candidate_valid[k]:
+                continue
+            c = lab.unseen_centroid[k]
+            look = c if np.isfinite(c).all() else pixels[k]
+            alt = Command(pixels[k].copy(), np.asarray(look, np.float32).copy())
+            if not self.check.ends_flight(pose, alt):
+                return alt
+        return Command(lab.goto, lab.lookat, blocked=True)
 
 
 class RandomPixels:
@@ -255,7 +313,11 @@ def _intr(man: Manifest) -> Intrinsics:
 
 
 def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return Teacher(renderer, LabelConfig.of(man).with_labels(mode=mode, fallback_2d="centre_row"))
+    cfg = LabelConfig.of(man).with_labels(mode=mode, fallback_2d="centre_row")
+    check = None
+    if man.flights.teacher_checks_moves:
+        check = MoveCheck(renderer, _intr(man), man.flights, man.camera.fov_deg, mode == "2d")
+    return Teacher(renderer, cfg, check)
 
 
 def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:

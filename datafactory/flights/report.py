@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from datafactory.flights.fly import flight_path
-from datafactory.flights.metrics import PAPER_MATCH
+from datafactory.flights.metrics import PAPER_MATCH, versus
 from datafactory.flights.voxels import SceneVoxels
 from datafactory.io.location import write_bytes_atomic
 from datafactory.report import html_page, png_uri
@@ -53,6 +53,17 @@ def _row(cells: list[str], head: bool = False, cls: str = "") -> str:
     return f"<tr{c}>" + "".join(f"<{tag}>{x}</{tag}>" for x in cells) + "</tr>"
 
 
+def head(at: list[str]) -> list[str]:
+    return [
+        "policy",
+        "flights",
+        "new voxels / pose",
+        "surface voxels seen",
+        *(f"seen after {k} steps" for k in at),
+        *HEAD[4:],
+    ]
+
+
 HEAD = [
     "policy",
     "flights",
@@ -62,13 +73,17 @@ HEAD = [
     "min distance to target",
     "steps",
     "collisions (mesh contact)",
-    "ends",
+    "blocked steps",
+    "ends (why flights ended)",
     "step s (median: policy + sim)",
 ]
 
 
 def policy_table(mode: str, rec: dict) -> str:
-    rows = [_row(HEAD, head=True)]
+    at = sorted(
+        {k for s in rec["policies"].values() for k in s.get("surface_seen_pct_at", {})}, key=int
+    )
+    rows = [_row(head(at), head=True)]
     for name, s in rec["policies"].items():
         st = s["step_s"]
         rows.append(
@@ -78,10 +93,12 @@ def policy_table(mode: str, rec: dict) -> str:
                     str(s["flights"]),
                     _pm(s["new_voxels_per_pose"]),
                     _pm(s["surface_seen_pct"], ".2f", "%"),
+                    *(_pm(s.get("surface_seen_pct_at", {}).get(k), ".2f", "%") for k in at),
                     _pm(s["painted_pct"], ".2f", "%"),
                     _pm(s["min_distance_to_target_m"], ".2f", " m"),
                     _pm(s["steps"]),
                     f"{s['collisions']} ({s['contacts']})",
+                    _pm(s.get("blocked_steps")),
                     html.escape(", ".join(f"{k} {v}" for k, v in s["ends"].items())),
                     "n/a"
                     if st["median"] is None
@@ -100,9 +117,11 @@ def policy_table(mode: str, rec: dict) -> str:
                     "1000",
                     _pm(p["new_voxels_per_pose"], ".2f"),
                     _pm(p["surface_seen_pct"], ".2f", "%"),
+                    *("n/a" for _ in at),
                     "not measured",
                     _pm(p["min_distance_to_target"], ".2f") + " (no unit)",
                     f"{p['steps'] / 1000:.1f}" if "steps" in p else "n/a",
+                    "n/a",
                     "n/a",
                     "",
                     f"{p['step_s']} (RTX 2080 Max-Q)" if "step_s" in p else "n/a",
@@ -110,7 +129,9 @@ def policy_table(mode: str, rec: dict) -> str:
                 cls="paper",
             )
         )
-    return f"<table>{''.join(rows)}</table>"
+    lines = versus(rec["policies"])
+    said = f"<p><b>{html.escape('; '.join(lines))}.</b></p>" if lines else ""
+    return f"<table>{''.join(rows)}</table>{said}"
 
 
 # -- images ----------------------------------------------------------------------------------
@@ -243,7 +264,12 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
         f"<code>{result['manifest_hash'][:12]}</code>, code "
         f"<code>{html.escape(str(result['code_version']))}</code>, {result['cores']} cores.</p>",
         "<p>Mean ± std over flights. New voxels per pose: the voxels first seen at each pose "
-        "after the start. Painted surface: the share of the surface facing free space that the "
+        "after the start (a flight that ends after two poses can score high on it); seen "
+        "after k steps: the surface seen by then, a flight that ended earlier keeping its "
+        "last value (short flights cannot game it). Ends: max_steps (the cap), stall, bbox "
+        "(crossed an obstacle's box), contact (through the mesh), blocked (no valid move "
+        f"after turning a full circle). When blocked: <b>{html.escape(str(fs.get('blocked', 'fallback')))}</b>"
+        f"{' by ' + format(fs['blocked_turn_deg'], 'g') + ' degrees' if fs.get('blocked') == 'turn' else ''}. Painted surface: the share of the surface facing free space that the "
         "captures painted (beyond the paper). The paper's distances carry no unit; its voxel "
         "size is not given, so voxel counts compare only between our policies.</p>",
     ]

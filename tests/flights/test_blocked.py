@@ -125,8 +125,10 @@ def test_a_blocked_pilot_turns_toward_the_deeper_half_or_keeps_its_fallback():
     cmd = turn_toward_deeper_half(depth, intr, 90.0)
     assert cmd.goto_px is None and cmd.blocked and math.isclose(cmd.yaw_rad, -math.pi / 2)
     blocked = Command(np.array([60.0, 20.0], np.float32), None, blocked=True)
-    turn = blocked_rule(blocked, _obs(depth, intr), FlightsSection())
+    turn = blocked_rule(blocked, _obs(depth, intr), FlightsSection(blocked_turn_deg=180.0))
     assert turn.goto_px is None and math.isclose(abs(turn.yaw_rad), math.pi)
+    turn = blocked_rule(blocked, _obs(depth, intr), FlightsSection())  # 90, to the right
+    assert math.isclose(turn.yaw_rad, -math.pi / 2)
     keep = blocked_rule(blocked, _obs(depth, intr), FlightsSection(blocked="fallback"))
     assert keep is blocked
     free = Command(np.array([1.0, 2.0], np.float32), None)
@@ -155,7 +157,7 @@ def test_the_teacher_is_blocked_in_a_box_smaller_than_a_step():
     cmd = Teacher(r, LabelConfig.of(man)).command(obs)
     assert cmd.blocked  # every wall is 0.8 m away: no move of 1 m + 0.3 m clearance
     turn = blocked_rule(cmd, obs, man.flights)
-    assert turn.goto_px is None and math.isclose(abs(turn.yaw_rad), math.pi)
+    assert turn.goto_px is None and math.isclose(abs(turn.yaw_rad), math.pi / 2)
 
 
 class Walled:
@@ -194,3 +196,25 @@ def test_a_flight_still_blocked_after_a_full_circle_ends_as_blocked(tmp_path, mo
     )
     f = fly_one(make_plan(man, tmp_path, scenes), "3d", "walled", 0)
     assert f.summary["end"] != "blocked" and not np.isnan(f.goto).any()  # the pixels flown
+
+
+def test_the_teacher_that_checks_its_moves_never_ends_a_flight_by_collision(tmp_path):
+    """Under the bbox rule a plain-label teacher crosses furniture boxes; with
+    ``teacher_checks_moves`` (the default) every commanded move passes the flight's test."""
+    from datafactory.flights.fly import fly_one
+    from datafactory.manifest import parse_manifest
+    from datafactory.pipeline import make_plan, prepare_scenes
+
+    tiny = {
+        "run": {"seed": 2},
+        "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
+        "camera": {"width": 48, "height": 36},
+        "labels": {"method": "geometric"},
+    }
+    scenes = prepare_scenes(parse_manifest(tiny), tmp_path)
+    ends = {}
+    for checks in (True, False):
+        fl = {"painted_samples": 0, "max_steps": 25, "teacher_checks_moves": checks}
+        plan = make_plan(parse_manifest({**tiny, "flights": fl}), tmp_path, scenes)
+        ends[checks] = [fly_one(plan, "3d", "teacher", i).summary["end"] for i in range(4)]
+    assert not {"bbox", "contact"} & set(ends[True]), ends
