@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import typer
 
-from datafactory.cli import audit, bench, fly, inspect, run, train
+from datafactory.cli import audit, bench, export, fly, inspect, run, train
 
 app = typer.Typer(
     add_completion=False,
@@ -18,7 +18,7 @@ app = typer.Typer(
 )
 
 # In the order `datafactory --help` lists them.
-for _module in (run, audit, bench, inspect, train, fly):
+for _module in (run, audit, export, bench, inspect, train, fly):
     _module.register(app)
 
 

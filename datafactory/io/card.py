@@ -64,19 +64,16 @@ def split_of(index: dict, scene_id: int) -> str:
 
 def hf_feature(sp: ArraySpec, shape: tuple[int, ...]) -> dict:
     """The ``datasets`` feature (``Features.to_dict()`` form) of one sample's slice of an
-    array: an image for (H, W, 3) uint8, a list of images for candidate views, a value, a
-    fixed-length list, or an ``Array2D``. ``shape`` is the slice's shape (per-shard arrays:
-    the whole array, repeated in every row)."""
+    array: an image for (H, W, 3) uint8, a list of images for candidate views, a value, or
+    fixed-length lists (a matrix is a list of rows, so the features carry its shape).
+    ``shape`` is the slice's shape (per-shard arrays: the whole array, in every row)."""
     if sp.dims[-3:] == ("y", "x", "channel") and sp.dtype == "uint8":
         image = {"_type": "Image"}
         return image if len(shape) == 3 else {"feature": image, "_type": "List"}
-    if len(shape) == 0:
-        return {"dtype": sp.dtype, "_type": "Value"}
-    if len(shape) == 1:
-        value = {"dtype": sp.dtype, "_type": "Value"}
-        return {"feature": value, "length": int(shape[0]), "_type": "List"}
-    assert len(shape) == 2, (sp.name, shape)
-    return {"shape": [int(s) for s in shape], "dtype": sp.dtype, "_type": "Array2D"}
+    feature: dict = {"dtype": sp.dtype, "_type": "Value"}
+    for length in reversed(shape):
+        feature = {"feature": feature, "length": int(length), "_type": "List"}
+    return feature
 
 
 def hf_features(arrays: dict[str, dict]) -> dict[str, dict]:
@@ -90,20 +87,22 @@ def hf_features(arrays: dict[str, dict]) -> dict[str, dict]:
     return out
 
 
-def _yaml_feature(name: str, f: dict) -> dict:
-    """One entry of the card's ``dataset_info.features`` (the YAML form ``datasets`` uses)."""
+def _yaml_type(f: dict) -> dict:
+    """A feature in the YAML form ``datasets`` writes in a card (``_to_yaml_list``)."""
     t = f["_type"]
     if t == "Image":
-        return {"name": name, "dtype": "image"}
+        return {"dtype": "image"}
     if t == "Value":
-        return {"name": name, "dtype": f["dtype"]}
-    if t == "Array2D":
-        return {"name": name, "dtype": {"array2_d": {"shape": f["shape"], "dtype": f["dtype"]}}}
-    inner = f["feature"]
-    entry = {"name": name, "list": "image" if inner["_type"] == "Image" else inner["dtype"]}
+        return {"dtype": f["dtype"]}
+    inner = _yaml_type(f["feature"])
+    entry: dict = {"list": inner["dtype"] if list(inner) == ["dtype"] else inner}
     if "length" in f:
         entry["length"] = f["length"]
     return entry
+
+
+def _yaml_feature(name: str, f: dict) -> dict:
+    return {"name": name, **_yaml_type(f)}
 
 
 def yaml_features(features: dict[str, dict]) -> list[dict]:

@@ -4,7 +4,7 @@ An OUT is *ours* when it holds a ``run.json`` that datafactory wrote (a manifest
 and the resolved manifest). ``--force`` only ever removes, from an OUT that is ours,
 the files whose names datafactory itself gives (``shards/shard-NNNNN.*``,
 ``scenes/scene-NNNNN.*``, ``report/index.html``, the dataset card (``README.md``,
-``preview.png``), ``audit/{density,visibility}.*``, the
+``preview.png``), ``audit/{density,visibility}.*``, ``export/{kubric,parquet,webdataset}``, the
 index, the run state and the leftovers of interrupted writes of those): a user's own
 file that happens to sit inside is kept. An OUT that is not ours and not empty is
 refused, with or without ``--force``, before anything is written into it; so is an OUT
@@ -47,6 +47,8 @@ OWNED: dict[str, tuple[str, ...]] = {
     ),
     "report": (r"index\.html", r"\.index\.html\.tmp-.*"),
     "audit": (r"(density|visibility)\.(json|npz)", r"\.(density|visibility)\.(json|npz)\.tmp-.*"),
+    # `datafactory export` without --out (the names of datafactory.export.FORMATS)
+    "export": (r"kubric", r"parquet", r"webdataset"),
 }
 
 
