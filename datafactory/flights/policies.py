@@ -67,6 +67,13 @@ class Policy(Protocol):
     def act(self, obs: Observation) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+class ModelPolicy(Policy, Protocol):
+    """A trained model: a :class:`Policy` with a blocked head (``blocked(obs)``: it sees no
+    valid move; a model without a trained head never is)."""
+
+    def blocked(self, obs: Observation) -> bool: ...
+
+
 class Pilot(Protocol):
     """What a flight calls each step."""
 
@@ -82,6 +89,22 @@ class PixelPilot:
     def command(self, obs: Observation) -> Command:
         goto, lookat = self.policy.act(obs)
         return Command.pixels(np.asarray(goto, np.float32), np.asarray(lookat, np.float32))
+
+
+class ModelPilot:
+    """A trained model as a pilot: its Goto and Lookat pixels, blocked when its blocked
+    head fires (then ``[flights] blocked`` turns it in place, as it turns the teacher)."""
+
+    def __init__(self, policy: ModelPolicy) -> None:
+        self.policy = policy
+
+    def command(self, obs: Observation) -> Command:
+        goto, lookat = self.policy.act(obs)
+        return Command(
+            np.asarray(goto, np.float32),
+            np.asarray(lookat, np.float32),
+            blocked=bool(self.policy.blocked(obs)),
+        )
 
 
 # -- built-in policies ------------------------------------------------------------------
@@ -381,10 +404,10 @@ def resolve_policy(name: str, where: str = "--policy") -> str:
     return resolved
 
 
-def _model_class(name: str) -> Callable[..., Policy]:
+def _model_class(name: str) -> Callable[..., ModelPolicy]:
     try:
         module = importlib.import_module("datafactory.train.policy")
-        cls: Callable[..., Policy] = module.ModelPolicy
+        cls: Callable[..., ModelPolicy] = module.ModelPolicy
     except (ImportError, AttributeError) as exc:
         raise PolicyError(
             f"policy {name!r} needs the model code and torch: pip install "
@@ -393,13 +416,13 @@ def _model_class(name: str) -> Callable[..., Policy]:
     return cls
 
 
-_MODELS: dict[tuple[str, str, int, int], Policy] = {}
+_MODELS: dict[tuple[str, str, int, int], ModelPolicy] = {}
 """Models loaded in this process, by (path, depth, size, mtime): loaded once, not per flight
 (a GoToNet's inference keeps no state between calls)."""
 
 
-def load_model(name: str) -> Policy:
-    """The :class:`Policy` of a ``model:`` / ``model-gt-depth:`` name, loaded once per process.
+def load_model(name: str) -> ModelPolicy:
+    """The :class:`ModelPolicy` of a ``model:`` / ``model-gt-depth:`` name, loaded once per process.
 
     Raises
     ------
@@ -433,7 +456,7 @@ def make_policy(
     ``rng`` is the flight's own generator for this policy; ``mode`` is ``"3d"`` or ``"2d"``.
     """
     if model_spec(name) is not None:
-        return PixelPilot(load_model(name))
+        return ModelPilot(load_model(name))
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode)

@@ -138,6 +138,9 @@ def test_a_model_policy_flies_through_the_seam(plan_of, tmp_path, monkeypatch):
             c = np.array([obs.intr.cx, obs.intr.cy], np.float32)
             return c, c
 
+        def blocked(self, obs: pol.Observation) -> bool:  # its head fires at the 3rd step
+            return obs.step == 2
+
     module = types.ModuleType("datafactory.train.policy")
     module.ModelPolicy = ModelPolicy  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "datafactory.train.policy", module)
@@ -146,8 +149,11 @@ def test_a_model_policy_flies_through_the_seam(plan_of, tmp_path, monkeypatch):
     name = pol.resolve_policy(f"model-gt-depth:{ckpt}")
     f = fly_one(plan_of(max_steps=3), "3d", name, 0)
     assert calls == [(str(ckpt.resolve()), "gt")]
-    centre = np.broadcast_to(np.array([31.5, 23.5], np.float32), f.goto.shape)
-    np.testing.assert_array_equal(f.goto, centre)
+    centre = np.broadcast_to(np.array([31.5, 23.5], np.float32), f.goto[:2].shape)
+    np.testing.assert_array_equal(f.goto[:2], centre)
+    # where the head fires the model turns in place, as the teacher does
+    assert f.blocked.tolist() == [False, False, True] and np.isnan(f.goto[2]).all()
+    np.testing.assert_array_equal(f.poses[3, :3, 3], f.poses[2, :3, 3])
     (tmp_path / "broken.pt").write_bytes(b"x")
     with pytest.raises(
         pol.PolicyError,
