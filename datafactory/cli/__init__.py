@@ -6,6 +6,9 @@ One module per group of commands, each with a ``register(app)``; they import onl
 
 from __future__ import annotations
 
+import logging
+from typing import Annotated
+
 import typer
 
 from datafactory.cli import audit, bench, export, fly, inspect, run, train
@@ -16,6 +19,40 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="A reproducible dataset factory for learned drone exploration (GoToNet labels).",
 )
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from datafactory.version import code_version
+
+        typer.echo(f"datafactory {code_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _options(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", help="Print the version and exit.", is_eager=True, callback=_version
+        ),
+    ] = False,
+    log_level: Annotated[
+        str,
+        typer.Option(
+            "--log-level",
+            help=f"Messages of the standard logging module shown on stderr: {', '.join(LOG_LEVELS)}.",
+            case_sensitive=False,
+        ),
+    ] = "warning",
+) -> None:
+    if log_level.lower() not in LOG_LEVELS:
+        typer.echo(f"error: --log-level {log_level!r}: accepted: {', '.join(LOG_LEVELS)}", err=True)
+        raise typer.Exit(2)
+    logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+
 
 # In the order `datafactory --help` lists them.
 for _module in (run, audit, export, bench, inspect, train, fly):

@@ -13,7 +13,7 @@ from datafactory.cli.common import domain_errors
 @domain_errors
 def bench(
     manifest: Annotated[
-        Path | None, typer.Argument(help="Optional manifest whose [scenes] replace the defaults.")
+        Path | None, typer.Argument(help="Optional manifest whose \\[scenes] replace the defaults.")
     ] = None,
     json_path: Annotated[Path, typer.Option("--json", help="Where to write the figures.")] = Path(
         "out/bench/bench.json"
