@@ -35,7 +35,7 @@ from datafactory.manifest import Manifest
 from datafactory.render import Renderer, make_renderer
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.seeding import Stage, rng_for, seed_tuple
-from datafactory.stages.label import label_capture
+from datafactory.labels.capture import label_capture
 from datafactory.version import code_version
 
 Progress = Callable[[int], None]

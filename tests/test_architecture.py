@@ -147,3 +147,58 @@ def test_the_recorded_spawn_keys_regenerate_the_shards_generators():
         np.testing.assert_array_equal(a, rng_for(11, stage, unit).random(4))
     imported = parse_manifest({"scenes": {"files": ["a.ply"]}})
     assert set(spawn_keys(imported, 0, 0)) == {"poses"}
+
+
+LAYERS: tuple[tuple[str, ...], ...] = (
+    ("types", "errors", "version", "seeding", "camera", "manifest", "progress"),
+    ("io", "scenes", "render", "executor", "reporting"),
+    ("stages",),
+    ("labels", "audits"),
+    ("pipeline", "run", "verify", "report", "flights", "train", "env", "export", "benchmarks"),
+    ("cli", "datafactory"),
+)
+"""The packages (and top-level modules) of ``datafactory`` from the bottom up (STYLE.md,
+"Seams"): a package imports only from its own layer or below."""
+
+KNOWN_UPWARD: set[tuple[str, str]] = {
+    ("manifest", "flights"),  # manifest reads flights/config.py and train/config.py
+    ("manifest", "train"),
+    ("io", "pipeline"),  # io/run.py (FinishedRun) builds plans and renderers
+}
+"""Edges that still point up; each is an open item of the house issue, listed so that no
+new one can join them unnoticed."""
+
+
+def _package(mod: str) -> str:
+    parts = mod.split(".")
+    return "datafactory" if len(parts) == 1 else parts[1]
+
+
+def test_packages_import_only_their_own_layer_or_below():
+    layer = {p: i for i, names in enumerate(LAYERS) for p in names}
+    up = set()
+    for mod, deps in _graph().items():
+        a = _package(mod)
+        assert a in layer, f"{a}: a package no layer names (add it to LAYERS)"
+        for dep in deps:
+            b = _package(dep)
+            assert b in layer, f"{b}: a package no layer names (add it to LAYERS)"
+            if layer[b] > layer[a]:
+                up.add((a, b, mod, dep))
+    new = sorted(u for u in up if (u[0], u[1]) not in KNOWN_UPWARD)
+    assert not new, "imports that point up a layer: " + "; ".join(f"{m} -> {d}" for *_, m, d in new)
+
+
+def test_no_import_cycles_between_packages():
+    edges: dict[str, set[str]] = {}
+    for mod, deps in _graph().items():
+        a = _package(mod)
+        edges.setdefault(a, set()).update(_package(d) for d in deps if _package(d) != a)
+    known = {frozenset(e) for e in KNOWN_UPWARD}
+    cycles = sorted(
+        (a, b)
+        for a, bs in edges.items()
+        for b in bs
+        if a < b and a in edges.get(b, set()) and frozenset((a, b)) not in known
+    )
+    assert not cycles, f"package pairs that import each other: {cycles}"

@@ -20,7 +20,7 @@ from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.candidates import candidate_pixels, candidate_poses
 from datafactory.stages.capture import capture
 from datafactory.stages.count import count_unseen
-from datafactory.stages.label import label_capture
+from datafactory.labels.capture import label_capture
 
 
 def test_weights_are_squared_shares():
@@ -165,10 +165,15 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
         "unseen_centroid": ((3, 9, 2), "<f4"),
         "candidate_valid": ((3, 9), "|b1"),
         "non_exposing": ((3,), "|b1"),
+        "blocked": ((3,), "|b1"),
         "candidate_pixels": ((9, 2), "<f4"),
         "candidate_rgb": ((3, 9, 48, 64, 3), "|u1"),
     }
     assert not arrays["candidate_valid"][1].any()  # facing the far wall from 0.6 m
+    assert arrays["blocked"][1] and not arrays["blocked"][0]  # ... so blocked, and non-exposing
+    np.testing.assert_array_equal(arrays["blocked"], ~arrays["candidate_valid"].any(axis=1))
+    assert arrays["non_exposing"][arrays["blocked"]].all()
+    assert stats["blocked_rate"] == pytest.approx(float(arrays["blocked"].mean()))
     np.testing.assert_array_equal(
         np.isnan(arrays["unseen_centroid"][..., 0]), arrays["unseen_count"] == 0
     )

@@ -16,7 +16,7 @@ from datafactory.render.base import Views, unpainted_hits_reference
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.capture import capture
-from datafactory.stages.label import label_capture
+from datafactory.labels.capture import label_capture
 from datafactory.stages.poses import sample_poses
 
 FIELDS = (
