@@ -31,7 +31,7 @@ body's z axis is taken to be the commanded thrust's direction at each physics st
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -153,14 +153,14 @@ def body_rotation(thrust_dir: F64, yaw_rad: float) -> F64:
     return np.stack([x, y, z], axis=1)
 
 
-def limit_thrust(force_n: F64, max_n: float) -> F64:
-    """(3,) float64 the commanded force within a quadrotor's reach: its vertical part in
+def limit_thrust(force_n: Sequence[float], max_n: float) -> list[float]:
+    """(3,) the commanded force (newtons) within a quadrotor's reach: its vertical part in
     [0, max_n] (rotors only push), its horizontal part scaled to what is left of max_n."""
     fz = min(max(float(force_n[2]), 0.0), max_n)
     h = math.hypot(float(force_n[0]), float(force_n[1]))
     h_max = math.sqrt(max(max_n * max_n - fz * fz, 0.0))
     s = h_max / h if h > h_max else 1.0
-    return np.array([force_n[0] * s, force_n[1] * s, fz])
+    return [float(force_n[0]) * s, float(force_n[1]) * s, fz]
 
 
 class PybulletDrone:
@@ -225,50 +225,49 @@ class PybulletDrone:
         delta = 0.0 if fa is None or fb is None else math.remainder(fb - fa, 2 * math.pi)
         yaw_goal = self.yaw + delta
         dt = 1.0 / m.rate_hz
-        kp, ki, kd = (
-            np.asarray(g, np.float64) for g in (m.kp_n_per_m, m.ki_n_per_ms, m.kd_ns_per_m)
-        )
-        ilim = np.asarray(m.integral_limit_ms, np.float64)
-        weight = np.array([0.0, 0.0, m.mass_kg * m.gravity_mps2])
+        # plain floats: a physics step is a few pybullet calls, and numpy's per-call cost on
+        # 3-vectors would be most of it
+        kp, ki, kd = m.kp_n_per_m, m.ki_n_per_ms, m.kd_ns_per_m
+        ilim = m.integral_limit_ms
+        weight_n = m.mass_kg * m.gravity_mps2
         max_rate = math.radians(m.max_yaw_rate_dps) * dt
         arrive_yaw = math.radians(m.arrive_deg)
-        goal = commanded.t
-        integral = np.zeros(3)
-        pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
+        goal = [float(x) for x in commanded.t]
+        integral = [0.0, 0.0, 0.0]
+        body, scene = self.body, self.scene_body
+        pos = p.getBasePositionAndOrientation(body, physicsClientId=c)[0]
+        vel = p.getBaseVelocity(body, physicsClientId=c)[0]
         path = [pos]
         contact = arrived = False
         n = 0
         for n in range(1, int(round(m.timeout_s * m.rate_hz)) + 1):  # noqa: B007 - n is the count
-            vel = np.asarray(p.getBaseVelocity(self.body, physicsClientId=c)[0])
-            err = goal - pos
-            integral = np.clip(integral + err * dt, -ilim, ilim)
-            force = limit_thrust(kp * err + ki * integral - kd * vel + weight, m.max_thrust_n)
-            norm = float(np.linalg.norm(force))
+            err = [goal[k] - pos[k] for k in range(3)]
+            integral = [min(max(integral[k] + err[k] * dt, -ilim[k]), ilim[k]) for k in range(3)]
+            want = [kp[k] * err[k] + ki[k] * integral[k] - kd[k] * vel[k] for k in range(3)]
+            want[2] += weight_n
+            force = limit_thrust(want, m.max_thrust_n)
+            norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
             if norm > 1e-9:
-                self.thrust_dir = force / norm
-            yaw_err = yaw_goal - self.yaw
-            self.yaw += max(-max_rate, min(max_rate, m.yaw_gain_per_s * yaw_err * dt))
-            p.applyExternalForce(
-                self.body, -1, force.tolist(), pos.tolist(), p.WORLD_FRAME, physicsClientId=c
-            )
+                self.thrust_dir = np.array(force) / norm
+            self.yaw += max(-max_rate, min(max_rate, m.yaw_gain_per_s * (yaw_goal - self.yaw) * dt))
+            p.applyExternalForce(body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
-            pos = np.asarray(p.getBasePositionAndOrientation(self.body, physicsClientId=c)[0])
+            pos = p.getBasePositionAndOrientation(body, physicsClientId=c)[0]
+            vel = p.getBaseVelocity(body, physicsClientId=c)[0]
             path.append(pos)
-            touching = p.getContactPoints(self.body, self.scene_body, physicsClientId=c)
-            if any(cp[8] <= 0.0 for cp in touching):
+            if any(cp[8] <= 0.0 for cp in p.getContactPoints(body, scene, physicsClientId=c)):
                 contact = True
                 break
-            speed = float(np.linalg.norm(p.getBaseVelocity(self.body, physicsClientId=c)[0]))
             if (
-                float(np.linalg.norm(goal - pos)) < m.arrive_m
-                and speed < m.arrive_mps
+                math.dist(goal, pos) < m.arrive_m
+                and math.hypot(*vel) < m.arrive_mps
                 and abs(yaw_goal - self.yaw) < arrive_yaw
             ):
                 arrived = True
                 break
-        P = np.stack(path)
+        P = np.asarray(path, np.float64)
         bbox = bool(_points_in_boxes(P, self.boxes))
-        return Move(self.camera_pose(pos), bbox, contact, P, arrived, n)
+        return Move(self.camera_pose(P[-1]), bbox, contact, P, arrived, n)
 
     def close(self) -> None:
         if self.client is not None:
