@@ -12,7 +12,9 @@ start included; the scenes' renderers, voxels and probes are loaded by an untime
 one-step flight first). The teacher is flown twice, with ``[labels] method = "paint"`` and
 ``"geometric"``. Run it with ``NUMBA_NUM_THREADS=1`` for one core.
 
-Each flight's poses are hashed (sha256 of the float64 bytes, first 12 hex digits) into
+``--reference`` flies on the ``*_reference`` versions of the voxel map, the oracle's
+scoring and the paint metric instead (:func:`use_references`). Each flight's poses are
+hashed (sha256 of the float64 bytes, first 12 hex digits) into
 the JSON, so two versions of the code can be compared for unchanged trajectories.
 
 It imports only :func:`~datafactory.flights.fly.fly_one` and the plan helpers, so the
@@ -38,6 +40,20 @@ VARIANTS: dict[str, tuple[str, str | None]] = {
     "forward": ("forward", None),
 }
 """Row name -> (policy, ``[labels] method`` override)."""
+
+
+def use_references() -> None:
+    """Fly this process on the slow, obviously correct versions: the voxel map's numpy
+    traversal, the oracle's one-by-one renders and the paint metric's whole-paint BVH
+    (``--reference``: the A/B of the same code, and of its trajectories)."""
+    from datafactory.flights.painted import PaintedSurface
+    from datafactory.flights.policies import NextBestView
+    from datafactory.flights.voxels import VoxelMap
+
+    VoxelMap.integrate = VoxelMap.integrate_reference  # type: ignore[method-assign]
+    VoxelMap.new_surface = VoxelMap.new_surface_reference  # type: ignore[method-assign]
+    NextBestView.scores = NextBestView.scores_reference  # type: ignore[method-assign]
+    PaintedSurface.add = PaintedSurface.add_reference  # type: ignore[method-assign]
 
 
 def _say(line: str) -> None:
@@ -116,7 +132,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--policy", action="append", choices=list(VARIANTS))
     ap.add_argument("--mode", action="append", choices=["3d", "2d"])
     ap.add_argument("--json", default=Path("out/bench/flights.json"), type=Path)
+    ap.add_argument("--reference", action="store_true", help="the *_reference versions")
     a = ap.parse_args(argv)
+    if a.reference:
+        use_references()
     threads = os.environ.get("NUMBA_NUM_THREADS")
     if threads != "1":
         _say(f"note: NUMBA_NUM_THREADS={threads} (one core: NUMBA_NUM_THREADS=1)")
@@ -130,6 +149,7 @@ def main(argv: list[str] | None = None) -> None:
         "flights": a.flights,
         "steps": a.steps,
         "numba_threads": threads,
+        "reference": a.reference,
         "loadavg_at_start": [round(x, 2) for x in load],
         "loadavg_at_end": [round(x, 2) for x in os.getloadavg()],
         "rows": rows,
