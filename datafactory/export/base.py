@@ -84,7 +84,7 @@ def png_bytes(img: np.ndarray) -> bytes:
 
 def npy_bytes(a: np.ndarray) -> bytes:
     buf = io.BytesIO()
-    np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    np.save(buf, np.asarray(a), allow_pickle=False)  # a 0-d array stays 0-d
     return buf.getvalue()
 
 

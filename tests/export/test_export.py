@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -17,8 +19,61 @@ from datafactory.cli import app
 from datafactory.export import FORMATS, export_run, get_exporter
 from datafactory.export.base import DONE, SUMMARY
 from datafactory.io.outdir import OWNED
+from datafactory.manifest import parse_manifest
+from datafactory.progress import QuietProgress
+from datafactory.run import run_dataset
 
 runner = CliRunner()
+
+# A finished, labelled tiny run (two scenes, so a split by scene), and an S3 endpoint
+# (moto's server). Here, not in a conftest.py: a second ``conftest`` module would shadow
+# tests/conftest.py, which tiny_runs imports by that name.
+TINY = {
+    "run": {"name": "export", "seed": 5, "shards": 3, "samples_per_shard": 2},
+    "scenes": {"count": 2, "procedural": {"rooms_x": 1, "rooms_y": 2}},
+    "camera": {"width": 64, "height": 48},
+    "audit": {"density_samples": 0},
+}
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("export") / "run"
+    run_dataset(parse_manifest(TINY), out, workers=0, progress_factory=QuietProgress)
+    return out
+
+
+@pytest.fixture(scope="module")
+def s3() -> Iterator[dict[str, str]]:
+    """An S3 endpoint with a bucket ``exports``; yields the environment that reaches it."""
+    pytest.importorskip("s3fs")
+    moto_server = pytest.importorskip("moto.server")
+    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    host, port = server.get_host_and_port()
+    env = {
+        "AWS_ACCESS_KEY_ID": "test",
+        "AWS_SECRET_ACCESS_KEY": "test",
+        "AWS_DEFAULT_REGION": "us-east-1",
+        "AWS_ENDPOINT_URL": f"http://{host}:{port}",
+    }
+    saved = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    import s3fs
+
+    s3fs.S3FileSystem.clear_instance_cache()
+    # moto's state is per process: a bucket of its own, whatever test_s3.py made
+    s3fs.S3FileSystem().makedirs("exports", exist_ok=True)
+    try:
+        yield env
+    finally:
+        server.stop()
+        s3fs.S3FileSystem.clear_instance_cache()
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def cli(*args: str):  # noqa: ANN201
@@ -54,6 +109,8 @@ def test_webdataset_reads_back_every_sample(tiny_run, tmp_path):
         np.testing.assert_array_equal(s["rgb.png"], smp["rgb"])
         np.testing.assert_array_equal(s["depth.npy"], smp["depth"])  # float32 metres, exact
         np.testing.assert_array_equal(s["goto.npy"], smp["goto"])
+        for k in ("scene_id", "non_exposing", "blocked"):  # per-sample scalars stay 0-d
+            assert s[f"{k}.npy"].shape == () and s[f"{k}.npy"] == smp[k], k
         assert s["json"]["arrays"]["depth"]["units"] == "m"
         assert s["json"]["camera"]["model"] == "pinhole"
 
@@ -170,26 +227,26 @@ def test_an_s3_run_exports_to_s3_and_reads_back(s3, tiny_run, tmp_path):
         load_manifest(man).hash()
         == json.loads((tiny_run / "dataset.json").read_text())["manifest_hash"]
     )
-    res = cli("run", str(man), "--out", "s3://runs/e", "--workers", "0")
+    res = cli("run", str(man), "--out", "s3://exports/e", "--workers", "0")
     assert res.exit_code == 0, res.output
     fs = s3fs.S3FileSystem()
     fs.invalidate_cache()
-    assert fs.cat_file("runs/e/README.md").startswith(b"---\n")  # the card, on S3 too
-    res = cli("export", "s3://runs/e", "--to", "webdataset")
+    assert fs.cat_file("exports/e/README.md").startswith(b"---\n")  # the card, on S3 too
+    res = cli("export", "s3://exports/e", "--to", "webdataset")
     assert res.exit_code == 0, res.output
     fs.invalidate_cache()
-    tars = sorted(fs.glob("runs/e/export/webdataset/*.tar"))
-    assert len(tars) == 3 and fs.exists("runs/e/export/webdataset/export.json")
+    tars = sorted(fs.glob("exports/e/export/webdataset/*.tar"))
+    assert len(tars) == 3 and fs.exists("exports/e/export/webdataset/export.json")
     local = tmp_path / "local"
     export_run(tiny_run, get_exporter("webdataset"), local)
     for key in tars:  # the same bytes as the export of the same run on a local disk
         assert fs.cat_file(key) == (local / key.rsplit("/", 1)[1]).read_bytes()
-    res = cli("export", "s3://runs/e", "--to", "webdataset")
+    res = cli("export", "s3://exports/e", "--to", "webdataset")
     assert "(0 shards written, 3 kept)" in res.stdout, res.output
 
 
 def _tiny_manifest(folder: Path) -> Path:
-    """tiny_run's manifest (tests/export/conftest.py TINY) as a file."""
+    """tiny_run's manifest (TINY) as a file."""
     path = folder / "tiny.toml"
     path.write_text(
         """
