@@ -45,5 +45,15 @@ bench: setup
 fly: setup
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke
 
+# The RGB explorer (issue 20, BENCHMARKS.md "The RGB explorer"): data drawn like the flights'
+# rooms, two-stage then end-to-end training within the manifests' budget, then flown from
+# RGB beside random and forward. Re-running resumes or keeps what is done.
+.PHONY: train-explorer
+train-explorer: setup
+	$(BIN)/datafactory run manifests/train-explorer.toml --out out/train-explorer --workers 2
+	$(BIN)/datafactory train out/train-explorer --out out/train-explorer-model --config manifests/train-explorer.toml --resume
+	$(BIN)/datafactory train out/train-explorer --out out/train-explorer-e2e --config manifests/train-explorer-e2e.toml --resume
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer --policy random --policy forward --policy model:out/train-explorer-e2e/model.pt --policy model:out/train-explorer-model/model.pt
+
 clean:
 	rm -rf out .pytest_cache

@@ -52,7 +52,7 @@ def _require_torch() -> None:
     if importlib.util.find_spec("torch") is None:
         raise DatafactoryError(
             "datafactory train needs PyTorch, which is not installed: "
-            "pip install -e '.[train]' (torch==2.13.0, the CPU wheel)"
+            "pip install -e '.[train]' (torch==2.14.1 and torchvision==0.29.1)"
         )
 
 
@@ -72,7 +72,8 @@ def train(
         Literal["paper", "lite"] | None, typer.Option(help="Override \\[train] size.")
     ] = None,
     stages: Annotated[
-        Literal["depth", "pixel", "both"] | None, typer.Option(help="Override \\[train] stages.")
+        Literal["depth", "pixel", "both", "end-to-end"] | None,
+        typer.Option(help="Override \\[train] stages."),
     ] = None,
     resume: Annotated[
         bool,
@@ -81,8 +82,9 @@ def train(
         ),
     ] = False,
 ) -> None:
-    """Train GoToNet (depth net, pixel net, or both) on RUN_DIR; writes OUT/metrics.json,
-    OUT/model.pt, OUT/checkpoints/last.pt and OUT/qa/index.html."""
+    """Train GoToNet (depth net, pixel net, both, or both end to end) on RUN_DIR; writes
+    OUT/metrics.json, OUT/model.pt, OUT/checkpoints/last.pt and OUT/qa/index.html. Each
+    epoch's line sets the validation RMSE beside the image-blind baselines."""
     from rich.console import Console
     from rich.progress import (
         BarColumn,
@@ -133,13 +135,32 @@ def train(
         )
         raise typer.Exit(130) from None
     f = metrics["final"]
+    b = metrics["baselines"]
+    blind = metrics["best_blind_rmse_px"]
     for src in ("gt", "pred"):
         if f"rmse_px_{src}_depth" in f:
+            rmse = f[f"rmse_px_{src}_depth"]
             typer.echo(
                 f"validation RMSE ({'ground-truth' if src == 'gt' else 'predicted'} depth): "
                 f"Goto {f[f'goto_rmse_px_{src}_depth']:.2f} px, Lookat "
-                f"{f[f'lookat_rmse_px_{src}_depth']:.2f} px, all {f[f'rmse_px_{src}_depth']:.2f} px "
-                "(paper: 29.23 px on 224 x 224)"
+                f"{f[f'lookat_rmse_px_{src}_depth']:.2f} px, all {rmse:.2f} px "
+                f"({f[f'rmse_224px_{src}_depth']:.2f} in pixels of 224 x 224; "
+                "paper: 29.23 px on 224 x 224)"
+            )
+            typer.echo(
+                f"  blind baselines: image centre {b['centre_rmse_px']:.2f} px, mean label "
+                f"{b['mean_label_rmse_px']:.2f} px: "
+                + (
+                    f"the model is NO BETTER than a blind guess ({rmse:.2f} >= {blind:.2f} px)"
+                    if rmse >= blind
+                    else f"the model beats the best of them by {blind - rmse:.2f} px"
+                )
+            )
+            p, r = f.get(f"blocked_precision_{src}_depth"), f.get(f"blocked_recall_{src}_depth")
+            typer.echo(
+                f"  blocked head: precision {'-' if p is None else f'{p:.2f}'}, recall "
+                f"{'-' if r is None else f'{r:.2f}'} ({100 * (f.get('blocked_rate') or 0):.1f}% "
+                "of the held-out samples are blocked)"
             )
     if f.get("depth_abs_rel") is not None:
         typer.echo(

@@ -71,6 +71,10 @@ class TrainSection(BaseModel):
     blocked_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
     """Weight of the blocked head's loss (binary cross-entropy on the dataset's per-sample
     ``blocked`` flag: no candidate move valid), beside the pixel MSE."""
+    blocked_pos_weight: Annotated[float, Field(gt=0, le=1e6)] = 1.0
+    """The blocked samples' weight in that cross-entropy (``pos_weight``): a few per cent of
+    samples are blocked, and a head trained with 1 learns their rate first and calls none;
+    about (1 - rate) / rate balances the two classes."""
     e2e_depth_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
     """``stages = "end-to-end"``: the depth loss's weight beside the pixel loss (it keeps
     the prediction a depth image while the pixel loss shapes its gradients)."""

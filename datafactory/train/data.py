@@ -72,7 +72,8 @@ def read_blocked(group: zarr.Group) -> np.ndarray:
             f"{group.store_path}: has neither 'blocked' nor 'candidate_valid' (a shard of "
             "`datafactory run` has both)"
         )
-    return ~read_array(group, "candidate_valid").astype(bool).any(axis=1)
+    valid = read_array(group, "candidate_valid").astype(bool)
+    return np.asarray(~valid.any(axis=1), dtype=bool)
 
 
 def blocked_flags(run_dir: str | Path) -> np.ndarray:

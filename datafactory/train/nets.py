@@ -395,7 +395,7 @@ class GoToNet(nn.Module):
 
     def channels_last(self) -> GoToNet:
         """Keep the weights channels-last (see :func:`as_input`); returns self."""
-        return self.to(memory_format=torch.channels_last)  # type: ignore[call-overload]
+        return self.to(memory_format=torch.channels_last)
 
     def predict_depth_m(self, rgb: Tensor) -> Tensor:
         """(B, 1, H/2, W/2) metres from (B, 3, H, W) RGB in [0, 1]."""

@@ -21,7 +21,7 @@ import math
 import os
 import platform
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -547,10 +547,14 @@ def _train(
     return _metrics(info, history, baselines)
 
 
-def _pixel_losses(out: PixelOut, target: Tensor, blocked: Tensor) -> tuple[Tensor, Tensor]:
-    """(MSE of the pixels in [-1, 1] units, binary cross-entropy of the blocked head)."""
+def _pixel_losses(
+    out: PixelOut, target: Tensor, blocked: Tensor, cfg: TrainSection
+) -> tuple[Tensor, Tensor]:
+    """(MSE of the pixels in [-1, 1] units, binary cross-entropy of the blocked head, the
+    blocked samples weighted ``blocked_pos_weight``)."""
     mse = nn.functional.mse_loss(out.pixels, target)
-    bce = nn.functional.binary_cross_entropy_with_logits(out.blocked_logit, blocked)
+    pos = torch.tensor(cfg.blocked_pos_weight, dtype=out.blocked_logit.dtype, device=blocked.device)
+    bce = nn.functional.binary_cross_entropy_with_logits(out.blocked_logit, blocked, pos_weight=pos)
     return mse, bce
 
 
@@ -561,7 +565,7 @@ def train_step(
     target: Tensor,
     blocked: Tensor,
     cfg: TrainSection,
-    opts: dict[str, torch.optim.Optimizer],
+    opts: Mapping[str, torch.optim.Optimizer],
 ) -> dict[str, float]:
     """One batch; returns its losses (``depth``, ``pixel`` (MSE), ``blocked`` (BCE)).
 
@@ -583,7 +587,7 @@ def train_step(
         norm = model.depth_net(rgb)
         ld = _depth_loss(norm, depth, cfg)
         out = model.pixels_from_depth(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m))
-        mse, bce = _pixel_losses(out, target, blocked)
+        mse, bce = _pixel_losses(out, target, blocked, cfg)
         loss = cfg.e2e_depth_weight * ld + mse + cfg.blocked_weight * bce
         opts["all"].zero_grad(set_to_none=True)
         loss.backward()
@@ -609,7 +613,7 @@ def train_step(
                 with torch.no_grad():
                     norm = model.depth_net(rgb)
             depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
-        mse, bce = _pixel_losses(model.pixels_from_depth(depth_in), target, blocked)
+        mse, bce = _pixel_losses(model.pixels_from_depth(depth_in), target, blocked, cfg)
         loss = mse + cfg.blocked_weight * bce
         opts["pixel"].zero_grad(set_to_none=True)
         loss.backward()
@@ -622,7 +626,7 @@ def _train_epoch(
     model: GoToNet,
     loader: DataLoader,
     cfg: TrainSection,
-    opts: dict[str, torch.optim.Optimizer],
+    opts: Mapping[str, torch.optim.Optimizer],
     device: torch.device,
     epoch: int,
     progress: Progress | None,

@@ -88,6 +88,14 @@ def test_train_end_to_end_on_a_run(fake_run, tmp_path):
     r = runner.invoke(app, args)
     assert r.exit_code == 0, r.output
     assert "validation RMSE (ground-truth depth)" in r.output and "paper: 29.23 px" in r.output
+    assert "image-blind baselines on the held-out scenes" in r.output  # before the epochs
+    assert "(blind: centre" in r.output  # beside each epoch's RMSE
+    assert "blind baselines: image centre" in r.output and "blocked head: precision" in r.output
+    m0 = json.loads((out / "metrics.json").read_text())
+    verdict = (
+        "NO BETTER" if m0["final"]["rmse_px_gt_depth"] >= m0["best_blind_rmse_px"] else "beats"
+    )
+    assert verdict in r.output
     m = json.loads((out / "metrics.json").read_text())
     assert m["epochs_done"] == 1 and m["info"]["val_samples"] == 4
     r = runner.invoke(app, args)  # again without --resume: refused, nothing lost
@@ -106,3 +114,17 @@ def test_the_factory_never_imports_torch_unless_it_trains():
         "assert 'torch' not in sys.modules, 'torch imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_an_epoch_line_says_when_the_model_is_no_better_than_a_blind_guess():
+    pytest.importorskip("torch")
+    from datafactory.train.trainer import epoch_line
+
+    baselines = {"centre_rmse_px": 60.9, "mean_label_rmse_px": 59.99}
+    rec = {"epoch": 3, "train_s": 12.0, "val_goto_rmse_px_pred_depth": 61.0}
+    rec |= {"val_lookat_rmse_px_pred_depth": 61.1, "val_rmse_px_pred_depth": 61.03}
+    line = epoch_line(rec, baselines)
+    assert "(blind: centre 60.9, mean label 60.0 px)" in line
+    assert "no better than the best blind guess (60.0 px)" in line
+    better = epoch_line(rec | {"val_rmse_px_pred_depth": 45.0}, baselines)
+    assert "blind: centre" in better and "no better" not in better

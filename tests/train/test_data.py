@@ -83,3 +83,36 @@ def test_augmented_items_are_the_same_in_worker_processes(fake_run):
 def test_a_run_that_is_not_finished_is_one_clear_error(tmp_path):
     with pytest.raises(ShardError, match="no dataset.json"):
         RunSamples(tmp_path, [0], (64, 48))
+
+
+def test_blocked_is_read_where_stored_and_derived_from_candidate_valid_where_not(tmp_path):
+    """The same flag either way: ``blocked`` = no candidate move valid."""
+    from datafactory.train.data import blocked_flags
+
+    stored = make_fake_run(tmp_path / "a", scenes=2, per_scene=8)
+    derived = make_fake_run(tmp_path / "b", scenes=2, per_scene=8, with_blocked=False)
+    assert "blocked" not in open_dataset(derived)[0]
+    a, b = blocked_flags(stored), blocked_flags(derived)
+    np.testing.assert_array_equal(a, b)
+    cv = open_dataset(derived).array("candidate_valid")
+    np.testing.assert_array_equal(b, ~cv.any(axis=1))
+    assert b.dtype == bool and 0 < b.sum() < b.size  # every 4th fake sample is blocked
+    ds = RunSamples(derived, np.arange(16), (64, 48))
+    assert [float(ds[k]["blocked"]) for k in range(16)] == b.astype(float).tolist()
+
+
+def test_the_runs_own_split_wins_and_a_bad_one_is_one_clear_error(tmp_path):
+    from datafactory.train.data import read_index, run_split, scene_ids
+
+    run = make_fake_run(
+        tmp_path / "r", scenes=4, per_scene=2, split={"train": [0, 1, 3], "validation": [2]}
+    )
+    sid = scene_ids(run)
+    assert run_split(read_index(run), sid, 0.5, 0) == ([0, 1, 3], [2], "dataset.json split")
+    tr, va = split_by_scene(run, 0.5, 0)
+    assert set(sid[va]) == {2} and set(sid[tr]) == {0, 1, 3}
+    bad = {"split": {"train": [0, 1, 2], "validation": [2]}}
+    with pytest.raises(ShardError, match="in both"):
+        run_split(bad, sid, 0.5, 0)
+    plain = run_split({}, sid, 0.25, 0)
+    assert plain[:2] == split_scenes(sid, 0.25, 0) and "seeded" in plain[2]

@@ -15,7 +15,10 @@ from datafactory.train.nets import (  # noqa: E402
     GoToNet,
     PixelNet,
     depth_loss,
+    depth_loss_terms,
     depth_to_norm,
+    image_gradients,
+    load_pixel_state,
     norm_to_depth,
     sobel_gradients,
 )
@@ -37,9 +40,13 @@ def test_shapes_and_dtypes_through_both_networks(name):
         norm = model.depth_net(rgb)
         assert norm.shape == (2, 1, h // 2, w // 2) and norm.dtype == torch.float32
         out = model(rgb)
-        assert out.shape == (2, 4) and out.dtype == torch.float32
+        assert out.pixels.shape == (2, 4) and out.pixels.dtype == torch.float32
+        assert out.blocked_logit.shape == (2,)
         gt = model(rgb, torch.rand(2, 1, h, w) * 5)
-        assert gt.shape == (2, 4) and torch.isfinite(gt).all()
+        assert gt.pixels.shape == (2, 4) and torch.isfinite(gt.pixels).all()
+        # both heads start at zero: the image centre, p(blocked) = 1/2
+        assert torch.equal(gt.pixels, torch.zeros(2, 4))
+        assert torch.equal(gt.blocked_logit, torch.zeros(2))
 
 
 def test_paper_pixel_net_has_vgg16s_first_five_conv_layers_and_two_new_ones():
@@ -57,6 +64,7 @@ def test_paper_pixel_net_has_vgg16s_first_five_conv_layers_and_two_new_ones():
     bns = [m for m in net.features.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     assert len(bns) == 7
     assert tuple(net.head.weight.shape) == (4, 64, 7, 7)  # fully convolutional head
+    assert tuple(net.blocked_head.weight.shape) == (1, 64, 7, 7)  # and the blocked head
 
 
 def test_paper_depth_net_is_densenet161_sized():
@@ -110,3 +118,70 @@ def test_the_step_benchmark_runs_the_training_step(capsys):
     main(["--size", "lite", "--batch", "2", "--steps", "1", "--warmup", "0", "--threads", "2"])
     out = capsys.readouterr().out
     assert out.startswith("lite on cpu") and "ms/sample" in out
+
+
+def test_image_gradients_are_tensorflows_forward_differences():
+    x = torch.tensor([[[[1.0, 4.0, 9.0], [2.0, 2.0, 5.0]]]])
+    dy, dx = image_gradients(x)
+    np.testing.assert_array_equal(dy[0, 0].numpy(), [[1, -2, -4], [0, 0, 0]])
+    np.testing.assert_array_equal(dx[0, 0].numpy(), [[3, 5, 0], [0, 3, 0]])
+
+
+def _ssim_by_hand(a: np.ndarray, b: np.ndarray, val_range: float) -> float:
+    """SSIM of 2 x 3 images with a 2 x 2 window: a 2 x 2 Gaussian window is uniform, so
+    each of the two windows' statistics are plain means (population variances)."""
+    c1, c2 = (0.01 * val_range) ** 2, (0.03 * val_range) ** 2
+    vals = []
+    for j in (0, 1):
+        wa, wb = a[:, j : j + 2].ravel(), b[:, j : j + 2].ravel()
+        ma, mb = wa.mean(), wb.mean()
+        va, vb = (wa**2).mean() - ma**2, (wb**2).mean() - mb**2
+        cov = (wa * wb).mean() - ma * mb
+        vals.append(((2 * ma * mb + c1) * (2 * cov + c2)) / ((ma**2 + mb**2 + c1) * (va + vb + c2)))
+    return float(np.mean(vals))
+
+
+def test_densedepths_full_loss_on_a_small_tensor_by_hand():
+    """DenseDepth's loss (its original release): 1 x SSIM term + 1 x edge term + 0.1 x L1,
+    on 1000 / depth[cm] = 10 / depth[m]; the [train] defaults are those weights."""
+    from datafactory.train.config import TrainSection
+
+    depth = torch.tensor([[[[1.0, 2.0, 0.5], [10.0, 1.0, 2.0]]]])  # 10/d: 10 5 20 / 1 10 5
+    target = np.array([[10.0, 5.0, 20.0], [1.0, 10.0, 5.0]])
+    pred = np.array([[12.0, 5.0, 18.0], [1.0, 6.0, 5.0]])
+    t = depth_loss_terms(torch.tensor(pred, dtype=torch.float32)[None, None], depth, 0.1, 10.0)
+    # L1: |2| + |-2| + |-4| over 6 pixels
+    assert float(t["l1"]) == pytest.approx(8 / 6)
+    # edges: dy differs by 2, 4, 2 in the first row (the last row is 0 in both); dx by
+    # 2, 2 in the first row and 4, 4 in the second (the last column 0): 20 over 6 pixels
+    assert float(t["edge"]) == pytest.approx(20 / 6)
+    val_range = 100.0 - 1.0  # 1000 / depth[cm] over 0.1-10 m
+    want_ssim = min(max((1 - _ssim_by_hand(pred, target, val_range)) / 2, 0.0), 1.0)
+    assert float(t["ssim"]) == pytest.approx(want_ssim, rel=1e-5)
+    c = TrainSection()
+    assert (c.ssim_weight, c.edge_weight, c.l1_weight) == (1.0, 1.0, 0.1)  # DenseDepth's
+    total = depth_loss(
+        torch.tensor(pred, dtype=torch.float32)[None, None],
+        depth,
+        0.1,
+        10.0,
+        c.ssim_weight,
+        c.edge_weight,
+        c.l1_weight,
+    )
+    assert float(total) == pytest.approx(want_ssim + 20 / 6 + 0.1 * 8 / 6, rel=1e-5)
+    no_edges = depth_loss(
+        torch.tensor(pred, dtype=torch.float32)[None, None], depth, 0.1, 10.0, 1.0, 0.0, 0.1
+    )
+    assert float(total - no_edges) == pytest.approx(20 / 6, rel=1e-5)
+
+
+def test_a_pixel_net_saved_before_the_blocked_head_still_loads():
+    torch.manual_seed(0)
+    net = PixelNet(SIZES["lite"])
+    old = {k: v for k, v in net.state_dict().items() if not k.startswith("blocked_head.")}
+    fresh = PixelNet(SIZES["lite"])
+    assert load_pixel_state(fresh, old) is False
+    assert load_pixel_state(fresh, net.state_dict()) is True
+    with pytest.raises(RuntimeError, match="missing"):
+        load_pixel_state(fresh, {k: v for k, v in old.items() if not k.startswith("head.")})
