@@ -1,197 +1,322 @@
 """`datafactory report DIR`: one self-contained HTML page to look at a run.
 
-``DIR/report/index.html`` with every image embedded as a base64 PNG (drawn with numpy and
-OpenCV; no plotting library): sample mosaics like the paper's Figure 1 (RGB with Goto and
-Lookat crosshairs, depth, the painted view from the best candidate, the candidate grid
-with its counts), Goto and Lookat heatmaps, the non-exposing rate, the unseen fractions,
-a ΔE histogram, per-shard timings and the audits' tables (when ``DIR/audit/*.json`` exist).
-When the page has loaded, an inline script sets ``document.title`` to the number of
-images that decoded (a browser test reads it).
+``DIR/report/index.html``, every image embedded as a base64 PNG drawn with matplotlib
+(:mod:`datafactory.reporting.charts`): the arrays a shard holds (from
+:data:`datafactory.io.schema.ARRAYS`), a sample of every scene like the paper's Figure 1
+(RGB with the Goto and Lookat pixels, depth with its colour bar, the painted view from the
+best candidate, the candidates with their unseen counts), the Goto and Lookat heat maps
+with the non-exposing samples kept apart, the unseen fractions and a ΔE histogram on a log
+axis, per-shard timings, a plan of each scene (its walls cut at the cameras' height, the
+camera positions, a scale bar) and the audits' tables (when ``DIR/audit/*.json`` exist).
 """
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 
-import cv2
 import numpy as np
+import trimesh
+import zarr
+from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
+from matplotlib.patheffects import withStroke
 
 from datafactory.camera import Pose
 from datafactory.io.location import Location, as_location, write_bytes_atomic
 from datafactory.io.run import FinishedRun
-from datafactory.render.base import PAINT_RGB
+from datafactory.io.schema import ARRAYS, CAMERA_FRAME, IMAGE_FRAME, WORLD_FRAME, ArraySpec
+from datafactory.render.base import PAINT_RGB, Renderer
+from datafactory.reporting import charts
+from datafactory.reporting.html import figure, html_page, img, table
 from datafactory.stages.candidates import candidate_poses
 from datafactory.stages.count import delta_e
 from datafactory.stages.paint import paint_reference
 
-GOTO_BGR = (60, 220, 60)  # green
-LOOKAT_BGR = (255, 170, 0)  # azure; both far from the red paint
-FONT = cv2.FONT_HERSHEY_SIMPLEX
 MOSAIC_SAMPLES = 4
+"""Samples shown at least (one of each scene first, then spread over the run)."""
+MOSAIC_SCENES = 8
+"""Scenes with a sample shown at most (spread over a bigger scene set)."""
 DELTA_E_SAMPLES = 2
-PANEL_PX = 224
+"""Samples whose candidates' views give the ΔE histogram."""
+PAINT = "#ff0000"
+CROSS = withStroke(linewidth=4, foreground="black")
 
 
-def png_uri(bgr: np.ndarray) -> str:
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr))
-    assert ok
-    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
-
-
-def _img(bgr: np.ndarray, alt: str) -> str:
-    return f'<img src="{png_uri(bgr)}" alt="{html.escape(alt)}" title="{html.escape(alt)}">'
-
-
-def _scale(img: np.ndarray) -> np.ndarray:
-    s = max(1, PANEL_PX // img.shape[1])
-    return cv2.resize(img, None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST) if s > 1 else img
-
-
-def _label(img: np.ndarray, text: str) -> np.ndarray:
-    bar = np.full((22, img.shape[1], 3), 255, np.uint8)
-    cv2.putText(bar, text, (4, 16), FONT, 0.45, (30, 30, 30), 1, cv2.LINE_AA)
-    return np.concatenate([bar, img], axis=0)
-
-
-def depth_bgr(depth_m: np.ndarray) -> np.ndarray:
-    d = np.asarray(depth_m, np.float64)
-    top = d.max() if d.max() > 0 else 1.0
-    out = cv2.applyColorMap(np.clip(d / top * 255, 0, 255).astype(np.uint8), cv2.COLORMAP_TURBO)
-    out[d <= 0] = 0
-    return out
-
-
-def _pt(p: np.ndarray, s: float) -> tuple[int, int]:
-    return int(round((float(p[0]) + 0.5) * s - 0.5)), int(round((float(p[1]) + 0.5) * s - 0.5))
-
-
-def crosshairs(rgb: np.ndarray, goto: np.ndarray, lookat: np.ndarray) -> np.ndarray:
-    img = _scale(np.ascontiguousarray(rgb[..., ::-1]))
-    s = img.shape[1] / rgb.shape[1]
-    for p, col in ((goto, GOTO_BGR), (lookat, LOOKAT_BGR)):
-        if np.all(np.isfinite(p)):
-            c = _pt(p, s)
-            cv2.drawMarker(img, c, (0, 0, 0), cv2.MARKER_CROSS, 22, 4, cv2.LINE_AA)
-            cv2.drawMarker(img, c, col, cv2.MARKER_CROSS, 20, 2, cv2.LINE_AA)
-    return img
-
-
-def candidate_grid(
-    rgb: np.ndarray, pixels: np.ndarray, counts: np.ndarray, valid: np.ndarray
-) -> np.ndarray:
-    img = (_scale(np.ascontiguousarray(rgb[..., ::-1])).astype(np.float32) * 0.55).astype(np.uint8)
-    s = img.shape[1] / rgb.shape[1]
-    top = max(int(np.max(counts)), 1)
-    for p, n, ok in zip(pixels, counts, valid, strict=True):
-        c = _pt(p, s)
-        if not ok:
-            cv2.drawMarker(img, c, (150, 150, 150), cv2.MARKER_TILTED_CROSS, 12, 2, cv2.LINE_AA)
-            continue
-        r = 3 + int(9 * np.sqrt(n / top))
-        cv2.circle(img, c, r, (255, 255, 255), 2, cv2.LINE_AA)
-        cv2.putText(
-            img, str(int(n)), (c[0] - 12, c[1] - r - 3), FONT, 0.42, (255, 255, 255), 1, cv2.LINE_AA
-        )
-    return img
-
-
-# -- charts --------------------------------------------------------------------------------
-def _axes(
-    w: int, h: int, title: str, xlabel: str, ylabel: str
-) -> tuple[np.ndarray, tuple[int, int, int, int]]:
-    img = np.full((h, w, 3), 255, np.uint8)
-    x0, y0, x1, y1 = 56, 28, w - 14, h - 44  # plot area
-    cv2.putText(img, title, (x0, 18), FONT, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
-    cv2.line(img, (x0, y1), (x1, y1), (60, 60, 60), 1)
-    cv2.line(img, (x0, y0), (x0, y1), (60, 60, 60), 1)
-    (tw, _), _ = cv2.getTextSize(xlabel, FONT, 0.42, 1)
-    cv2.putText(img, xlabel, ((x0 + x1 - tw) // 2, h - 8), FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA)
-    yl = np.full((18, y1 - y0, 3), 255, np.uint8)
-    (tw, _), _ = cv2.getTextSize(ylabel, FONT, 0.42, 1)
-    cv2.putText(
-        yl, ylabel, (max(0, (y1 - y0 - tw) // 2), 13), FONT, 0.42, (40, 40, 40), 1, cv2.LINE_AA
-    )
-    img[y0:y1, 4:22] = cv2.rotate(yl, cv2.ROTATE_90_COUNTERCLOCKWISE)
-    return img, (x0, y0, x1, y1)
-
-
-def _tick(img: np.ndarray, text: str, org: tuple[int, int]) -> None:
-    cv2.putText(img, text, org, FONT, 0.36, (70, 70, 70), 1, cv2.LINE_AA)
-
-
-def histogram(
-    values: np.ndarray,
-    bins: int,
-    rng: tuple[float, float],
-    title: str,
-    xlabel: str,
-    vline: float | None = None,
-    w: int = 420,
-    h: int = 240,
-) -> np.ndarray:
-    """A bar chart of ``values`` (counts on y) with min/max ticks and an optional marker line."""
-    v = np.asarray(values, np.float64)
-    v = v[np.isfinite(v)]
-    counts, edges = np.histogram(v, bins=bins, range=rng)
-    img, (x0, y0, x1, y1) = _axes(w, h, title, xlabel, "count")
-    top = max(int(counts.max()) if counts.size else 1, 1)
-    bw = (x1 - x0) / bins
-    for i, c in enumerate(counts):
-        if c:
-            xa, xb = int(x0 + i * bw) + 1, int(x0 + (i + 1) * bw) - 1
-            cv2.rectangle(
-                img, (xa, int(y1 - (y1 - y0) * c / top)), (max(xa, xb), y1 - 1), (180, 120, 40), -1
-            )
-    _tick(img, f"{edges[0]:.3g}", (x0 - 4, y1 + 14))
-    s = f"{edges[-1]:.3g}"
-    _tick(img, s, (x1 - 8 * len(s), y1 + 14))
-    _tick(img, str(top), (x0 - 8 * len(str(top)) - 4, y0 + 8))
-    _tick(img, "0", (x0 - 12, y1))
-    if vline is not None and rng[0] <= vline <= rng[1]:
-        xv = int(x0 + (vline - rng[0]) / (rng[1] - rng[0]) * (x1 - x0))
-        cv2.line(img, (xv, y0), (xv, y1), (40, 40, 220), 2)
-        _tick(img, f"{vline:g}", (xv + 3, y0 + 10))
-    return img
-
-
-def heatmap(points: np.ndarray, width: int, height: int, title: str, bins: int = 16) -> np.ndarray:
-    """Where points (N, 2) (x, y) fall in a W x H image: a 2D histogram, colour-mapped."""
-    p = np.asarray(points, np.float64).reshape(-1, 2)
-    p = p[np.isfinite(p).all(1)]
-    by = max(1, round(bins * height / width))
-    hist, _, _ = np.histogram2d(
-        p[:, 1], p[:, 0], bins=(by, bins), range=((-0.5, height - 0.5), (-0.5, width - 0.5))
-    )
-    ph = 200
-    pw = int(ph * width / height)
-    img, (x0, y0, x1, y1) = _axes(pw + 90, ph + 72, title, "x (px)", "y (px)")
-    top = hist.max() if hist.max() > 0 else 1.0
-    cm = cv2.applyColorMap((hist / top * 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
-    area = cv2.resize(cm, (x1 - x0, y1 - y0), interpolation=cv2.INTER_NEAREST)
-    img[y0:y1, x0:x1] = area
-    _tick(img, "0", (x0 - 4, y1 + 14))
-    _tick(img, str(width - 1), (x1 - 20, y1 + 14))
-    _tick(img, "0", (x0 - 14, y0 + 10))
-    _tick(img, str(height - 1), (x0 - 30, y1))
-    cv2.putText(img, f"max {int(top)}", (x1 - 60, 18), FONT, 0.38, (70, 70, 70), 1, cv2.LINE_AA)
-    return img
-
-
-# -- the page ---------------------------------------------------------------------------
-def _table(rows: list[list], head: list[str]) -> str:
-    th = "".join(f"<th>{html.escape(str(h))}</th>" for h in head)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in r) + "</tr>" for r in rows
-    )
-    return f"<table><thead><tr>{th}</tr></thead><tbody>{body}</tbody></table>"
-
-
-def _f(x, fmt: str = ".3f") -> str:  # noqa: ANN001
+def _f(x: float | None, fmt: str = ".3f") -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
+def pick_samples(
+    scene_ids: np.ndarray, least: int = MOSAIC_SAMPLES, most_scenes: int = MOSAIC_SCENES
+) -> list[int]:
+    """Sample indices to show: the first sample of each scene (of at most ``most_scenes``
+    scenes, spread evenly over them), then evenly spaced others up to ``least``."""
+    ids = np.asarray(scene_ids).astype(np.int64).ravel()
+    if not len(ids):
+        return []
+    scenes, first = np.unique(ids, return_index=True)
+    keep = np.unique(np.linspace(0, len(scenes) - 1, min(most_scenes, len(scenes))).round())
+    picks = {int(first[int(k)]) for k in keep}
+    target = min(max(least, len(picks)), len(ids))
+    spread = np.linspace(0, len(ids) - 1, max(least, 1)).round().astype(int)
+    for i in [*spread.tolist(), *range(len(ids))]:
+        if len(picks) >= target:
+            break
+        picks.add(int(i))
+    return sorted(picks)
+
+
+# -- the arrays -----------------------------------------------------------------------------
+def _frame_short(sp: ArraySpec) -> str:
+    if sp.frame is None:
+        return ""
+    return sp.frame.split(";")[0].split(":")[0]
+
+
+def arrays_table(ctx: FinishedRun) -> str:
+    """The arrays of this run's shards, from the schema, with their shapes here."""
+    g = ctx.ds.shards[0]
+    names = set(g.array_keys())
+    n = len(ctx.ds)
+    rows = []
+    for sp in ARRAYS:
+        if sp.name not in names:
+            continue
+        arr = g[sp.name]
+        assert isinstance(arr, zarr.Array)
+        shape = tuple(arr.shape)
+        here = (n, *shape[1:]) if sp.per_sample else shape
+        rows.append(
+            [
+                f"<code>{html.escape(sp.name)}</code>",
+                html.escape(sp.shape_text()),
+                html.escape(str(here)),
+                html.escape(sp.dtype),
+                html.escape(sp.units or ""),
+                html.escape(_frame_short(sp)),
+                f"<b>{html.escape(sp.long_name)}</b>: {html.escape(sp.description)}",
+            ]
+        )
+    frames = "".join(
+        f"<li>{html.escape(f)}</li>"
+        for f in (IMAGE_FRAME, CAMERA_FRAME, WORLD_FRAME, "T_world_cam: camera to world")
+    )
+    return (
+        "<h2>Arrays</h2><p>Every shard holds these arrays (N samples, H x W pixels, K "
+        "candidates; <i>shape here</i> counts the whole run). Units in UDUNITS spelling, as "
+        "each array's <code>units</code> attribute.</p>"
+        + table(
+            rows,
+            ["array", "shape", "shape here", "dtype", "units", "frame", "what a value means"],
+            raw=True,
+            cls="text",
+        )
+        + f"<p>Frames:</p><ul>{frames}</ul>"
+    )
+
+
+# -- the samples ----------------------------------------------------------------------------
+def _mark(ax: Axes, p: np.ndarray, colour: str, label: str, size: float = 16) -> None:
+    if np.all(np.isfinite(p)):
+        ax.plot(
+            [float(p[0])],
+            [float(p[1])],
+            marker="+",
+            markersize=size,
+            markeredgewidth=2.5,
+            color=colour,
+            linestyle="none",
+            path_effects=[CROSS],
+            label=label,
+        )
+
+
+def mosaic(
+    i: int,
+    where: str,
+    s: dict[str, np.ndarray],
+    painted_rgb: np.ndarray,
+    best: int | None,
+    pixels: np.ndarray,
+) -> bytes:
+    """Sample ``i`` as four panels (RGB with Goto and Lookat, depth, the painted view from
+    candidate ``best`` (None: from the capture pose), the candidates' unseen counts) with
+    one legend."""
+    rgb, depth = s["rgb"], s["depth"]
+    counts, valid = np.asarray(s["unseen_count"]), np.asarray(s["candidate_valid"], bool)
+    ne = bool(s["non_exposing"])
+    with charts.style():
+        fig, axes = charts.new_figure(11.6, 3.2, ncols=4)
+        a0, a1, a2, a3 = axes[0]
+        a0.imshow(rgb)
+        _mark(a0, s["goto"], charts.GOTO, "Goto pixel")
+        _mark(a0, s["lookat"], charts.LOOKAT, "Lookat pixel")
+        charts.image_axes(a0, "RGB, Goto and Lookat")
+        charts.depth_image(fig, a1, depth, "depth")
+        a2.imshow(painted_rgb)
+        charts.image_axes(
+            a2, "painted, from the capture" if best is None else f"painted, from candidate {best}"
+        )
+        a3.imshow((np.asarray(rgb, np.float32) * 0.5).astype(np.uint8))
+        top = max(int(counts.max()), 1)
+        sc = a3.scatter(
+            pixels[valid, 0],
+            pixels[valid, 1],
+            s=20 + 280 * np.sqrt(counts[valid] / top),
+            c=counts[valid],
+            cmap="plasma",
+            vmin=0,
+            vmax=top,
+            edgecolors="white",
+            linewidths=0.8,
+        )
+        for (x, y), n in zip(pixels[valid], counts[valid], strict=True):
+            a3.annotate(
+                str(int(n)),
+                (float(x), float(y)),
+                xytext=(0, 9),
+                textcoords="offset points",
+                ha="center",
+                color="white",
+                fontsize=7,
+            )
+        if (~valid).any():
+            a3.scatter(
+                pixels[~valid, 0],
+                pixels[~valid, 1],
+                marker="x",
+                s=36,
+                color="#bbbbbb",
+                linewidths=1.5,
+                label="invalid move",
+            )
+        a3.set_xlim(-0.5, rgb.shape[1] - 0.5)
+        a3.set_ylim(rgb.shape[0] - 0.5, -0.5)
+        charts.image_axes(a3, "candidates: unseen pixels")
+        fig.colorbar(sc, ax=a3, shrink=0.85, label="unseen pixels")
+        handles = [
+            Line2D(
+                [],
+                [],
+                marker="+",
+                markersize=11,
+                markeredgewidth=2.5,
+                color=charts.GOTO,
+                linestyle="none",
+                label="Goto pixel",
+            ),
+            Line2D(
+                [],
+                [],
+                marker="+",
+                markersize=11,
+                markeredgewidth=2.5,
+                color=charts.LOOKAT,
+                linestyle="none",
+                label="Lookat pixel",
+            ),
+            Patch(color=PAINT, label="paint: surface seen from the capture"),
+            Line2D(
+                [],
+                [],
+                marker="o",
+                color="#f0f921",
+                markeredgecolor="white",
+                linestyle="none",
+                label="valid candidate (size, colour: unseen pixels)",
+            ),
+            Line2D([], [], marker="x", color="#bbbbbb", linestyle="none", label="invalid move"),
+        ]
+        fig.legend(handles=handles, loc="outside lower center", ncols=5, frameon=False)
+        ne_text = ": non-exposing, Goto and Lookat at the deepest pixel" if ne else ""
+        fig.suptitle(f"sample {i} ({where}){ne_text}", fontsize=10)
+        return charts.png_bytes(fig)
+
+
+def _samples(ctx: FinishedRun, picks: list[int], pixels: np.ndarray) -> tuple[str, list]:
+    intr, man = ctx.intr, ctx.man
+    offsets = np.cumsum([int(s["samples"]) for s in ctx.ds.index["shards"]])
+    parts, cand_frames = [], []
+    for n, i in enumerate(picks):
+        s = ctx.ds[i]
+        depth, pose = s["depth"], Pose(s["pose"])
+        counts, valid = s["unseen_count"], s["candidate_valid"]
+        sid = int(s["scene_id"])
+        renderer = ctx.renderer(sid)
+        pm = paint_reference(depth, intr, pose, man.labels)
+        overlay = renderer.make_overlay(pm.vertices, pm.faces)
+        poses = candidate_poses(pose, intr, pixels, man.labels.step_m)
+        best = int(np.argmax(counts))
+        shown = best if counts[best] > 0 else None
+        view_pose = pose if shown is None else Pose(poses[best])
+        painted = renderer.render(intr, view_pose, overlay)
+        if n < DELTA_E_SAMPLES:
+            for k in np.flatnonzero(valid):
+                f = painted if k == best else renderer.render(intr, Pose(poses[k]), overlay)
+                cand_frames.append(f.rgb[f.depth_m > 0])
+        shard = int(np.searchsorted(offsets, i, side="right"))
+        where = f"scene {sid}, shard {shard}"
+        parts.append(
+            f"<div>{img(mosaic(i, where, s, painted.rgb, shown, pixels), f'sample {i}, {where}')}</div>"
+        )
+    return "".join(parts), cand_frames
+
+
+def label_charts(
+    ctx: FinishedRun, arrays: dict[str, np.ndarray], frac: np.ndarray, de: np.ndarray
+) -> list[bytes]:
+    """The Goto and Lookat heat maps (non-exposing samples apart) and the two histograms."""
+    intr, lab = ctx.intr, ctx.man.labels
+    ne = np.asarray(arrays["non_exposing"], bool)
+    out = []
+    with charts.style():
+        fig, axes = charts.new_figure(11.6, 4.3, ncols=2)
+        for ax, name, title in zip(axes[0], ("goto", "lookat"), ("Goto", "Lookat"), strict=True):
+            pts = np.asarray(arrays[name])
+            charts.heatmap(
+                fig,
+                ax,
+                pts[~ne],
+                intr.width,
+                intr.height,
+                f"{title} pixels of the {int((~ne).sum())} exposing samples",
+                apart=pts[ne],
+                apart_label=f"non-exposing samples ({int(ne.sum())}): the deepest pixel",
+            )
+        out.append(charts.png_bytes(fig))
+        fig, axes = charts.new_figure(11.6, 3.6, ncols=2)
+        a, b = axes[0]
+        charts.histogram(
+            a,
+            frac,
+            25,
+            (0.0, max(0.05, float(frac.max()) if frac.size else 0.05)),
+            "unseen pixels / image pixels",
+            "valid candidates",
+            "Unseen fraction per valid candidate",
+            vline=lab.non_exposing_fraction,
+            vline_label=f"non-exposing below {lab.non_exposing_fraction:g} (all candidates)",
+        )
+        charts.histogram(
+            b,
+            de,
+            30,
+            (0.0, 150.0),
+            "ΔE (CIE76) from the paint colour",
+            "pixels",
+            f"Colour of the candidates' views ({DELTA_E_SAMPLES} samples)",
+            vline=lab.delta_e_threshold,
+            vline_label=f"ΔE threshold {lab.delta_e_threshold:g}: below counts as painted",
+            log=True,
+        )
+        out.append(charts.png_bytes(fig))
+    return out
+
+
+# -- the audits -----------------------------------------------------------------------------
 def _audit_sections(root: Location) -> str:
     parts = []
     dpath, vpath = root / "audit" / "density.json", root / "audit" / "visibility.json"
@@ -212,7 +337,7 @@ def _audit_sections(root: Location) -> str:
         ne = d.get("non_exposing", {})
         parts.append(
             f"<h2>Density audit (dense k={d.get('dense_k')} vs sparse k=3)</h2>"
-            + _table(rows, ["", "this run (screen diagonals)", "paper"])
+            + table(rows, ["", "this run (screen diagonals)", "paper"])
             + f"<p>{d.get('samples_in_table', 0)} of {d.get('samples', 0)} samples in the table; "
             f"non-exposing: sparse {ne.get('sparse', 0)}, dense {ne.get('dense', 0)} (left out).</p>"
         )
@@ -233,11 +358,11 @@ def _audit_sections(root: Location) -> str:
         verdict = "meets" if v.get("iou_median_ok") else "does not meet"
         parts.append(
             "<h2>Visibility audit (paint vs exact)</h2>"
-            + _table(rows, ["per sample", "median", "mean", "max"])
+            + table(rows, ["per sample", "median", "mean", "max"])
             + f"<p>Median IoU {verdict} the required {v.get('iou_required_median')}; "
             f"{v['samples']} samples, {v['candidates']} candidates.</p>"
             + "<h3>Where they disagree</h3>"
-            + _table(dis, ["category", "paint only", "geometric only", "share"])
+            + table(dis, ["category", "paint only", "geometric only", "share"])
             + "<p>"
             + "; ".join(
                 f"<b>{html.escape(k)}</b>: {html.escape(t)}"
@@ -251,66 +376,7 @@ def _audit_sections(root: Location) -> str:
     )
 
 
-def _mosaics(ctx: FinishedRun, arrays: dict, n: int) -> tuple[str, list[np.ndarray]]:
-    intr, man = ctx.intr, ctx.man
-    rows, cand_frames = [], []
-    pixels = arrays["candidate_pixels"]
-    for i in range(min(n, len(ctx.ds))):
-        s = ctx.ds[i]
-        depth, pose, rgb = s["depth"], Pose(s["pose"]), s["rgb"]
-        counts, valid = s["unseen_count"], s["candidate_valid"]
-        renderer = ctx.renderer(int(s["scene_id"]))
-        pm = paint_reference(depth, intr, pose, man.labels)
-        overlay = renderer.make_overlay(pm.vertices, pm.faces)
-        poses = candidate_poses(pose, intr, pixels, man.labels.step_m)
-        best = int(np.argmax(counts))
-        view_pose = Pose(poses[best]) if counts[best] > 0 else pose
-        painted = renderer.render(intr, view_pose, overlay)
-        if i < DELTA_E_SAMPLES:
-            for k in np.flatnonzero(valid):
-                f = painted if k == best else renderer.render(intr, Pose(poses[k]), overlay)
-                cand_frames.append(f.rgb[f.depth_m > 0])
-        ne = " (non-exposing)" if bool(s["non_exposing"]) else ""
-        panels = [
-            _label(crosshairs(rgb, s["goto"], s["lookat"]), f"#{i} RGB, Goto + Lookat{ne}"),
-            _label(_scale(depth_bgr(depth)), f"depth, max {float(depth.max()):.2f} m"),
-            _label(
-                _scale(np.ascontiguousarray(painted.rgb[..., ::-1])),
-                f"painted, from candidate {best}",
-            ),
-            _label(candidate_grid(rgb, pixels, counts, valid), "candidates: unseen pixels"),
-        ]
-        gap = np.full((panels[0].shape[0], 6, 3), 255, np.uint8)
-        row = np.concatenate([x for p in panels for x in (p, gap)][:-1], axis=1)
-        rows.append(_img(row, f"sample {i} mosaic"))
-    legend = (
-        '<p class="legend"><span style="color:rgb(60,220,60)">&#10010; Goto</span> &nbsp; '
-        '<span style="color:rgb(0,170,255)">&#10010; Lookat</span> &nbsp; red = painted (seen from the capture)</p>'
-    )
-    return legend + "".join(f"<div>{r}</div>" for r in rows), cand_frames
-
-
-def html_page(body: list[str], what: str, extra_css: str = "") -> str:
-    """A self-contained QA page: the house style, ``body``'s HTML, a footer naming ``what``
-    made it. The title counts the images that decoded (the browser test reads it)."""
-    return f"""<!doctype html>
-<html><head><meta charset="utf-8"><title>loading</title>
-<style>
-body {{ font: 14px/1.45 system-ui, sans-serif; margin: 24px; color: #222; max-width: 1180px; }}
-h1 {{ font-size: 22px; }} h2 {{ font-size: 18px; margin-top: 28px; border-bottom: 1px solid #ddd; }}
-img {{ margin: 4px; vertical-align: top; max-width: 100%; }}
-table {{ border-collapse: collapse; margin: 8px 0; }}
-td, th {{ border: 1px solid #ccc; padding: 3px 9px; text-align: right; }}
-th {{ background: #f2f2f2; }} td:first-child {{ text-align: left; }}
-{extra_css}
-</style></head>
-<body onload="document.title = String(Array.from(document.images).filter(i => i.naturalWidth > 0).length)">
-{"".join(body)}
-<p><small>{what}; images drawn with OpenCV, embedded as PNG.</small></p>
-</body></html>
-"""
-
-
+# -- the page -------------------------------------------------------------------------------
 def write_report(root: Location | str) -> Location:
     """Write ``DIR/report/index.html`` for a finished run; returns its path."""
     root = as_location(root)
@@ -318,22 +384,34 @@ def write_report(root: Location | str) -> Location:
     intr, man = ctx.intr, ctx.man
     names = set(ctx.ds.shards[0].array_keys())
     has_labels = "goto" in names
+    name = ctx.ds.index.get("name", root.name)
     body = [
-        f"<h1>{html.escape(ctx.ds.index.get('name', root.name))}</h1>",
-        f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards, {intr.width}x{intr.height} px, "
+        f"<h1>{html.escape(name)}</h1>",
+        f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards of "
+        f"{len(ctx.ds.index['scenes'])} scenes, {intr.width}x{intr.height} px, "
         f"labels: {html.escape(man.labels.method) if has_labels else 'none'}, rendered by "
         f"<code>{html.escape(man.render.backend)}</code>; manifest "
         f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
         f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
+        arrays_table(ctx),
     ]
+    scene_ids = ctx.ds.array("scene_id")
+    poses = ctx.ds.array("pose")
     if has_labels:
         arrays = {
             k: ctx.ds.array(k)
             for k in ("goto", "lookat", "unseen_count", "candidate_valid", "non_exposing")
         }
-        arrays["candidate_pixels"] = ctx.ds.shard_array("candidate_pixels")
-        mosaics, frames = _mosaics(ctx, arrays, MOSAIC_SAMPLES)
-        body += ["<h2>Samples</h2>", mosaics]
+        pixels = ctx.ds.shard_array("candidate_pixels")
+        picks = pick_samples(scene_ids)
+        mosaics, frames = _samples(ctx, picks, pixels)
+        shown = sorted({int(scene_ids[i]) for i in picks})
+        body += [
+            "<h2>Samples</h2>",
+            f"<p>{len(picks)} samples, from scene{'s' if len(shown) > 1 else ''} "
+            f"{', '.join(map(str, shown))} of {len(np.unique(scene_ids))}.</p>",
+            mosaics,
+        ]
         ne_rate = float(arrays["non_exposing"].mean())
         frac = arrays["unseen_count"][arrays["candidate_valid"]] / float(intr.width * intr.height)
         de = (
@@ -341,34 +419,15 @@ def write_report(root: Location | str) -> Location:
             if frames
             else np.zeros(0)
         )
-        charts = [
-            heatmap(arrays["goto"], intr.width, intr.height, "Goto positions"),
-            heatmap(arrays["lookat"], intr.width, intr.height, "Lookat positions"),
-            histogram(
-                frac,
-                25,
-                (0.0, max(0.05, float(frac.max()) if frac.size else 0.05)),
-                "Unseen fraction per valid candidate",
-                "unseen pixels / image pixels",
-                vline=man.labels.non_exposing_fraction,
-            ),
-            histogram(
-                de,
-                30,
-                (0.0, 150.0),
-                f"dE76 from the paint colour ({DELTA_E_SAMPLES} samples' candidates)",
-                "dE (CIE76)",
-                vline=man.labels.delta_e_threshold,
-            ),
-        ]
         body += [
             "<h2>Labels</h2>",
             f"<p>Non-exposing rate: <b>{100 * ne_rate:.1f}%</b> "
             f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
             f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction median "
-            f"{_f(float(np.median(frac)) if frac.size else None)}. The marker lines are the non-exposing "
-            f"fraction and the ΔE threshold.</p>",
-            '<div class="charts">' + "".join(_img(c, "chart") for c in charts) + "</div>",
+            f"{_f(float(np.median(frac)) if frac.size else None)}.</p>",
+            '<div class="charts">'
+            + "".join(img(c, "label chart") for c in label_charts(ctx, arrays, frac, de))
+            + "</div>",
         ]
     rows = []
     for s in ctx.ds.index["shards"]:
@@ -387,7 +446,7 @@ def write_report(root: Location | str) -> Location:
         )
     body += [
         "<h2>Shards</h2>",
-        _table(
+        table(
             rows,
             [
                 "shard",
@@ -401,9 +460,9 @@ def write_report(root: Location | str) -> Location:
             ],
         ),
     ]
-    body += [_scene_thumbnails(ctx)]
+    body += [scene_plans(ctx, scene_ids, poses)]
     body += [_audit_sections(root)]
-    page = html_page(body, "datafactory report", ".legend { font-weight: 600; }")
+    page = html_page(body, "datafactory report", title=f"datafactory report: {name}")
     out = root / "report"
     out.mkdir(parents=True, exist_ok=True)
     path = out / "index.html"
@@ -411,55 +470,132 @@ def write_report(root: Location | str) -> Location:
     return path
 
 
+# -- the scenes -----------------------------------------------------------------------------
 THUMB_SCENES = 12
-"""Scenes shown as plan thumbnails (the first ones of a big scene set)."""
+"""Scenes shown as plans (the first ones of a big scene set)."""
 THUMB_PX = 220
+"""Rays across the longer side of a plan."""
 THUMB_CUT = 0.6
-"""The plan is cut at this fraction of the scene's height (below ceilings, above furniture)."""
+"""The shaded plan is cut at this fraction of the scene's height (below ceilings, above
+furniture)."""
 
 
-def _scene_thumbnails(ctx: FinishedRun) -> str:
-    """A cut-away plan of each scene: orthographic rays straight down from
-    :data:`THUMB_CUT` of its height, shaded by its renderer (textures and all), with what
-    the importer assumed (source, triangles, up axis, textured share, remapped colours)."""
+def plan_image(r: Renderer, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(h, w, 3) uint8 RGB: the scene seen from straight above, cut at :data:`THUMB_CUT`
+    of its height, shaded by its renderer (textures and all); white where nothing is hit.
+    Row 0 is the +y (north) edge."""
+    ext = np.maximum(hi[:2] - lo[:2], 1e-6)
+    w = THUMB_PX if ext[0] >= ext[1] else max(8, int(THUMB_PX * ext[0] / ext[1]))
+    h = THUMB_PX if ext[1] > ext[0] else max(8, int(THUMB_PX * ext[1] / ext[0]))
+    xs = lo[0] + (np.arange(w) + 0.5) / w * ext[0]
+    ys = hi[1] - (np.arange(h) + 0.5) / h * ext[1]
+    gx, gy = np.meshgrid(xs, ys)
+    z = lo[2] + THUMB_CUT * (hi[2] - lo[2])
+    origins = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)
+    dirs = np.broadcast_to(np.array([0.0, 0.0, -1.0]), origins.shape)
+    hits = r.cast(origins, dirs)
+    t = np.where(np.isfinite(hits.t_m), hits.t_m, 0.0).astype(np.float64)
+    rgb = np.clip(np.rint(r.shade(origins + dirs * t[:, None], hits) * 255), 0, 255)
+    rgb[hits.prim < 0] = 255
+    return rgb.astype(np.uint8).reshape(h, w, 3)
+
+
+def wall_segments(vertices: np.ndarray, faces: np.ndarray, z_m: float) -> np.ndarray:
+    """(S, 2, 2) float64 metres: where the mesh crosses the horizontal plane at ``z_m``
+    (walls as lines, thin walls and single-sided ones included)."""
+    mesh = trimesh.Trimesh(np.asarray(vertices), np.asarray(faces), process=False)
+    seg = trimesh.intersections.mesh_plane(mesh, [0.0, 0.0, 1.0], [0.0, 0.0, float(z_m)])
+    return np.asarray(seg, np.float64).reshape(-1, 2, 3)[..., :2]
+
+
+def scene_plan(r: Renderer, sid: int, poses: np.ndarray) -> tuple[bytes, str]:
+    """Scene ``sid``'s plan (north up, axes in metres, a scale bar): shaded from above,
+    its walls cut at the cameras' median height (mid-height without cameras), and the
+    camera positions of ``poses`` ((M, 4, 4) T_world_cam) with their headings."""
+    lo, hi = (np.asarray(b, np.float64) for b in r.scene.bounds)
+    cams = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+    z_cut = float(np.median(cams[:, 2, 3])) if len(cams) else float(lo[2] + 0.5 * (hi[2] - lo[2]))
+    seg = wall_segments(r.scene.vertices, r.scene.faces, z_cut)
+    span = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+    ext = np.maximum(hi[:2] - lo[:2], 1e-6)
+    w_in = 4.6 if ext[0] >= ext[1] else max(2.8, 1.2 + 3.4 * ext[0] / ext[1])
+    with charts.style():
+        fig, axes = charts.new_figure(w_in, 4.4)
+        ax = axes[0, 0]
+        ax.imshow(
+            plan_image(r, lo, hi),
+            extent=(lo[0], hi[0], lo[1], hi[1]),
+            origin="upper",
+            alpha=0.55,
+            interpolation="bilinear",
+        )
+        ax.add_collection(
+            LineCollection(
+                list(seg), colors="black", linewidths=1.4, label=f"walls at z = {z_cut:.2f} m"
+            )
+        )
+        if len(cams):
+            xy = cams[:, :2, 3]
+            fwd = cams[:, :2, 2]
+            norm = np.linalg.norm(fwd, axis=1, keepdims=True)
+            fwd = np.where(norm > 1e-9, fwd / np.maximum(norm, 1e-9), 0.0)
+            ax.quiver(
+                xy[:, 0],
+                xy[:, 1],
+                fwd[:, 0],
+                fwd[:, 1],
+                color=charts.CYCLE[1],
+                angles="xy",
+                scale_units="xy",
+                scale=1.0 / (0.04 * span),
+                width=0.004,
+                headwidth=3,
+                zorder=3,
+            )
+            ax.scatter(
+                xy[:, 0],
+                xy[:, 1],
+                s=10,
+                color=charts.CYCLE[1],
+                zorder=4,
+                label=f"cameras ({len(cams)}): position, heading",
+            )
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect("equal")
+        ax.grid(False)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m, north)")
+        ax.set_title(f"scene {sid}")
+        charts.scale_bar(ax, span)
+        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False, ncols=1)
+        png = charts.png_bytes(fig)
+    info = r.scene.info
+    src = str(info.get("source", "")).replace("\\", "/").rsplit("/", 1)[-1] or "procedural"
+    tex = 100 * float(r.scene.textured_faces().mean())
+    remap = int(info.get("remapped_texels", 0)) + int(info.get("remapped_vertex_colors", 0))
+    cap = (
+        f"scene {sid}: {src}, {len(r.scene.faces):,} triangles, "
+        f"{hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} x {hi[2] - lo[2]:.1f} m, "
+        f"up {info.get('up_axis', 'z')}, textured {tex:.0f}%"
+        + (f", {remap:,} red colours remapped" if remap else "")
+    )
+    return png, cap
+
+
+def scene_plans(ctx: FinishedRun, scene_ids: np.ndarray, poses: np.ndarray) -> str:
+    """A plan of each scene with its cameras, and what the importer assumed (source,
+    triangles, up axis, textured share, remapped colours)."""
     scenes = ctx.ds.index["scenes"]
     items = []
-    for sid in sorted((int(k) for k in scenes), key=int)[:THUMB_SCENES]:
-        r = ctx.renderer(sid)
-        lo, hi = r.scene.bounds
-        ext = np.maximum(hi[:2] - lo[:2], 1e-6)
-        w = THUMB_PX if ext[0] >= ext[1] else max(8, int(THUMB_PX * ext[0] / ext[1]))
-        h = THUMB_PX if ext[1] > ext[0] else max(8, int(THUMB_PX * ext[1] / ext[0]))
-        xs = lo[0] + (np.arange(w) + 0.5) / w * ext[0]
-        ys = hi[1] - (np.arange(h) + 0.5) / h * ext[1]  # image up = +y (north)
-        gx, gy = np.meshgrid(xs, ys)
-        z = lo[2] + THUMB_CUT * (hi[2] - lo[2])
-        origins = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)
-        dirs = np.broadcast_to(np.array([0.0, 0.0, -1.0]), origins.shape)
-        hits = r.cast(origins, dirs)
-        t = np.where(np.isfinite(hits.t_m), hits.t_m, 0.0).astype(np.float64)
-        rgb = np.clip(np.rint(r.shade(origins + dirs * t[:, None], hits) * 255), 0, 255)
-        rgb[hits.prim < 0] = 255
-        img = _scale(np.ascontiguousarray(rgb.astype(np.uint8).reshape(h, w, 3)[..., ::-1]))
-        info = r.scene.info
-        src = str(info.get("source", "")).replace("\\", "/").rsplit("/", 1)[-1] or "procedural"
-        tex = 100 * float(r.scene.textured_faces().mean())
-        remap = int(info.get("remapped_texels", 0)) + int(info.get("remapped_vertex_colors", 0))
-        cap = (
-            f"scene {sid}: {src}, {len(r.scene.faces):,} triangles, "
-            f"{hi[0] - lo[0]:.1f} x {hi[1] - lo[1]:.1f} x {hi[2] - lo[2]:.1f} m, "
-            f"up {info.get('up_axis', 'z')}, textured {tex:.0f}%"
-            + (f", {remap:,} red colours remapped" if remap else "")
-        )
-        items.append(
-            f'<figure style="display:inline-block;margin:4px">{_img(img, cap)}'
-            f"<figcaption><small>{html.escape(cap)}</small></figcaption></figure>"
-        )
+    for sid in sorted(int(k) for k in scenes)[:THUMB_SCENES]:
+        png, cap = scene_plan(ctx.renderer(sid), sid, poses[np.asarray(scene_ids) == sid])
+        items.append(figure(png, cap))
     more = len(scenes) - len(items)
     return (
-        "<h2>Scenes</h2><p>Each scene cut away at "
-        f"{int(100 * THUMB_CUT)}% of its height and seen from above (north up), as the "
-        "renderer shades it.</p>"
+        "<h2>Scenes</h2><p>Each scene seen from above, shaded by its renderer (cut at "
+        f"{int(100 * THUMB_CUT)}% of its height), its walls where the mesh crosses the "
+        "cameras' height.</p>"
         + "".join(items)
         + (f"<p>... and {more} more scenes.</p>" if more > 0 else "")
     )

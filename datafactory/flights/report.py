@@ -1,12 +1,11 @@
 """The QA page of a ``fly`` OUT: ``OUT/report/index.html``, self-contained.
 
-Per mode: the table of every policy beside the paper's figures, the surface seen
-against the step, and top-down maps over the floor plan of the first scene: the
-voxels of obstacles (walls, furniture) seen by the flights shown, the floor seen, and
-their trajectories (start dot, end cross where a flight collided, target star). Images
-are drawn with OpenCV and embedded as PNG (:func:`datafactory.report.png_uri`). When the
-page has loaded, an inline script sets ``document.title`` to the number of images that
-decoded.
+Per mode: the table of every policy beside the paper's figures, the surface seen against
+the step (mean and spread per policy, with the coverage after the fixed steps of the
+table), and top-down maps over the floor plan of the first scene, axes in metres with a
+scale bar: the voxels of obstacles (walls, furniture) seen by the flights shown, the floor
+seen, and their trajectories (start dot, end cross where a flight collided, target star).
+Charts are drawn with matplotlib (:mod:`datafactory.reporting.charts`) and embedded as PNG.
 """
 
 from __future__ import annotations
@@ -15,30 +14,34 @@ import html
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
 from datafactory.flights.fly import flight_path
 from datafactory.flights.metrics import PAPER_MATCH, versus
 from datafactory.flights.voxels import SceneVoxels
 from datafactory.io.location import write_bytes_atomic
-from datafactory.report import html_page, png_uri
+from datafactory.reporting import charts
+from datafactory.reporting.html import html_page, img
 from datafactory.scenes.mesh import SceneMesh
 
 MAP_FLIGHTS = 6
 """Flights drawn per map (those in scene 0, lowest index first)."""
-MAP_PX = 420
-FONT = cv2.FONT_HERSHEY_SIMPLEX
-COLOURS_BGR = [
-    (200, 90, 30),
-    (40, 40, 220),
-    (30, 160, 30),
-    (170, 40, 170),
-    (0, 140, 230),
-    (120, 120, 0),
-]
-POLICY_BGR = {"teacher": (40, 40, 220), "nbv": (200, 90, 30), "random": (120, 120, 120)}
-POLICY_BGR["forward"] = (30, 160, 30)
+POLICY_COLOURS = {
+    "teacher": "#d62728",
+    "nbv": "#1f77b4",
+    "random": "#7f7f7f",
+    "forward": "#2ca02c",
+}
+"""A policy's colour on every chart (others take the next of :data:`FLIGHT_COLOURS`)."""
+FLIGHT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+MAP_COLOURS = {
+    "floor": "#ebebeb",
+    "floor seen": "#bfe6bf",
+    "obstacle": "#5a5a5a",
+    "obstacle seen": "#ff9600",
+}
 
 
 def _pm(s: dict | None, fmt: str = ".1f", unit: str = "") -> str:
@@ -143,6 +146,7 @@ def _load(out: Path, mode: str, policy: str, index: int) -> dict | None:
     except OSError:
         return None
     d["summary"] = json.loads(str(d["summary"]))
+    d["index"] = index
     return d
 
 
@@ -155,16 +159,14 @@ def bands(vox: SceneVoxels, floor_z: float, ceil_z: float) -> tuple[np.ndarray, 
     return band, np.abs(z - floor_z) <= g.voxel_m
 
 
-def _to_px(xy: np.ndarray, vox: SceneVoxels, s: float, ny: int) -> np.ndarray:
-    g = vox.grid
-    c = (np.asarray(xy)[..., :2] - g.origin[:2]) / g.voxel_m
-    return np.stack([c[..., 0] * s, (ny - c[..., 1]) * s], axis=-1)
+def _hex_rgb(c: str) -> tuple[int, int, int]:
+    return int(c[1:3], 16), int(c[3:5], 16), int(c[5:7], 16)
 
 
-def trajectory_map(vox: SceneVoxels, flights: list[dict], title: str) -> np.ndarray:
-    """A top-down map of ``flights`` (loaded ``.npz`` dicts) over the floor plan."""
+def plan_rgb(vox: SceneVoxels, flights: list[dict]) -> np.ndarray:
+    """(ny, nx, 3) uint8 RGB, row 0 at the lowest y: the floor plan in
+    :data:`MAP_COLOURS`, what ``flights`` saw marked."""
     g = vox.grid
-    nx, ny, _ = g.shape
     # Floor and ceiling: the lowest and highest voxel layers at least half as full as the
     # fullest one (the big horizontal slabs).
     layers = vox.occupied.reshape(g.shape).sum(axis=(0, 1))
@@ -181,70 +183,124 @@ def trajectory_map(vox: SceneVoxels, flights: list[dict], title: str) -> np.ndar
     seen3 = seen.reshape(g.shape)
     seen_obst = np.asarray(seen3[:, :, band].any(axis=2), bool) & obstacle
     seen_floor = np.asarray(seen3[:, :, low].any(axis=2), bool) & ~obstacle
-    img = np.full((ny, nx, 3), 250, np.uint8)
-    img[(floor & ~obstacle).T[::-1]] = (235, 235, 235)
-    img[seen_floor.T[::-1]] = (200, 235, 200)
-    img[obstacle.T[::-1]] = (90, 90, 90)
-    img[seen_obst.T[::-1]] = (0, 150, 255)
-    s = MAP_PX / max(nx, ny)
-    big = cv2.resize(img, (int(nx * s), int(ny * s)), interpolation=cv2.INTER_NEAREST)
-    for k, f in enumerate(flights):
-        col = COLOURS_BGR[k % len(COLOURS_BGR)]
-        pts = _to_px(f["poses"][:, :3, 3], vox, s, ny)
-        ip = np.round(pts).astype(np.int32)
-        cv2.polylines(big, [ip.reshape(-1, 1, 2)], False, col, 2, cv2.LINE_AA)
-        cv2.circle(big, tuple(int(v) for v in ip[0]), 5, col, -1, cv2.LINE_AA)
-        if f["summary"]["collision"]:
-            cv2.drawMarker(
-                big, tuple(int(v) for v in ip[-1]), (0, 0, 0), cv2.MARKER_TILTED_CROSS, 14, 3
-            )
-            cv2.drawMarker(big, tuple(int(v) for v in ip[-1]), col, cv2.MARKER_TILTED_CROSS, 12, 2)
-        tp = np.round(_to_px(f["target"], vox, s, ny)).astype(int)
-        cv2.drawMarker(big, (int(tp[0]), int(tp[1])), col, cv2.MARKER_STAR, 12, 1, cv2.LINE_AA)
-    bar = np.full((24, big.shape[1], 3), 255, np.uint8)
-    cv2.putText(bar, title, (4, 17), FONT, 0.5, (30, 30, 30), 1, cv2.LINE_AA)
-    return np.concatenate([bar, big], axis=0)
+    nx, ny, _ = g.shape
+    rgb = np.full((ny, nx, 3), 250, np.uint8)
+    for mask, key in (
+        (floor & ~obstacle, "floor"),
+        (seen_floor, "floor seen"),
+        (obstacle, "obstacle"),
+        (seen_obst, "obstacle seen"),
+    ):
+        rgb[mask.T] = _hex_rgb(MAP_COLOURS[key])
+    return rgb
+
+
+def trajectory_map(vox: SceneVoxels, flights: list[dict], title: str) -> bytes:
+    """PNG: a top-down map of ``flights`` (loaded ``.npz`` dicts) over the floor plan, axes
+    in metres (x east, y north), a scale bar and a legend."""
+    g = vox.grid
+    nx, ny, _ = g.shape
+    x0, y0 = float(g.origin[0]), float(g.origin[1])
+    x1, y1 = x0 + nx * g.voxel_m, y0 + ny * g.voxel_m
+    w_in = 3.8
+    with charts.style():
+        fig, axes = charts.new_figure(w_in, 1.45 + (w_in - 0.75) * (y1 - y0) / max(x1 - x0, 1e-6))
+        ax = axes[0, 0]
+        ax.imshow(plan_rgb(vox, flights), extent=(x0, x1, y0, y1), origin="lower")
+        for k, f in enumerate(flights):
+            col = FLIGHT_COLOURS[k % len(FLIGHT_COLOURS)]
+            xy = f["poses"][:, :2, 3]
+            ax.plot(xy[:, 0], xy[:, 1], color=col, linewidth=1.6, label=f"flight {f['index']}")
+            ax.plot(*xy[0], marker="o", markersize=5, color=col)
+            if f["summary"]["collision"]:
+                ax.plot(*xy[-1], marker="X", markersize=8, color=col, markeredgecolor="black")
+            ax.plot(*f["target"][:2], marker="*", markersize=10, color=col, markeredgecolor="k")
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.grid(False)
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.set_title(title)
+        charts.scale_bar(ax, max(x1 - x0, y1 - y0))
+        keys = [Patch(color=MAP_COLOURS[k], label=k) for k in MAP_COLOURS]
+        marks = [
+            Line2D([], [], marker="o", color="#444", linestyle="none", label="start"),
+            Line2D(
+                [],
+                [],
+                marker="X",
+                color="#444",
+                markeredgecolor="black",
+                linestyle="none",
+                label="collision",
+            ),
+            Line2D(
+                [],
+                [],
+                marker="*",
+                markersize=10,
+                color="#444",
+                markeredgecolor="k",
+                linestyle="none",
+                label="target",
+            ),
+        ]
+        lines, _ = ax.get_legend_handles_labels()
+        ax.legend(
+            handles=[*lines, *keys, *marks],
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.14),
+            ncols=3,
+            frameon=False,
+            fontsize=7,
+        )
+        return charts.png_bytes(fig)
 
 
 def coverage_chart(
-    series: dict[str, list[np.ndarray]], title: str, w: int = 460, h: int = 260
-) -> np.ndarray:
-    """Mean surface voxels seen (%) against the step, one line per policy (a flight that
-    ended keeps its last value)."""
-    img = np.full((h, w, 3), 255, np.uint8)
-    x0, y0, x1, y1 = 48, 28, w - 12, h - 36
-    cv2.putText(img, title, (x0, 18), FONT, 0.45, (20, 20, 20), 1, cv2.LINE_AA)
-    cv2.rectangle(img, (x0, y0), (x1, y1), (120, 120, 120), 1)
+    series: dict[str, list[np.ndarray]], title: str, at: dict[str, dict] | None = None
+) -> bytes:
+    """PNG: surface voxels seen (% of the scene's) against the step, one line per policy
+    (the mean over its flights, a flight that ended keeping its last value) in a band of
+    one standard deviation; ``at`` (policy -> step -> {"mean", "std"}, the table's "seen
+    after k steps") as points with error bars."""
     longest = max((len(c) for cs in series.values() for c in cs), default=1)
-    means = {}
-    for name, cs in series.items():
-        if not cs:
-            continue
-        m = np.zeros(longest)
-        for c in cs:
-            m += np.concatenate([c, np.full(longest - len(c), c[-1])])
-        means[name] = m / len(cs)
-    top = max((float(m.max()) for m in means.values()), default=1.0) or 1.0
-    for k, (name, m) in enumerate(means.items()):
-        xs = x0 + (x1 - x0) * np.arange(longest) / max(1, longest - 1)
-        ys = y1 - (y1 - y0) * m / top
-        col = POLICY_BGR.get(name, COLOURS_BGR[k % len(COLOURS_BGR)])
-        pts = np.stack([xs, ys], 1).round().astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(img, [pts], False, col, 2, cv2.LINE_AA)
-        cv2.putText(img, name[:24], (x0 + 6, y0 + 16 + 15 * k), FONT, 0.42, col, 1, cv2.LINE_AA)
-    for text, org in (
-        (f"{top:.1f}%", (4, y0 + 8)),
-        ("0", (30, y1)),
-        ("step", ((x0 + x1) // 2 - 14, h - 10)),
-        (str(longest - 1), (x1 - 20, y1 + 14)),
-    ):
-        cv2.putText(img, text, org, FONT, 0.38, (70, 70, 70), 1, cv2.LINE_AA)
-    return img
-
-
-def _img(bgr: np.ndarray, alt: str) -> str:
-    a = html.escape(alt)
-    return f'<img src="{png_uri(bgr)}" alt="{a}" title="{a}">'
+    with charts.style():
+        fig, axes = charts.new_figure(7.4, 3.9)
+        ax = axes[0, 0]
+        extra = iter(FLIGHT_COLOURS[4:] + FLIGHT_COLOURS)
+        for name, cs in series.items():
+            if not cs:
+                continue
+            col = POLICY_COLOURS.get(name) or next(extra)
+            m = np.stack([np.concatenate([c, np.full(longest - len(c), c[-1])]) for c in cs])
+            steps = np.arange(longest)
+            mean, std = m.mean(axis=0), m.std(axis=0)
+            ax.plot(steps, mean, color=col, linewidth=1.8, label=f"{name} ({len(cs)} flights)")
+            ax.fill_between(steps, mean - std, mean + std, color=col, alpha=0.12, linewidth=0)
+            pts = (at or {}).get(name, {})
+            ks = sorted((int(k) for k, v in pts.items() if v and v.get("mean") is not None))
+            if ks:
+                ax.errorbar(
+                    ks,
+                    [pts[str(k)]["mean"] for k in ks],
+                    yerr=[pts[str(k)]["std"] for k in ks],
+                    fmt="o",
+                    color=col,
+                    markersize=5,
+                    capsize=3,
+                    markeredgecolor="white",
+                )
+        if any((at or {}).values()):
+            ax.plot([], [], "o", color="#444", label="after k steps (the table): mean ± std")
+        ax.set_xlim(0, max(longest - 1, 1))
+        ax.set_ylim(bottom=0)
+        ax.set_xlabel("step")
+        ax.set_ylabel("surface voxels seen (% of the scene's)")
+        ax.set_title(title)
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), frameon=False)
+        return charts.png_bytes(fig)
 
 
 def write_flights_report(out: Path | str, result: dict) -> Path:
@@ -282,27 +338,33 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
         for name in rec["policies"]:
             loaded = [f for i in range(n) if (f := _load(out, mode, name, i)) is not None]
             series[name] = [
-                100.0 * np.cumsum(f["new_surface"]) / max(1, vox.n_surface) for f in loaded
+                100.0
+                * np.cumsum(f["new_surface"])
+                / max(1, int(f["summary"].get("surface_voxels", vox.n_surface)))
+                for f in loaded
             ]
             shown = [f for f in loaded if f["summary"]["scene_id"] == 0][:MAP_FLIGHTS]
             if shown:
                 maps.append(
-                    _img(
-                        trajectory_map(vox, shown, f"{mode} {name[:40]}: {len(shown)} flights"),
+                    img(
+                        trajectory_map(
+                            vox,
+                            shown,
+                            f"{mode} {name[:40]}: {len(shown)} flight{'s' if len(shown) > 1 else ''}",
+                        ),
                         f"{mode} {name}",
                     )
                 )
-        body.append(_img(coverage_chart(series, f"{mode}: surface voxels seen"), "coverage"))
-        body.append(
-            "<p>Maps (scene 0): dark grey, obstacles; orange, obstacles seen; green, floor "
-            "seen; lines, trajectories (dot: start, cross: collision, star: target).</p>"
-        )
+        at = {k: v.get("surface_seen_pct_at", {}) for k, v in rec["policies"].items()}
+        body.append(img(coverage_chart(series, f"{mode}: surface seen", at), "coverage"))
+        body.append(f"<h3>{mode.upper()} flights in scene 0</h3>")
         body.append('<div class="maps">' + "".join(maps) + "</div>")
     page = html_page(
         body,
         "datafactory fly",
         "table { font-size: 13px; } td, th { padding: 3px 7px; }\n"
         "tr.paper td { background: #f7f3e8; color: #555; }",
+        title=f"datafactory fly: {out.name}",
     )
     path = out / "report" / "index.html"
     path.parent.mkdir(parents=True, exist_ok=True)

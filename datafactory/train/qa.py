@@ -3,7 +3,7 @@
 ``qa/loss_curves.png`` (also embedded in ``qa/index.html``): per epoch, the depth loss
 (train and validation), the pixel loss (train MSE in [-1, 1] units) and the validation
 RMSE in camera pixels beside the paper's 29.23 px and the image-blind baselines. Drawn
-with OpenCV as the run report is (no plotting library).
+with matplotlib (:mod:`datafactory.reporting.charts`), as the run report is.
 """
 
 from __future__ import annotations
@@ -14,16 +14,41 @@ from pathlib import Path
 import cv2
 import numpy as np
 import torch
+from matplotlib.axes import Axes
+from matplotlib.ticker import MaxNLocator
 
-from datafactory.report import crosshairs, depth_bgr, png_uri
+from datafactory.reporting import charts
+from datafactory.reporting.html import png_uri
+from datafactory.reporting.images import crosshairs, depth_bgr
 from datafactory.train.config import TrainSection
 from datafactory.train.data import RunSamples
 from datafactory.train.nets import GoToNet, as_input
 from datafactory.train.transforms import from_unit
 
-FONT = cv2.FONT_HERSHEY_SIMPLEX
-COLOURS = [(180, 110, 30), (40, 40, 220), (40, 160, 40), (150, 60, 160), (0, 140, 220)]
 QA_SAMPLES = 4
+
+
+def _chart_axes(
+    ax: Axes,
+    series: dict[str, list[float | None]],
+    title: str,
+    hlines: dict[str, float] | None,
+    x: list[float] | None,
+    xlabel: str,
+    ylabel: str,
+    x_ends: tuple[str, str] | None = None,
+) -> None:
+    charts.lines(ax, series, x=x, hlines=hlines)
+    n = max((len(s) for s in series.values()), default=1)
+    if x_ends is not None and x is None:  # evenly spaced points that are not epochs
+        ax.set_xticks([1, n], list(x_ends))
+    elif x is None:
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncols=2, frameon=False)
 
 
 def line_chart(
@@ -31,81 +56,67 @@ def line_chart(
     title: str,
     hlines: dict[str, float] | None = None,
     w: int = 460,
-    h: int = 260,
+    h: int = 300,
     x_ends: tuple[str, str] | None = None,
+    x: list[float] | None = None,
+    xlabel: str | None = None,
+    ylabel: str = "",
 ) -> np.ndarray:
-    """(h, w, 3) uint8 BGR: each series against epoch 1..n (None = missing point), with
-    labelled horizontal reference lines; ``x_ends`` labels the x axis's two ends instead
-    (evenly spaced points that are not epochs)."""
-    img = np.full((h, w, 3), 255, np.uint8)
-    x0, y0, x1, y1 = 60, 30, w - 16, h - 60
-    cv2.putText(img, title, (x0, 18), FONT, 0.5, (20, 20, 20), 1, cv2.LINE_AA)
-    cv2.line(img, (x0, y1), (x1, y1), (60, 60, 60), 1)
-    cv2.line(img, (x0, y0), (x0, y1), (60, 60, 60), 1)
-    vals = [v for s in series.values() for v in s if v is not None and np.isfinite(v)]
-    vals += list((hlines or {}).values())
-    n = max((len(s) for s in series.values()), default=1)
-    if not vals:
-        return img
-    lo, hi = min(0.0, min(vals)), max(vals) * 1.05 or 1.0
-
-    def pt(i: int, v: float) -> tuple[int, int]:
-        x = x0 + (x1 - x0) * (i / max(n - 1, 1) if n > 1 else 0.5)
-        y = y1 - (y1 - y0) * (v - lo) / (hi - lo)
-        return int(round(x)), int(round(y))
-
-    for k, (name, v) in enumerate((hlines or {}).items()):
-        y = pt(0, v)[1]
-        cv2.line(img, (x0, y), (x1, y), (150, 150, 150), 1, cv2.LINE_AA)
-        cv2.putText(img, f"{name} {v:.3g}", (x0 + 4 + 150 * k, y - 3), FONT, 0.33, (90, 90, 90), 1)
-    for k, (name, s) in enumerate(series.items()):
-        col = COLOURS[k % len(COLOURS)]
-        pts = [pt(i, v) for i, v in enumerate(s) if v is not None and np.isfinite(v)]
-        for a, b in zip(pts, pts[1:], strict=False):
-            cv2.line(img, a, b, col, 2, cv2.LINE_AA)
-        for p in pts:
-            cv2.circle(img, p, 3, col, -1, cv2.LINE_AA)
-        cv2.putText(img, name, (x0 + 150 * (k % 3), h - 26 + 14 * (k // 3)), FONT, 0.38, col, 1)
-    cv2.putText(img, f"{hi:.3g}", (4, y0 + 8), FONT, 0.36, (70, 70, 70), 1)
-    cv2.putText(img, f"{lo:.3g}", (4, y1), FONT, 0.36, (70, 70, 70), 1)
-    first, last = x_ends or ("epoch 1", str(n))
-    cv2.putText(img, first, (x0 - 10, y1 + 14), FONT, 0.36, (70, 70, 70), 1)
-    cv2.putText(img, last, (x1 - 8 * len(last), y1 + 14), FONT, 0.36, (70, 70, 70), 1)
-    return img
+    """(h, w, 3) uint8 BGR, drawn by matplotlib: each series against ``x`` (epoch 1..n when
+    not given; None = missing point), with named horizontal reference lines in the legend;
+    ``x_ends`` labels the x axis's two ends instead (evenly spaced points that are not
+    epochs; no x label unless ``xlabel``)."""
+    if xlabel is None:
+        xlabel = "" if x_ends is not None and x is None else "epoch"
+    with charts.style():
+        fig, axes = charts.new_figure(w / charts.DPI, h / charts.DPI)
+        _chart_axes(axes[0, 0], series, title, hlines, x, xlabel, ylabel, x_ends)
+        return charts.bgr(fig)
 
 
 def loss_curves(metrics: dict) -> np.ndarray:
-    """The three charts side by side (BGR uint8)."""
+    """The three charts side by side, one matplotlib figure (BGR uint8)."""
     hist = metrics["history"]
 
     def col(key: str) -> list[float | None]:
         return [r.get(key) for r in hist]
 
-    charts = [
-        line_chart(
+    epochs = [float(i + 1) for i in range(len(hist))]
+    panels = [
+        (
             {"train depth loss": col("train_depth_loss"), "val depth loss": col("val_depth_loss")},
             "depth net: SSIM + edges + 0.1 L1 on 1000/depth",
+            None,
+            "loss",
         ),
-        line_chart(
+        (
             {
                 "train pixel MSE": col("train_pixel_loss"),
                 "train blocked BCE": col("train_blocked_loss"),
             },
             "pixel net: MSE ([-1, 1] units), blocked BCE",
+            None,
+            "loss",
         ),
-        line_chart(
+        (
             {
                 "val RMSE, gt depth": col("val_rmse_px_gt_depth"),
                 "val RMSE, predicted depth": col("val_rmse_px_pred_depth"),
             },
-            "validation RMSE (px, Goto and Lookat)",
-            hlines={
+            "validation RMSE (Goto and Lookat)",
+            {
                 "paper": float(metrics["paper_rmse_px"]),
                 "mean label": float(metrics["baselines"]["mean_label_rmse_px"]),
             },
+            "RMSE (camera px)",
         ),
     ]
-    return np.concatenate(charts, axis=1)
+    with charts.style():
+        fig, axes = charts.new_figure(12.6, 4.0, ncols=3)
+        for ax, (series, title, hlines, ylabel) in zip(axes[0], panels, strict=True):
+            _chart_axes(ax, series, title, hlines, epochs, "epoch", ylabel)
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        return charts.bgr(fig)
 
 
 def _samples(
