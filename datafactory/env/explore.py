@@ -231,7 +231,7 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         a = np.clip(np.asarray(action, np.float32), self.action_box.low, self.action_box.high)
         blocked = bool(self.blocked_action and a[4] >= 0.5)
         cmd = Command(a[0:2].copy(), a[2:4].copy(), blocked=blocked)
-        r = sim.step(blocked_rule(cmd, sim.obs, self.man.flights))
+        r = sim.step(blocked_rule(cmd, sim.obs, self.man.flights, sim.turning))
         info: dict[str, Any] = {
             "end": r.end,
             "steps": sim.steps,

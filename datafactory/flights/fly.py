@@ -122,12 +122,20 @@ def _nan2() -> np.ndarray:
     return np.full(2, np.nan, np.float32)
 
 
-def blocked_rule(cmd: Command, obs: Observation, fc: FlightsSection) -> Command:
+def blocked_rule(
+    cmd: Command, obs: Observation, fc: FlightsSection, turning: float | None = None
+) -> Command:
     """What is flown for ``cmd``: under ``[flights] blocked = "turn"`` a blocked pilot turns
     in place (:func:`~datafactory.flights.motion.turn_toward_deeper_half`); otherwise the
-    command as given (a blocked pilot's fallback pixels)."""
+    command as given (a blocked pilot's fallback pixels). ``turning``: the yaw of the
+    previous step when it was such a turn (:attr:`FlightSim.turning`); a pilot still
+    blocked turns the same way again, so that its turns look all around instead of
+    swinging back and forth between two headings."""
     if cmd.blocked and fc.blocked == "turn":
-        return turn_toward_deeper_half(obs.depth_m, obs.intr, fc.blocked_turn_deg)
+        turn = turn_toward_deeper_half(obs.depth_m, obs.intr, fc.blocked_turn_deg)
+        if turning is not None and (turning > 0) != (turn.yaw_rad > 0):
+            return Command(None, None, -turn.yaw_rad, blocked=True)
+        return turn
     return cmd
 
 
@@ -207,6 +215,8 @@ class FlightSim:
         self.steps = 0
         self.stall = 0
         self.turns_blocked = 0
+        self.turning: float | None = None
+        """The yaw of the last step when it was a blocked turn in place, else None."""
         self.end: str | None = None
         self.bbox_crossings = 0
         self.contacts = 0
@@ -279,7 +289,9 @@ class FlightSim:
         self.new_s.append(ns)
         self.new_p.append(npaint)
         self.stall = self.stall + 1 if nv < self.fc.stall_voxels else 0
-        self.turns_blocked = self.turns_blocked + 1 if cmd.blocked and cmd.goto_px is None else 0
+        turned = cmd.blocked and cmd.goto_px is None
+        self.turns_blocked = self.turns_blocked + 1 if turned else 0
+        self.turning = float(cmd.yaw_rad) if turned else None
         if self.turns_blocked >= self.max_blocked_turns:
             self.end = "blocked"
         elif self.stall >= self.fc.stall_steps:
@@ -374,7 +386,7 @@ def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
         obs = sim.reset()[0]
         while sim.end is None:
             t0 = time.perf_counter()
-            cmd = blocked_rule(pilot.command(obs), obs, man.flights)
+            cmd = blocked_rule(pilot.command(obs), obs, man.flights, sim.turning)
             obs = sim.step(cmd, policy_s=time.perf_counter() - t0).obs
         return sim.flight(policy)
     finally:
@@ -439,7 +451,7 @@ def flight_task(plan: RunPlan, mode: str, policy: str, index: int, key: str) -> 
     """Fly one flight and write its ``.npz`` (atomically: the file is its completion
     marker); returns its summary with its step times."""
     f = fly_one(plan, mode, policy, index)
-    path = flight_path(Path(plan.out), mode, policy, index)
+    path = flight_path(Path(str(plan.out)), mode, policy, index)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_npz(path, f.arrays(key))
     rec = dict(f.summary)

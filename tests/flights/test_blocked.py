@@ -218,3 +218,17 @@ def test_the_teacher_that_checks_its_moves_never_ends_a_flight_by_collision(tmp_
         plan = make_plan(parse_manifest({**tiny, "flights": fl}), tmp_path, scenes)
         ends[checks] = [fly_one(plan, "3d", "teacher", i).summary["end"] for i in range(4)]
     assert not {"bbox", "contact"} & set(ends[True]), ends
+
+
+def test_a_pilot_still_blocked_keeps_turning_the_same_way():
+    intr = Intrinsics.from_fov(64, 48, 90.0)
+    depth = np.full((48, 64), 0.8, np.float32)
+    depth[:, :20] = 1.1  # the left half is deeper: turn left ...
+    blocked = Command(np.array([10.0, 20.0], np.float32), None, blocked=True)
+    first = blocked_rule(blocked, _obs(depth, intr), FlightsSection())
+    assert math.isclose(first.yaw_rad, math.pi / 2)
+    depth2 = depth[:, ::-1].copy()  # ... then the right half looks deeper
+    again = blocked_rule(blocked, _obs(depth2, intr), FlightsSection(), turning=first.yaw_rad)
+    assert math.isclose(again.yaw_rad, math.pi / 2) and again.blocked  # still left
+    fresh = blocked_rule(blocked, _obs(depth2, intr), FlightsSection())
+    assert math.isclose(fresh.yaw_rad, -math.pi / 2)
