@@ -236,3 +236,10 @@ class PaintedSurface:
     def painted_pct(self) -> float:
         n = len(self.painted)
         return 100.0 * float(self.painted.sum()) / n if n else float("nan")
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile: ~9 s) :func:`near_segments`' kernel."""
+    tri = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    box = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    near_segments(tri, np.array([[0, 1, 2]]), np.full((1, 3), 0.2), np.full((1, 3), 0.3), box)

@@ -50,3 +50,13 @@ def scene_voxels(scene: SceneMesh, voxel_m: float) -> SceneVoxels:
 def scene_boxes(scene: SceneMesh) -> F64:
     """(B, 2, 3) float64 bounding boxes of the scene's objects (:func:`object_boxes`)."""
     return per_scene(scene, ("boxes",), lambda: object_boxes(scene.vertices, scene.faces))
+
+
+def warm_up() -> None:
+    """Load (or, the first time on a machine, compile: ~20 s in all) the flights' numba
+    kernels, the voxel walk and the paint metric's box culling, so that workers started
+    after this find them cached instead of each compiling them at once."""
+    from datafactory.flights import painted, voxels
+
+    voxels.warm_up()
+    painted.warm_up()

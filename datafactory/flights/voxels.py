@@ -400,7 +400,7 @@ def distinct_ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) ->
 
 
 def warm_up() -> None:
-    """Load (or, the first time on a machine, compile) the traversal kernel."""
+    """Load (or, the first time on a machine, compile: ~12 s) the traversal kernel."""
     g = VoxelGrid(np.zeros(3), 1.0, (2, 2, 2))
     distinct_ray_voxels(g, np.full(3, 0.5), np.array([[0.6, 0.0, 0.8]]), np.array([np.inf]))
 

@@ -56,3 +56,9 @@ def test_near_segments_keeps_every_triangle_a_segment_meets():
         .all(axis=1)
     )
     assert not keep[far].any()
+
+
+def test_the_flights_kernels_load_before_any_flight():
+    from datafactory.flights.scene import warm_up
+
+    warm_up()  # the driver's hook: compiles once per machine, then loads from numba's cache
