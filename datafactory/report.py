@@ -518,9 +518,11 @@ def scene_plan(r: Renderer, sid: int, poses: np.ndarray) -> tuple[bytes, str]:
     seg = wall_segments(r.scene.vertices, r.scene.faces, z_cut)
     span = float(max(hi[0] - lo[0], hi[1] - lo[1]))
     ext = np.maximum(hi[:2] - lo[:2], 1e-6)
+    pad = 0.03 * span  # walls on the bounds stay in sight
     w_in = 4.6 if ext[0] >= ext[1] else max(2.8, 1.2 + 3.4 * ext[0] / ext[1])
+    h_in = max(2.8, 1.7 + (w_in - 1.0) * ext[1] / ext[0])
     with charts.style():
-        fig, axes = charts.new_figure(w_in, 4.4)
+        fig, axes = charts.new_figure(w_in, h_in)
         ax = axes[0, 0]
         ax.imshow(
             plan_image(r, lo, hi),
@@ -560,15 +562,15 @@ def scene_plan(r: Renderer, sid: int, poses: np.ndarray) -> tuple[bytes, str]:
                 zorder=4,
                 label=f"cameras ({len(cams)}): position, heading",
             )
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
+        ax.set_xlim(lo[0] - pad, hi[0] + pad)
+        ax.set_ylim(lo[1] - pad, hi[1] + pad)
         ax.set_aspect("equal")
         ax.grid(False)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m, north)")
         ax.set_title(f"scene {sid}")
         charts.scale_bar(ax, span)
-        ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False, ncols=1)
+        fig.legend(loc="outside lower center", frameon=False, ncols=1)
         png = charts.png_bytes(fig)
     info = r.scene.info
     src = str(info.get("source", "")).replace("\\", "/").rsplit("/", 1)[-1] or "procedural"
