@@ -9,7 +9,7 @@ MANIFEST ?= manifests/smoke.toml
 OUT ?= out/smoke
 PYTEST_ARGS ?=
 
-.PHONY: setup system-deps run test lint bench fly clean
+.PHONY: setup system-deps run test lint docs bench fly clean
 
 setup: system-deps $(STAMP)
 
@@ -38,6 +38,9 @@ lint: setup
 	$(BIN)/ruff check datafactory tests
 	$(BIN)/ruff format --check datafactory tests
 	$(BIN)/mypy datafactory
+
+docs: setup
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict  # the site in out/site/; a broken link fails
 
 bench: setup
 	$(BIN)/datafactory bench
