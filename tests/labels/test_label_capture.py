@@ -11,6 +11,7 @@ from conftest import box_room, cam_pose, mesh_part, one_material, paint_overlay
 
 from datafactory.camera import Intrinsics, Pose
 from datafactory.labels import LabelConfig, label_sample
+from datafactory.labels.capture import label_capture
 from datafactory.labels.weighting import deepest_pixel, goto_lookat, weights
 from datafactory.manifest import LabelsSection, Manifest, load_manifest
 from datafactory.render.base import PAINT_RGB
@@ -20,7 +21,6 @@ from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.candidates import candidate_pixels, candidate_poses
 from datafactory.stages.capture import capture
 from datafactory.stages.count import count_unseen
-from datafactory.labels.capture import label_capture
 
 
 def test_weights_are_squared_shares():
