@@ -8,7 +8,15 @@ class DatafactoryError(Exception):
 
 
 class ManifestError(DatafactoryError):
-    """A run manifest is malformed: names the file, the key, the value, what is accepted."""
+    """A run manifest is malformed: names the file, the key, the value, what is accepted.
+
+    ``problems`` holds each problem as a line of its own (``datafactory validate`` prints
+    them so); the message is all of them on one line.
+    """
+
+    def __init__(self, message: str, problems: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.problems = problems or (message,)
 
 
 class SceneError(DatafactoryError):

@@ -374,6 +374,18 @@ def _loc(loc: tuple) -> str:
     return f"[{head}].{key}"
 
 
+def _model_at(loc: tuple) -> type[BaseModel] | None:
+    """The section model at ``loc`` (``()`` is the whole manifest), or None past one."""
+    model: type[BaseModel] = Manifest
+    for part in loc:
+        field = model.model_fields.get(str(part))
+        ann = field.annotation if field is not None else None
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return None
+        model = ann
+    return model
+
+
 def _allowed_keys(loc: tuple) -> list[str]:
     model: type[BaseModel] = Manifest
     for part in loc:
@@ -385,12 +397,52 @@ def _allowed_keys(loc: tuple) -> list[str]:
     return sorted(model.model_fields)
 
 
+def _sections(model: type[BaseModel] = Manifest, at: tuple[str, ...] = ()):  # noqa: ANN202
+    """Every table of the manifest with its model: ``(("scenes", "procedural"), model)``."""
+    yield at, model
+    for name, field in model.model_fields.items():
+        ann = field.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            yield from _sections(ann, (*at, name))
+
+
+def _unknown(loc: tuple, value: object) -> str:
+    """An unknown key or table, with the nearest accepted name (difflib) or the table the
+    key belongs to."""
+    import difflib
+
+    *table, name = (str(p) for p in loc)
+    allowed = _allowed_keys(tuple(table))
+    is_table = isinstance(value, dict)
+    what = "unknown section" if not table else ("unknown table" if is_table else "unknown key")
+    where = f"[{'.'.join((*table, name))}]" if is_table or not table else _loc(loc)
+    near = difflib.get_close_matches(name, allowed, n=1, cutoff=0.6)
+    if near:
+        hint = f"[{'.'.join((*table, near[0]))}]" if is_table or not table else near[0]
+        return f"{where}: {what}; did you mean {hint}?"
+    homes = [f"[{'.'.join(t)}]" for t, m in _sections() if t and name in m.model_fields]
+    if homes and not is_table:
+        return f"{where}: {what}; {name} belongs in {' or '.join(homes)}"
+    return f"{where}: {what}; accepted {'sections' if not table else 'keys here'}: " + ", ".join(
+        allowed
+    )
+
+
+def _is_pair(loc: tuple) -> bool:
+    """Whether the setting at ``loc`` is a (min, max) pair (a two-element tuple)."""
+    import typing
+
+    model = _model_at(tuple(loc[:-1]))
+    field = model.model_fields.get(str(loc[-1])) if model is not None and loc else None
+    ann = field.annotation if field is not None else None
+    return typing.get_origin(ann) is tuple and len(typing.get_args(ann)) == 2
+
+
 def _describe(err: ErrorDetails) -> str:
     loc = _loc(err["loc"])
     msg = err["msg"]
     if err["type"] == "extra_forbidden":
-        allowed = _allowed_keys(err["loc"][:-1])
-        return f"{loc}: unknown key; accepted keys here: {', '.join(allowed)}"
+        return _unknown(_plain(err["loc"]), err.get("input"))
     if err["type"] == "value_error":
         return f"{loc}: {msg.removeprefix('Value error, ')}"
     val = err.get("input")
@@ -399,15 +451,54 @@ def _describe(err: ErrorDetails) -> str:
     )
     if len(shown) > 60:
         shown = shown[:57] + "..."
+    if err["type"] in ("tuple_type", "too_short", "too_long") and _is_pair(_plain(err["loc"])):
+        msg = "a list [min, max] is wanted"
     return f"{loc} = {shown}: {msg}"
 
 
-def parse_manifest(data: dict, source: str = "<manifest>") -> Manifest:
+def _plain(loc: tuple) -> tuple:
+    """A pydantic error location without its validator tags (``function-after[...]``)."""
+    return tuple(p for p in loc if not (isinstance(p, str) and p.startswith("function-")))
+
+
+def _where(err: ErrorDetails, places: dict) -> tuple[int, int] | None:
+    """(line, column) of the offending key (or its value) in the TOML text."""
+    from datafactory.tomlpos import place_of
+
+    loc = _plain(err["loc"])
+    found = None
+    if err["type"] == "value_error":  # a table's validator names its key first
+        first = err["msg"].removeprefix("Value error, ").split(" ", 1)[0]
+        found = place_of(places, (*loc, first)) if (*loc, first) in places else None
+    found = found or place_of(places, loc)
+    if found is None:
+        return None
+    place, exact = found
+    use_value = exact and err["type"] != "extra_forbidden"
+    return place.line, place.value_col if use_value else place.key_col
+
+
+def parse_manifest(data: dict, source: str = "<manifest>", text: str | None = None) -> Manifest:
+    """Validate a manifest's table. ``text``, the TOML it was read from, lets each problem
+    name its line and column; a :class:`ManifestError` lists every problem in ``problems``
+    (one line each) and joins them with "; " in its message."""
     try:
         return Manifest.model_validate(data)
     except ValidationError as exc:
-        # One line, however many problems: each named by its key, separated by "; ".
-        raise ManifestError(f"{source}: " + "; ".join(_describe(e) for e in exc.errors())) from None
+        from datafactory.tomlpos import key_places
+
+        places = key_places(text) if text is not None else {}
+        found = sorted(  # in the order of the file; those without a place last
+            ((_where(e, places) or (1 << 30, 0), _describe(e)) for e in exc.errors()),
+            key=lambda f: f[0],
+        )
+        problems = [
+            (f"line {line}, column {col}: " if line < 1 << 30 else "") + what
+            for (line, col), what in found
+        ]
+        raise ManifestError(
+            f"{source}: " + "; ".join(problems), tuple(f"{source}: {p}" for p in problems)
+        ) from None
 
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".off", ".ply", ".stl")
@@ -458,7 +549,7 @@ def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ManifestError(f"{path}: not valid TOML: {exc}") from None
-    man = parse_manifest(data, str(path))
+    man = parse_manifest(data, str(path), text)
     if man.scenes.files:
         resolved = []
         roots = (path.parent.resolve(), Path.cwd().resolve())

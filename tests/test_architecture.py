@@ -150,11 +150,12 @@ def test_the_recorded_spawn_keys_regenerate_the_shards_generators():
 
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("types", "errors", "version", "seeding", "camera", "manifest", "progress"),
+    ("types", "errors", "version", "seeding", "camera", "tomlpos", "manifest", "progress"),
     ("io", "scenes", "render", "executor", "reporting"),
     ("stages",),
     ("labels", "audits"),
     ("pipeline", "run", "verify", "report", "flights", "train", "env", "export", "benchmarks"),
+    ("viewer",),  # datafactory view: reads a finished run, logs it to rerun
     ("cli", "datafactory"),
 )
 """The packages (and top-level modules) of ``datafactory`` from the bottom up (STYLE.md,

@@ -22,7 +22,11 @@ def _write(tmp_path: Path, text: str) -> Path:
 @pytest.mark.parametrize(
     ("text", "expect"),
     [
-        ("[run]\nshardz = 2\n", "[run].shardz: unknown key; accepted keys here:"),
+        (
+            "[run]\nshardz = 2\n",
+            "line 2, column 1: [run].shardz: unknown key; did you mean shards?",
+        ),
+        ("[run]\nzzz = 2\n", "line 2, column 1: [run].zzz: unknown key; accepted keys here: name,"),
         ("[camera]\nwidth = 'wide'\n", '[camera].width = "wide": Input should be a valid integer'),
         (
             "[run]\nsamples_per_shard = -3\n",
@@ -47,6 +51,63 @@ def test_malformed_manifest_one_line_exit_2_no_output(tmp_path, text, expect):
         assert expect in lines[0] and str(man) in lines[0], lines[0]
         assert "Traceback" not in res.output
         assert not out.exists()
+
+
+def _cli_lines(*args: str) -> list[str]:
+    res = CliRunner().invoke(app, list(args))
+    assert res.exit_code == 2 and "Traceback" not in res.output, res.output
+    return [ln for ln in res.stderr.splitlines() if ln.strip()]
+
+
+def test_validate_puts_each_problem_on_its_line_with_its_place_and_run_on_one(tmp_path):
+    man = _write(
+        tmp_path,
+        "# a comment\n[run]\nsample_per_shard = 4\n\n[labels]\nkxx = 5\n"
+        "step_m = 'far'\n[poses]\npitch_deg = 5\n",
+    )
+    lines = _cli_lines("validate", str(man))
+    assert lines == [
+        f"error: {man}: line 3, column 1: [run].sample_per_shard: unknown key; "
+        "did you mean samples_per_shard?",
+        f"error: {man}: line 6, column 1: [labels].kxx: unknown key; did you mean kx?",
+        f'error: {man}: line 7, column 10: [labels].step_m = "far": Input should be a valid number',
+        f"error: {man}: line 9, column 13: [poses].pitch_deg = 5: a list [min, max] is wanted",
+    ]
+    (line,) = _cli_lines("run", str(man), "--out", str(tmp_path / "o"), "--workers", "0")
+    assert line == "; ".join([lines[0], *(ln.removeprefix(f"error: {man}: ") for ln in lines[1:])])
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "expect"),
+    [
+        ("[labls]\nkx = 1\n", "line 1, column 2: [labls]: unknown section; did you mean [labels]?"),
+        (
+            "[scenes.procedurl]\nrooms_x = 1\n",
+            "line 1, column 2: [scenes.procedurl]: unknown table; did you mean "
+            "[scenes.procedural]?",
+        ),
+        ("[run]\nkx = 3\n", "line 2, column 1: [run].kx: unknown key; kx belongs in [labels]"),
+        ("labels = {kx = 2, kxx = 3}\n", "line 1, column 19: [labels].kxx: unknown key; did you"),
+        ("labels.kyy = 3\n", "line 1, column 1: [labels].kyy: unknown key; did you mean ky?"),
+        (
+            "[camera]\nwidth = 8\n[scenes]\nfiles = [\n  'a.obj',\n  3,\n]\n",
+            "line 6, column 3: [scenes].files[1] = 3: Input should be a valid string",
+        ),
+        (
+            "[scenes.procedural]\nrooms_x = 2\nroom_size_m = [5, 3]\n",
+            "line 3, column 15: [scenes].procedural: room_size_m = [5.0, 3.0]: the minimum",
+        ),
+        (
+            '[run]\nname = """\n[labels]\nkx = 1\n"""\nseed = -1\n',
+            "line 6, column 8: [run].seed = -1: Input should be greater than or equal to 0",
+        ),
+    ],
+)
+def test_a_problem_names_its_line_and_the_nearest_name(tmp_path, text, expect):
+    man = _write(tmp_path, text)
+    lines = _cli_lines("validate", str(man))
+    assert lines[-1].startswith(f"error: {man}: {expect}"), lines
 
 
 def test_defaults_are_the_papers_values():

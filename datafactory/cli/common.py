@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
-from datafactory.errors import DatafactoryError
+from datafactory.errors import DatafactoryError, ManifestError
 from datafactory.io.location import Location, as_location
 
 ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
@@ -64,6 +64,14 @@ ForceOpt = Annotated[
 def _fail(msg: str, code: int = 2) -> None:
     typer.echo(f"error: {msg}", err=True)
     raise typer.Exit(code)
+
+
+def fail_each(exc: ManifestError) -> NoReturn:
+    """Each problem of a manifest on a line of its own (``validate``), and exit code 2;
+    the other commands print them on one line."""
+    for line in exc.problems:
+        typer.echo(f"error: {line}", err=True)
+    raise typer.Exit(2)
 
 
 def domain_errors(fn):  # noqa: ANN001, ANN201

@@ -14,6 +14,7 @@ from datafactory.cli.common import (
     SchedulerOpt,
     WorkersOpt,
     domain_errors,
+    fail_each,
     load,
     out_dir,
 )
@@ -23,10 +24,14 @@ from datafactory.cli.common import (
 def validate(manifest: ManifestArg) -> None:
     """Check a manifest and load every scene file it names; print its hash and size.
     Writes nothing."""
+    from datafactory.errors import ManifestError
     from datafactory.pipeline import check_scene_files
     from datafactory.run import estimate_memory
 
-    man = load(manifest)
+    try:
+        man = load(manifest)
+    except ManifestError as exc:
+        fail_each(exc)
     files = check_scene_files(man)
     checked = f", {files} scene files load" if files else ""
     typer.echo(
