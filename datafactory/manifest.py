@@ -17,6 +17,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
+from datafactory.config import derive
 from datafactory.errors import ManifestError
 from datafactory.flights.config import FlightsSection
 from datafactory.train.config import TrainSection
@@ -184,6 +185,11 @@ class ScenesSection(_Strict):
     uniform draw per shard from (run seed, shard), the same on every machine."""
     procedural: ProceduralConfig = Field(default_factory=ProceduralConfig)
 
+    @property
+    def n_scenes(self) -> int:
+        """How many scenes the run has: one per file, else ``count`` procedural ones."""
+        return len(self.files) if self.files else self.count
+
 
 class CameraSection(_Strict):
     width: Annotated[int, Strict(), Field(ge=2, le=4096)] = 224
@@ -214,7 +220,7 @@ class PosesSection(_Strict):
         ``body_radius_m``); ``self`` when that changes nothing."""
         if radius_m <= self.body_radius_m:
             return self
-        return self.model_copy(update={"body_radius_m": float(radius_m)})
+        return derive(self, body_radius_m=float(radius_m))
 
     @model_validator(mode="after")
     def _bounds(self) -> PosesSection:
@@ -568,6 +574,5 @@ def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
                         f"{where}: no such file (looked for {p}); paths are relative to the manifest"
                     )
                 resolved.append(str(p))
-        scenes = man.scenes.model_copy(update={"files": resolved})
-        man = man.model_copy(update={"scenes": scenes})
+        man = derive(man, scenes={"files": resolved})
     return man

@@ -16,26 +16,28 @@ from pathlib import Path
 
 import numpy as np
 
-from datafactory.camera import Intrinsics
+from datafactory.camera import Intrinsics, Pose
 from datafactory.errors import SceneError, ShardError
-from datafactory.io.atomic import remove_stale_tmp, write_json
+from datafactory.io.atomic import remove_stale_tmp
 from datafactory.io.card import scene_split, write_card
+from datafactory.io.dataset import Dataset
 from datafactory.io.location import (
     Location,
-    as_location,
     is_remote,
     local_copy,
     version_key,
     write_bytes_atomic,
 )
+from datafactory.io.rundir import RunDir
 from datafactory.io.schema import group_attrs
-from datafactory.io.shard import checksum_problems, read_manifest, shard_paths, write_shard
+from datafactory.io.shard import checksum_problems, read_manifest, write_shard
 from datafactory.labels import LabelConfig
+from datafactory.labels.capture import label_capture
 from datafactory.manifest import Manifest
-from datafactory.render import Renderer, make_renderer
+from datafactory.render import Renderer, estimate_bytes, make_renderer
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.seeding import Stage, rng_for, seed_tuple
-from datafactory.labels.capture import label_capture
+from datafactory.types import F32
 from datafactory.version import code_version
 
 Progress = Callable[[int], None]
@@ -47,19 +49,19 @@ class RunPlan:
     """Everything a worker needs; small and picklable."""
 
     manifest: Manifest
-    out: str
+    run_dir: RunDir
     scene_files: tuple[str, ...]
     manifest_hash: str
     code_version: str
     render_threads: int = 0
 
     @property
-    def out_dir(self) -> Location:
-        return as_location(self.out)
+    def out(self) -> Location:
+        return self.run_dir.root
 
     @property
     def shards_dir(self) -> Location:
-        return self.out_dir / "shards"
+        return self.run_dir.shards_dir
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -106,27 +108,27 @@ def build_scene(man: Manifest, scene_id: int) -> SceneMesh:
     return generate_scene(sc.procedural, rng, name=f"scene-{scene_id:05d}", red_threshold=thr)
 
 
-def scene_path(out: Location, scene_id: int) -> Location:
-    return out / "scenes" / f"scene-{scene_id:05d}.npz"
-
-
 def prepare_scenes(
-    man: Manifest, out: Location, progress: Progress | None = None
+    man: Manifest,
+    out: Location | RunDir,
+    progress: Progress | None = None,
+    built: dict[int, SceneMesh] | None = None,
 ) -> tuple[str, ...]:
-    """Write every scene the run uses under ``OUT/scenes/`` (skipping ones already there)."""
-    (out / "scenes").mkdir(parents=True, exist_ok=True)
-    remove_stale_tmp(out / "scenes")
+    """Write every scene the run uses under ``OUT/scenes/`` (skipping ones already there);
+    ``built``: scenes already built (by :func:`check_scene_files`), not built again."""
+    rd = RunDir.at(out)
+    rd.scenes_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(rd.scenes_dir)
     for old in (
-        *(out / "scenes").glob("scene-*.tmp.ply"),
-        *(out / "scenes").glob("scene-*.npz.tmp.npz"),
+        *rd.scenes_dir.glob("scene-*.tmp.ply"),
+        *rd.scenes_dir.glob("scene-*.npz.tmp.npz"),
     ):
         old.unlink()  # interrupted writes of versions before io.atomic.tmp_name was used here
-    n = len(man.scenes.files) if man.scenes.files else man.scenes.count
     paths = []
-    for sid in range(n):
-        p = scene_path(out, sid)
+    for sid in range(man.scenes.n_scenes):
+        p = rd.scene_path(sid)
         if not p.exists():
-            save_scene(build_scene(man, sid), p)
+            save_scene((built or {}).get(sid) or build_scene(man, sid), p)
         elif not p.with_suffix(".ply").exists():  # killed between the .npz and its .ply
             save_scene(SceneMesh.load(local_copy(p)), p, ply_only=True)
         paths.append(f"scenes/{p.name}")
@@ -149,16 +151,16 @@ def save_scene(scene: SceneMesh, path: Location, ply_only: bool = False) -> None
                 write_bytes_atomic(path.with_suffix(suffix), local.with_suffix(suffix).read_bytes())
 
 
-def check_scene_files(man: Manifest, out: Location | None = None) -> int:
+def check_scene_files(man: Manifest, out: RunDir | None = None) -> dict[int, SceneMesh]:
     """Load every imported scene file not yet built into ``OUT/scenes/``, so that a bad file
     (not a mesh, no triangles, NaN vertices, a bad face index) is refused, naming it,
-    before anything is written. Returns how many files were checked."""
-    n = 0
-    for sid in range(len(man.scenes.files)):
-        if out is None or not scene_path(out, sid).exists():
-            build_scene(man, sid)
-            n += 1
-    return n
+    before anything is written. Returns the scenes built (by id), for
+    :func:`prepare_scenes` to save instead of building them again."""
+    return {
+        sid: build_scene(man, sid)
+        for sid in range(len(man.scenes.files))
+        if out is None or not out.scene_path(sid).exists()
+    }
 
 
 CHECK_POINTS = 512
@@ -206,9 +208,22 @@ def check_scene(man: Manifest, scene_id: int, threads: int = 0) -> dict:
 
 
 def make_plan(
-    man: Manifest, out: Location, scene_files: tuple[str, ...], render_threads: int = 0
+    man: Manifest,
+    out: Location | RunDir,
+    scene_files: tuple[str, ...],
+    render_threads: int = 0,
+    manifest_hash: str | None = None,
 ) -> RunPlan:
-    return RunPlan(man, str(out), scene_files, man.hash(), code_version(), render_threads)
+    """The plan of a run of ``man`` into ``out`` (``manifest_hash``: ``man.hash()``, when
+    the caller has it already)."""
+    return RunPlan(
+        man,
+        RunDir.at(out),
+        scene_files,
+        man.hash() if manifest_hash is None else manifest_hash,
+        code_version(),
+        render_threads,
+    )
 
 
 _SCENE_CACHE: OrderedDict[tuple, Renderer] = OrderedDict()
@@ -224,7 +239,7 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
     """A renderer per (run, scene, backend, threads, tolerances, camera), cached per process
     (LRU, bounded by :data:`SCENE_CACHE_BYTES` and :data:`SCENE_CACHE_SIZE`)."""
     lab = plan.manifest.labels
-    path = plan.out_dir / plan.scene_files[scene_id]
+    path = plan.out / plan.scene_files[scene_id]
     if not path.is_file():
         raise SceneError(
             f"scene {scene_id}: file {path} is missing; run again to rebuild the scenes"
@@ -243,7 +258,7 @@ def renderer_for(plan: RunPlan, scene_id: int) -> Renderer:
     r = _SCENE_CACHE.get(key)
     if r is None:
         scene = SceneMesh.load(local_copy(path))
-        _evict(keep_bytes=SCENE_CACHE_BYTES - estimate_renderer_bytes(scene))
+        _evict(keep_bytes=SCENE_CACHE_BYTES - estimate_bytes(backend, scene))
         r = make_renderer(
             backend,
             scene,
@@ -265,13 +280,6 @@ def texture_cone_rad(intr: Intrinsics) -> float:
     return 1.0 / float(intr.fx)
 
 
-def estimate_renderer_bytes(scene: SceneMesh) -> int:
-    """Bytes a renderer of ``scene`` will hold, before it is built (:data:`BVH_BYTES_PER_TRIANGLE`)."""
-    from datafactory.render.raycast import BVH_BYTES_PER_TRIANGLE
-
-    return scene.nbytes + BVH_BYTES_PER_TRIANGLE * len(scene.faces)
-
-
 def _evict(keep_bytes: int, keep_last: bool = False) -> None:
     """Drop least recently used renderers until the rest hold at most ``keep_bytes`` and
     number at most :data:`SCENE_CACHE_SIZE` (``keep_last``: never the newest)."""
@@ -285,7 +293,7 @@ def _evict(keep_bytes: int, keep_last: bool = False) -> None:
 
 def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
     """True when the shard's manifest exists, matches this run and its checksums verify."""
-    zpath, mpath = shard_paths(plan.shards_dir, shard_id)
+    zpath, mpath = plan.run_dir.shard_paths(shard_id)
     try:
         rec = read_manifest(mpath)
     except ShardError:  # a truncated or garbled manifest: the shard is made again
@@ -413,7 +421,7 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
         renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress
     )
     arrays.update(lab)
-    rec = read_manifest(shard_paths(plan.shards_dir, shard_id)[1]) or {}
+    rec = read_manifest(plan.run_dir.shard_paths(shard_id)[1]) or {}
     meta = {k: v for k, v in rec.items() if k not in ("format", "shard_id", "path", "arrays")}
     meta["counts"] = {**meta.get("counts", {}), **stats}
     meta["stages"] = sorted({*meta.get("stages", ["capture"]), "label"})
@@ -421,30 +429,75 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
 
 
 def write_dataset_index(plan: RunPlan, records: list[dict]) -> Location:
-    """``OUT/dataset.json``: the resolved manifest, the scenes, the shards and the seeded
-    scene split; then the dataset card, ``OUT/README.md`` (:mod:`datafactory.io.card`)."""
-    out = plan.out_dir
+    """The run's index (:meth:`RunDir.write_index`): the resolved manifest, the scenes, the
+    shards and the seeded scene split; then the dataset card, ``OUT/README.md``
+    (:mod:`datafactory.io.card`)."""
     index = {
         "name": plan.manifest.run.name,
         "manifest": plan.manifest.resolved(),
         "manifest_hash": plan.manifest_hash,
         "code_version": plan.code_version,
         "scenes": {str(i): p for i, p in enumerate(plan.scene_files)},
-        "shards": [
-            {
-                "shard_id": r["shard_id"],
-                "path": f"shards/{r['path']}",
-                "manifest": f"shards/{Path(r['path']).stem}.manifest.json",
-                "samples": r["samples"],
-            }
-            for r in sorted(records, key=lambda r: r["shard_id"])
-        ],
+        "shards": [RunDir.index_entry(r) for r in sorted(records, key=lambda r: r["shard_id"])],
         "samples": int(sum(r["samples"] for r in records)),
     }
     split = scene_split(plan.manifest.run.seed, list(range(len(plan.scene_files))))
     if split is not None:
         index["split"] = split
-    path = out / "dataset.json"
-    write_json(path, index)
-    write_card(out, index, records)  # the card lists what the index lists
+    path = plan.run_dir.write_index(index)
+    write_card(plan.out, index, records)  # the card lists what the index lists
     return path
+
+
+class FinishedRun:
+    """A finished run directory opened for reading: its dataset, manifest, plan, camera
+    and scene renderers (used by the audits' driver, the QA report and the per-stage
+    inspection commands).
+
+    ``render_threads``: ray-cast threads of the renderers it makes (0 = all cores).
+    """
+
+    def __init__(self, root: Location | str | RunDir, render_threads: int = 0) -> None:
+        self.run_dir = RunDir.at(root)
+        self.root = self.run_dir.root
+        self.ds: Dataset = Dataset(self.run_dir)
+        self.man: Manifest = self.run_dir.manifest(self.ds.index)
+        self.plan = make_plan(
+            self.man, self.run_dir, RunDir.scene_files(self.ds.index), render_threads
+        )
+        self.intr: Intrinsics = self.plan.intrinsics
+
+    def renderer(self, scene_id: int) -> Renderer:
+        return renderer_for(self.plan, int(scene_id))
+
+    def samples(self, n: int) -> list[int]:
+        """The first ``n`` samples in dataset order (deterministic)."""
+        return list(range(min(int(n), len(self.ds))))
+
+    def sample(self, i: int) -> dict[str, np.ndarray]:
+        """Sample ``i``'s arrays, or a clear error naming the valid range."""
+        if not 0 <= i < len(self.ds):
+            raise ShardError(f"--sample {i}: the run has samples 0..{len(self.ds) - 1}")
+        return self.ds[i]
+
+    def capture(self, i: int) -> tuple[int, F32, Pose]:
+        """(scene id, (H, W) float32 depth, capture pose) of sample ``i``."""
+        s = self.ds.get(i, ("scene_id", "depth", "pose"))
+        return int(s["scene_id"]), np.asarray(s["depth"], np.float32), Pose(np.asarray(s["pose"]))
+
+    def write_audit(self, name: str, arrays: dict[str, np.ndarray], summary: dict) -> None:
+        self.run_dir.write_audit(name, arrays, summary)
+
+
+_OPEN: dict[tuple[str, str, int], FinishedRun] = {}
+
+
+def open_run_cached(root: RunDir, render_threads: int) -> FinishedRun:
+    """The run opened once per process (keyed by its index's text, so a run made again
+    under the same path, whose index is rewritten, is opened again)."""
+    key = (str(root), root.index_path.read_text(), render_threads)
+    run = _OPEN.get(key)
+    if run is None:
+        _OPEN.clear()
+        run = _OPEN[key] = FinishedRun(root, render_threads)
+    return run

@@ -33,7 +33,7 @@ class RunProgress:
             console=self.console,
             transient=False,
         )
-        n_scenes = len(man.scenes.files) or man.scenes.count
+        n_scenes = man.scenes.n_scenes
         self._scenes = self._p.add_task("scenes", total=n_scenes)
         self._samples: TaskID | None = None
 

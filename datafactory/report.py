@@ -26,8 +26,8 @@ from matplotlib.patheffects import withStroke
 
 from datafactory.camera import Pose
 from datafactory.io.location import Location, as_location, write_bytes_atomic
-from datafactory.io.run import FinishedRun
 from datafactory.io.schema import ARRAYS, CAMERA_FRAME, IMAGE_FRAME, WORLD_FRAME, ArraySpec
+from datafactory.pipeline import FinishedRun
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.reporting import charts
 from datafactory.reporting.html import figure, html_page, img, table

@@ -4,43 +4,47 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 
 from datafactory.audits import AUDITS, AuditConfig
 from datafactory.errors import ManifestError, ShardError
 from datafactory.executor import Executor, Progress
-from datafactory.io.atomic import remove_stale_tmp, write_json
-from datafactory.io.location import Location, as_location, is_remote
+from datafactory.io.atomic import remove_stale_tmp
+from datafactory.io.location import Location
 from datafactory.io.lock import RunLock
-from datafactory.io.outdir import RUN_STATE, check_out, wipe
-from datafactory.io.run import FinishedRun, open_run_cached
-from datafactory.io.shard import read_manifest, shard_paths
+from datafactory.io.outdir import check_out, wipe
+from datafactory.io.rundir import RunDir
+from datafactory.io.shard import read_manifest
 from datafactory.manifest import Manifest
 from datafactory.pipeline import (
+    FinishedRun,
     RunPlan,
     check_scene_files,
     make_plan,
     make_shard,
+    open_run_cached,
     prepare_scenes,
     shard_is_complete,
     write_dataset_index,
 )
 
 
-def check_out_dir(man: Manifest, out: Location, force: bool) -> None:
-    """Refuse to mix two manifests in one OUT (unless --force, which starts over)."""
-    state = out / RUN_STATE
-    rec = read_manifest(state)
+def check_out_dir(
+    man: Manifest, out: RunDir | Location, force: bool, man_hash: str | None = None
+) -> None:
+    """Refuse to mix two manifests in one OUT (unless --force, which starts over);
+    ``man_hash``: ``man.hash()``, when the caller has it."""
+    rec = RunDir.at(out).read_state()
     if rec is None:
         return
-    if rec.get("manifest_hash") != man.hash():
+    man_hash = man.hash() if man_hash is None else man_hash
+    if rec.get("manifest_hash") != man_hash:
         if not force:
             diff = manifest_differences(rec.get("manifest") or {}, man.resolved())
             said = f"; settings that differ: {', '.join(diff[:3])}" if diff else ""
             more = f" and {len(diff) - 3} more" if len(diff) > 3 else ""
             raise ManifestError(
                 f"{out}: was made from another manifest (hash {rec.get('manifest_hash', '?')[:12]}, "
-                f"this one is {man.hash()[:12]}){said}{more}; use another --out, or --force "
+                f"this one is {man_hash[:12]}){said}{more}; use another --out, or --force "
                 "to regenerate it"
             )
 
@@ -59,10 +63,10 @@ def manifest_differences(made: dict, this: dict, prefix: str = "") -> list[str]:
     return out
 
 
-def write_run_state(man: Manifest, out: Location) -> None:
-    """``OUT/run.json``: what marks OUT as datafactory's, and which manifest it is for."""
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / RUN_STATE, {"manifest_hash": man.hash(), "manifest": man.resolved()})
+def write_run_state(man: Manifest, out: RunDir | Location, man_hash: str | None = None) -> None:
+    """The run state: what marks OUT as datafactory's, and which manifest it is for."""
+    man_hash = man.hash() if man_hash is None else man_hash
+    RunDir.at(out).write_state({"manifest_hash": man_hash, "manifest": man.resolved()})
 
 
 WORKER_BASE_BYTES = 350 * 2**20
@@ -98,26 +102,41 @@ def check_memory(man: Manifest, workers: int) -> None:
 
 def plan_run(
     man: Manifest,
-    out: Location,
+    out: RunDir | Location,
     force: bool = False,
     render_threads: int = 0,
     scene_progress: Callable[[int], None] | None = None,
 ) -> RunPlan:
-    """Prepare OUT (scenes, run state) and return the plan. Caller holds the lock
-    and has called :func:`check_out` before taking it."""
-    check_out_dir(man, out, force)
-    if force and (out / RUN_STATE).is_file():
-        wipe(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for folder in (out, out / "report", out / "audit"):  # what a killed run left half-written
+    """Check OUT against ``man`` (:func:`check_out_dir`), prepare it (scenes, run state)
+    and return the plan. Caller holds the lock and has called :func:`check_out` before
+    taking it."""
+    man_hash = man.hash()
+    check_out_dir(man, out, force, man_hash)
+    return _prepare(man, man_hash, RunDir.at(out), force, render_threads, scene_progress)
+
+
+def _prepare(
+    man: Manifest,
+    man_hash: str,
+    out: RunDir,
+    force: bool,
+    render_threads: int = 0,
+    scene_progress: Callable[[int], None] | None = None,
+    built: dict | None = None,
+) -> RunPlan:
+    """:func:`plan_run` once OUT was checked (``built``: scenes already built)."""
+    if force and out.state_path.is_file():
+        wipe(out.root)
+    out.root.mkdir(parents=True, exist_ok=True)
+    for folder in (out.root, out.root / "report", out.audit_dir):  # half-written by a kill
         remove_stale_tmp(folder)
     # The run state first: from here on OUT is recognised as datafactory's, so a run
     # killed while it builds the scenes resumes instead of being refused.
-    write_run_state(man, out)
-    scene_files = prepare_scenes(man, out, scene_progress)
-    plan = make_plan(man, out, scene_files, render_threads)
-    (out / "shards").mkdir(exist_ok=True)
-    remove_stale_tmp(out / "shards")
+    write_run_state(man, out, man_hash)
+    scene_files = prepare_scenes(man, out, scene_progress, built)
+    plan = make_plan(man, out, scene_files, render_threads, man_hash)
+    out.shards_dir.mkdir(exist_ok=True)
+    remove_stale_tmp(out.shards_dir)
     return plan
 
 
@@ -132,7 +151,7 @@ def finished_records(plan: RunPlan, exclude: set[int] | frozenset[int] = frozens
         if i in exclude:
             continue
         try:
-            rec = read_manifest(shard_paths(plan.shards_dir, i)[1])
+            rec = read_manifest(plan.run_dir.shard_paths(i)[1])
         except ShardError:  # garbled: not finished (a rerun makes it again)
             continue
         if rec is not None and rec.get("manifest_hash") == plan.manifest_hash:
@@ -142,13 +161,13 @@ def finished_records(plan: RunPlan, exclude: set[int] | frozenset[int] = frozens
 
 def run_dataset(
     man: Manifest,
-    out: Location | str,
+    out: RunDir | Location | str,
     workers: int | None = 0,
     force: bool = False,
     scheduler: str | None = None,
     progress_factory=None,
-) -> dict:  # noqa: ANN001
-    """Make every missing shard of ``man`` into ``out`` and write ``dataset.json``.
+) -> dict:
+    """Make every missing shard of ``man`` into ``out`` and write its index.
 
     ``workers`` and ``scheduler`` choose the executor (:func:`executor.open_executor`):
     one for the shards and then the audits. Returns a summary dict: shards made,
@@ -158,21 +177,23 @@ def run_dataset(
     from datafactory.progress import RunProgress
     from datafactory.render import prepare_backend
 
-    out = as_location(out)
-    check_out(out, force)  # before the lock, which would create OUT
-    check_scene_files(man, None if force else out)  # a bad scene file: refused before any write
+    out = RunDir.at(out)
+    check_out(out.root, force)  # before the lock, which would create OUT
+    # a bad scene file: refused before any write (and not built again below)
+    built = check_scene_files(man, None if force else out)
     if scheduler is None:  # a cluster's workers are on other machines
         from datafactory.executor.dask import default_workers
 
         check_memory(man, default_workers() if workers is None else max(1, workers))
-    with RunLock(out):
-        check_out_dir(man, out, force)  # refuse before any progress bar is drawn: one line
+    man_hash = man.hash()
+    with RunLock(out.root):
+        check_out_dir(man, out, force, man_hash)  # before any progress bar is drawn: one line
         prog = (progress_factory or RunProgress)(man)
         with prog:
-            plan = plan_run(man, out, force, scene_progress=prog.scene_done)
+            plan = _prepare(man, man_hash, out, force, 0, prog.scene_done, built)
             todo = pending_shards(plan)
             skipped = man.run.shards - len(todo)
-            if todo and (out / "dataset.json").is_file():
+            if todo and out.is_finished():
                 # An index of an earlier run may list a shard about to be made again: while
                 # it is, the index lists only the shards that are complete.
                 write_dataset_index(plan, finished_records(plan, exclude=set(todo)))
@@ -197,7 +218,7 @@ def run_dataset(
             if man.labels.enabled:
                 from datafactory.report import write_report
 
-                report = write_report(out)
+                report = write_report(out.root)
     return {
         "made": len(todo),
         "skipped": skipped,
@@ -211,7 +232,7 @@ def run_dataset(
 # -- audits: read the run, map its samples over the executor in chunks, write the result --
 
 
-def audit_task(root: str, name: str, idx: tuple[int, ...], render_threads: int) -> list[dict]:
+def audit_task(root: RunDir, name: str, idx: tuple[int, ...], render_threads: int) -> list[dict]:
     """One audit task: the ``name`` audit's rows of samples ``idx`` (the run is opened once
     per process)."""
     run = open_run_cached(root, render_threads)
@@ -224,7 +245,7 @@ def audit_task(root: str, name: str, idx: tuple[int, ...], render_threads: int) 
 
 
 def run_audit(
-    root: Location | str, name: str, executor: Executor, progress: Progress | None = None
+    root: RunDir | Location | str, name: str, executor: Executor, progress: Progress | None = None
 ) -> dict:
     """The ``name`` audit (a key of :data:`datafactory.audits.AUDITS`) of a finished run over
     its first ``[audit] density_samples`` samples; writes ``audit/NAME.{npz,json}`` and
@@ -234,8 +255,7 @@ def run_audit(
     idx = run.samples(run.man.audit.density_samples)
     per = max(1, executor.chunk(len(idx)))
     chunks = [tuple(idx[j : j + per]) for j in range(0, len(idx), per)]
-    # workers elsewhere resolve a relative path on their own
-    where = str(run.root if is_remote(run.root) else Path(str(run.root)).resolve())
+    where = run.run_dir.absolute()  # workers elsewhere resolve a relative path on their own
     parts = executor.map(
         audit_task,
         [(where, name, c, executor.render_threads) for c in chunks],
@@ -250,7 +270,9 @@ def run_audit(
     return summary
 
 
-def run_audits(root: Location | str, executor: Executor, progress: Progress | None = None) -> dict:
+def run_audits(
+    root: RunDir | Location | str, executor: Executor, progress: Progress | None = None
+) -> dict:
     """Every audit of a finished run (what ``run`` does at its end); {} without labels."""
     if not FinishedRun(root).man.labels.enabled:
         return {}

@@ -7,15 +7,17 @@ uses.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 
 from datafactory.errors import ShardError
-from datafactory.io.location import Location, as_location
+from datafactory.io.location import Location
+from datafactory.io.rundir import RunDir
 from datafactory.io.schema import ARRAYS, required
 from datafactory.io.shard import checksum_problems, open_group, read_array, read_manifest
+from datafactory.manifest import LabelsSection
 
 GOTO_TOL_PX = 1e-4
 ROTATION_TOL = 1e-6
@@ -239,31 +241,32 @@ def verify_shard(zpath: Location, mpath: Location, man: dict | None) -> ShardRep
     schema = check_schema(stored, {"N": n, "H": h, "W": w, "K": n_cand}, labels_on)
     problems += [p for p in schema if p not in problems]
     problems += check_ranges(arrays, h, w)
-    labels = (man or {}).get("labels", {})
-    fraction = float(labels.get("non_exposing_fraction", 0.015))
-    # a run.json written before [labels] fallback_2d existed made 2D data with "image"
-    row = (
-        0.5 * h - 0.5
-        if labels.get("mode") == "2d" and labels.get("fallback_2d", "image") == "centre_row"
-        else None
+    labels = recorded_labels((man or {}).get("labels", {}))
+    problems += check_consistency(
+        arrays, h, w, labels.non_exposing_fraction, labels.fallback_row(h)
     )
-    problems += check_consistency(arrays, h, w, fraction, row)
     return ShardReport(name, problems)
 
 
-def verify_dataset(root: Location | str) -> list[ShardReport]:
+def recorded_labels(raw: dict) -> LabelsSection:
+    """The ``[labels]`` a run recorded, validated, with the model's defaults for what it
+    lacks; a run state written before ``fallback_2d`` existed made 2D data with
+    ``"image"``. A record that does not validate is checked against the defaults."""
+    try:
+        return LabelsSection.model_validate({"fallback_2d": "image", **raw})
+    except ValidationError:
+        return LabelsSection(fallback_2d="image")
+
+
+def verify_dataset(root: RunDir | Location | str) -> list[ShardReport]:
     """Verify every shard under ``DIR/shards`` (complete or not); one report per shard."""
-    root = as_location(root)
-    shards = root / "shards"
+    rd = RunDir.at(root)
+    shards = rd.shards_dir
     if not shards.is_dir():
         raise ShardError(
-            f"{root}: no shards/ folder; verify a directory written by `datafactory run`"
+            f"{rd}: no shards/ folder; verify a directory written by `datafactory run`"
         )
-    man = None
-    for src in ("dataset.json", "run.json"):
-        if (root / src).is_file():
-            man = json.loads((root / src).read_text()).get("manifest")
-            break
+    man = rd.recorded_manifest()
     names = sorted(
         {p.name.removesuffix(".zarr") for p in shards.glob("shard-*.zarr")}
         | {p.name.removesuffix(".manifest.json") for p in shards.glob("shard-*.manifest.json")}

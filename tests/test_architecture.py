@@ -150,7 +150,17 @@ def test_the_recorded_spawn_keys_regenerate_the_shards_generators():
 
 
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("types", "errors", "version", "seeding", "camera", "tomlpos", "manifest", "progress"),
+    (
+        "types",
+        "errors",
+        "version",
+        "seeding",
+        "camera",
+        "config",
+        "tomlpos",
+        "manifest",
+        "progress",
+    ),
     ("io", "scenes", "render", "executor", "reporting"),
     ("stages",),
     ("labels", "audits"),
@@ -164,7 +174,6 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 KNOWN_UPWARD: set[tuple[str, str]] = {
     ("manifest", "flights"),  # manifest reads flights/config.py and train/config.py
     ("manifest", "train"),
-    ("io", "pipeline"),  # io/run.py (FinishedRun) builds plans and renderers
 }
 """Edges that still point up; each is an open item of the house issue, listed so that no
 new one can join them unnoticed."""

@@ -26,8 +26,9 @@ from datafactory.executor.dask import (
     local_cluster,
 )
 from datafactory.executor.local import LocalExecutor
+from datafactory.io.rundir import RunDir
 from datafactory.manifest import load_manifest
-from datafactory.pipeline import make_shard, scene_path
+from datafactory.pipeline import make_shard
 from datafactory.progress import QuietProgress
 from datafactory.run import pending_shards, plan_run, run_dataset
 
@@ -93,7 +94,7 @@ def test_a_killed_worker_is_replaced_and_the_run_completes_identically(tmp_path)
 
 
 def _break_scene(out: Path, scene_id: int, how: str) -> None:
-    p = scene_path(out, scene_id)
+    p = RunDir(out).scene_path(scene_id)
     if how == "garbage":  # np.load fails: a SceneError, not retried
         p.write_bytes(b"not a scene")
     else:  # loads, lacks arrays: a SceneError naming what is missing (was a KeyError)

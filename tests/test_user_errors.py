@@ -216,8 +216,8 @@ def test_a_read_only_filesystem_is_one_line(tmp_path, monkeypatch):
 
     import datafactory.run as run_mod
 
-    def read_only(man, out):  # noqa: ANN001, ANN202
-        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(out / "run.json"))
+    def read_only(man, out, man_hash=None):  # noqa: ANN001, ANN202
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(out.state_path))
 
     monkeypatch.setattr(run_mod, "write_run_state", read_only)
     man = write_manifest(tmp_path, shards=1, samples=1)

@@ -34,6 +34,7 @@ from typing import TypeVar
 
 import numpy as np
 
+from datafactory.config import derive
 from datafactory.labels import LabelConfig, label_sample
 from datafactory.manifest import Manifest
 
@@ -47,28 +48,26 @@ def bench_manifest(base: Manifest | None = None) -> Manifest:
     """The fixed workload: 64 samples, K = 9, 224x224; ``base`` contributes its [scenes] only
     (each backend is then measured by :func:`with_backend`)."""
     man = Manifest()
-    upd = {
-        "run": man.run.model_copy(
-            update={
-                "name": "bench",
-                "seed": 0,
-                "shards": SHARDS,
-                "samples_per_shard": SAMPLES_PER_SHARD,
-            }
-        ),
-        "camera": man.camera.model_copy(update={"width": SIZE, "height": SIZE}),
-        "labels": man.labels.model_copy(update={"kx": GRID, "ky": GRID, "mode": "3d"}),
+    upd: dict = {
+        "run": {
+            "name": "bench",
+            "seed": 0,
+            "shards": SHARDS,
+            "samples_per_shard": SAMPLES_PER_SHARD,
+        },
+        "camera": {"width": SIZE, "height": SIZE},
+        "labels": {"kx": GRID, "ky": GRID, "mode": "3d"},
         # the audits are timed on their own (dense audit row); keep them out of samples/s
-        "audit": man.audit.model_copy(update={"density_samples": 0}),
+        "audit": {"density_samples": 0},
     }
     if base is not None:
         upd["scenes"] = base.scenes
-    return man.model_copy(update=upd)
+    return derive(man, **upd)
 
 
 def with_backend(man: Manifest, backend: str) -> Manifest:
     """``man`` rendered by ``backend``."""
-    return man.model_copy(update={"render": man.render.model_copy(update={"backend": backend})})
+    return derive(man, render={"backend": backend})
 
 
 def machine() -> dict:
@@ -207,9 +206,7 @@ def _adaptive_stride(man: Manifest) -> int:
 
 
 def _with_stride(man: Manifest, stride: int) -> Manifest:
-    return man.model_copy(
-        update={"labels": man.labels.model_copy(update={"geometric_stride": stride})}
-    )
+    return derive(man, labels={"geometric_stride": stride})
 
 
 def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
@@ -361,7 +358,7 @@ def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | No
     from datafactory.audits.density import density_sample
     from datafactory.camera import Pose
 
-    dense = man.model_copy(update={"labels": man.labels.model_copy(update={"kx": 9, "ky": 9})})
+    dense = derive(man, labels={"kx": 9, "ky": 9})
     paint81 = LabelConfig.of(dense).with_labels(method="paint", store_candidate_rgb=False)
     n = min(n, len(cap.pose))
     out: dict[str, float | None] = {}
@@ -568,7 +565,7 @@ def run_bench(
                 "k": GRID * GRID,
                 "width": SIZE,
                 "height": SIZE,
-                "scenes": man.scenes.count if not man.scenes.files else len(man.scenes.files),
+                "scenes": man.scenes.n_scenes,
                 "repeats": repeats,
                 "stage_samples": stage_samples,
             },

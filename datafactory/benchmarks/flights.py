@@ -65,13 +65,13 @@ def measure(
     manifest: Path, work: Path, flights: int, steps: int, variants: list[str], modes: list[str]
 ) -> list[dict]:
     """One row per (mode, variant): median seconds per step and the flights' pose hashes."""
+    from datafactory.config import derive
     from datafactory.flights.fly import fly_one
     from datafactory.manifest import load_manifest
     from datafactory.pipeline import make_plan, prepare_scenes
 
     base = load_manifest(manifest)
-    fc = base.flights.model_copy(update={"max_steps": steps, "stall_voxels": 0})
-    base = base.model_copy(update={"flights": fc})
+    base = derive(base, flights={"max_steps": steps, "stall_voxels": 0})
     scenes = prepare_scenes(base, work)
     rows = []
     for mode in modes:
@@ -79,13 +79,9 @@ def measure(
             policy, method = VARIANTS[name]
             man = base
             if method is not None:
-                man = base.model_copy(
-                    update={"labels": base.labels.model_copy(update={"method": method})}
-                )
+                man = derive(base, labels={"method": method})
             plan = make_plan(man, work, scenes, render_threads=1)
-            short = man.model_copy(
-                update={"flights": man.flights.model_copy(update={"max_steps": 1})}
-            )
+            short = derive(man, flights={"max_steps": 1})
             for i in range(flights):  # the scenes' renderers, voxels and probes, untimed
                 fly_one(make_plan(short, work, scenes, render_threads=1), mode, policy, i)
             step_s: list[float] = []

@@ -21,7 +21,7 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
 
     from datafactory.audits import AUDITS
     from datafactory.executor import AUDIT_CHUNK, open_executor
-    from datafactory.io.run import FinishedRun
+    from datafactory.pipeline import FinishedRun
     from datafactory.run import run_audit
 
     run = FinishedRun(run_dir)

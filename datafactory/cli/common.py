@@ -11,6 +11,7 @@ import typer
 
 from datafactory.errors import DatafactoryError, ManifestError
 from datafactory.io.location import Location, as_location
+from datafactory.io.rundir import RunDir
 
 ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
 # Output folders are locations (datafactory.io.location): a local path or a URL such as
@@ -18,12 +19,12 @@ ManifestArg = Annotated[Path, typer.Argument(help="Run manifest (TOML).")]
 DirArg = Annotated[
     Path,
     typer.Argument(
-        help="A finished run's output directory or URL (has dataset.json).", parser=as_location
+        help="A finished run's output directory or URL (has its index).", parser=as_location
     ),
 ]
 RunDirArg = Annotated[
-    Path,
-    typer.Argument(help="A run's output directory or URL (has run.json).", parser=as_location),
+    RunDir,
+    typer.Argument(help="A run's output directory or URL (has its run state).", parser=RunDir.at),
 ]
 OutOpt = Annotated[
     Path | None,
@@ -102,6 +103,6 @@ def load(manifest: Path):  # noqa: ANN201
     return load_manifest(manifest)
 
 
-def out_dir(man, out: Location | None) -> Location:  # noqa: ANN001
-    """``--out``, or ``out/<run name>``."""
-    return out if out is not None else Path("out") / man.run.name
+def out_dir(man, out: Location | None) -> RunDir:  # noqa: ANN001
+    """``--out``, or ``out/<run name>``: the run directory, made here once."""
+    return RunDir(out if out is not None else Path("out") / man.run.name)

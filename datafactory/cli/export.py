@@ -38,16 +38,16 @@ def export(
     """Export every shard of a finished run, shard by shard. Each shard's files are
     written atomically and then its marker (.done/), so a killed export resumes where
     it stopped; export.json is written last."""
-    import json
-
     from rich import progress as rp
     from rich.console import Console
 
     from datafactory.export import export_run, get_exporter
 
     exporter = get_exporter(to)  # a bad --to: one line before anything is read
-    index = run_dir / "dataset.json"
-    total = int(json.loads(index.read_text())["samples"]) if index.is_file() else 0
+    from datafactory.io.rundir import RunDir
+
+    rd = RunDir.at(run_dir)
+    total = int(rd.read_index()["samples"]) if rd.is_finished() else 0
     with rp.Progress(
         rp.TextColumn("{task.description}"),
         rp.BarColumn(),

@@ -54,13 +54,13 @@ def fly(
     from datafactory.errors import OutDirError
     from datafactory.flights.driver import run_flights
     from datafactory.flights.metrics import versus
-    from datafactory.io.location import is_url
+    from datafactory.io.location import is_remote
 
     man = load(manifest)
-    o = out_dir(man, out)
-    if is_url(str(o)):
-        raise OutDirError(f"--out {o}: flights are written to a local folder, not a URL")
-    o = Path(str(o))
+    rd = out_dir(man, out)
+    if is_remote(rd.root):
+        raise OutDirError(f"--out {rd}: flights are written to a local folder, not a URL")
+    o = Path(rd.root)
     with rp.Progress(
         rp.TextColumn("{task.description}"),
         rp.BarColumn(),

@@ -20,7 +20,7 @@ SampleOpt = Annotated[int, typer.Option("--sample", "-s", help="Sample index in 
 
 
 def _context(run_dir: Path):  # noqa: ANN202
-    from datafactory.io.run import FinishedRun
+    from datafactory.pipeline import FinishedRun
 
     return FinishedRun(run_dir)
 
@@ -42,16 +42,15 @@ def sample(
     ] = None,
 ) -> None:
     """Stage 1b: draw one shard's collision-free poses (no images); prints rejections."""
-    from datafactory.pipeline import build_scene
-    from datafactory.render.raycast import RaycastRenderer
+    from datafactory.pipeline import build_scene, scene_for_shard
+    from datafactory.render import make_renderer
     from datafactory.seeding import Stage, rng_for
     from datafactory.stages.poses import sample_poses
 
     man = load(manifest)
-    n_scenes = len(man.scenes.files) or man.scenes.count
-    scene_id = shard % n_scenes
+    scene_id = scene_for_shard(man, shard, man.scenes.n_scenes)
     scene = build_scene(man, scene_id)
-    r = RaycastRenderer(scene)
+    r = make_renderer(man.render.backend, scene)
     draws = sample_poses(
         r,
         scene.bounds,

@@ -66,16 +66,16 @@ def scenes(
         _check_scenes(man)
         return
     o = out_dir(man, out)
-    check_out(o)
-    with RunLock(o), RunProgress(man) as prog:
+    check_out(o.root)
+    with RunLock(o.root), RunProgress(man) as prog:
         plan = plan_run(man, o, scene_progress=prog.scene_done)
-    typer.echo(f"{len(plan.scene_files)} scenes in {o / 'scenes'}")
+    typer.echo(f"{len(plan.scene_files)} scenes in {o.scenes_dir}")
 
 
 def _check_scenes(man) -> None:  # noqa: ANN001 - a Manifest
     from datafactory.pipeline import check_scene
 
-    n = len(man.scenes.files) if man.scenes.files else man.scenes.count
+    n = man.scenes.n_scenes
     bad = 0
     for sid in range(n):
         c = check_scene(man, sid)
@@ -107,10 +107,11 @@ def capture(
     manifest: ManifestArg, out: OutOpt = None, workers: WorkersOpt = None, force: ForceOpt = False
 ) -> None:
     """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels."""
+    from datafactory.config import derive
     from datafactory.run import run_dataset
 
     man = load(manifest)
-    man = man.model_copy(update={"labels": man.labels.model_copy(update={"enabled": False})})
+    man = derive(man, labels={"enabled": False})
     res = run_dataset(man, out_dir(man, out), workers=workers, force=force)
     typer.echo(
         f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}"
@@ -140,32 +141,18 @@ def run(
 @domain_errors
 def label(run_dir: RunDirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None) -> None:
     """Stages 3-7: (re)compute the Goto/Lookat labels of every complete shard in DIR."""
-    import json
     from dataclasses import replace
 
     from rich import progress as rp
 
-    from datafactory.errors import ShardError
     from datafactory.executor import open_executor
     from datafactory.io.lock import RunLock
-    from datafactory.io.shard import read_manifest
-    from datafactory.manifest import parse_manifest
     from datafactory.pipeline import make_plan, relabel_shard, shard_is_complete
 
-    state = read_manifest(run_dir / "run.json")
-    if state is None:
-        raise ShardError(
-            f"{run_dir}: no run.json; label a directory written by `datafactory run` or `capture`"
-        )
-    man = parse_manifest(state["manifest"], f"{run_dir / 'run.json'} [manifest]")
-    index = run_dir / "dataset.json"
-    if not index.is_file():
-        raise ShardError(
-            f"{run_dir}: no dataset.json (the run has not finished); run it again first"
-        )
-    scene_files = json.loads(index.read_text())["scenes"]
-    plan = make_plan(man, run_dir, tuple(scene_files[k] for k in sorted(scene_files, key=int)))
-    with RunLock(run_dir):
+    man = run_dir.state_manifest("label a directory written by `datafactory run` or `capture`")
+    index = run_dir.read_index("the run has not finished; run it again first")
+    plan = make_plan(man, run_dir, run_dir.scene_files(index))
+    with RunLock(run_dir.root):
         done = [i for i in range(man.run.shards) if shard_is_complete(plan, i)]
         total = sum(man.run.samples_in_shard(i) for i in done)
         with (

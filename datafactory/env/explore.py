@@ -51,6 +51,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from datafactory.config import derive
 from datafactory.errors import ManifestError
 from datafactory.flights.fly import COLLISION_ENDS, FlightSim, StepResult, blocked_rule
 from datafactory.flights.motion import Command
@@ -187,8 +188,7 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         """The plan of seed ``seed``: the manifest's scenes, ``[run] seed = seed``."""
         if seed == self.man.run.seed:
             return self.plan
-        run = self.man.run.model_copy(update={"seed": seed})
-        return replace(self.plan, manifest=self.man.model_copy(update={"run": run}))
+        return replace(self.plan, manifest=derive(self.man, run={"seed": seed}))
 
     def _obs(self) -> dict[str, np.ndarray]:
         assert self.sim is not None and self.sim.obs is not None

@@ -68,8 +68,7 @@ class DaskExecutor:
         if not shard_ids:
             return []
         # Workers elsewhere resolve a relative OUT against their own cwd.
-        if "://" not in plan.out:
-            plan = replace(plan, out=str(Path(plan.out).resolve()))
+        plan = replace(plan, run_dir=plan.run_dir.absolute())
         return _map_shards(self.client, plan, shard_ids, task, progress, self.retries)
 
     def map(

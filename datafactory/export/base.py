@@ -25,6 +25,7 @@ from datafactory.errors import ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.card import split_of
 from datafactory.io.location import Location, as_location, write_bytes_atomic
+from datafactory.io.rundir import RunDir
 from datafactory.io.shard import open_group, read_array, read_manifest
 
 DONE = ".done"
@@ -149,11 +150,9 @@ def export_run(
 
     ``progress`` is called with the samples of each shard done (or found done).
     """
-    root = as_location(root)
-    index_path = root / "dataset.json"
-    if not index_path.is_file():
-        raise ShardError(f"{root}: not a finished run (no dataset.json); run it first")
-    index = json.loads(index_path.read_text())
+    run_dir = RunDir.at(root)
+    root = run_dir.root
+    index = run_dir.read_index("run it first")
     dest = as_location(out) if out is not None else root / "export" / exporter.name
     dest.mkdir(parents=True, exist_ok=True)
     (dest / DONE).mkdir(parents=True, exist_ok=True)

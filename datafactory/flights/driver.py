@@ -22,7 +22,8 @@ from datafactory.flights.metrics import PAPER, summarise
 from datafactory.flights.policies import resolve_policy
 from datafactory.io.atomic import remove_stale_tmp, write_json
 from datafactory.io.lock import RunLock
-from datafactory.io.outdir import RUN_STATE, check_out, is_ours, wipe
+from datafactory.io.outdir import check_out, is_ours, wipe
+from datafactory.io.rundir import RunDir
 from datafactory.manifest import Manifest
 from datafactory.pipeline import make_plan, prepare_scenes
 from datafactory.run import check_out_dir
@@ -36,7 +37,7 @@ Task = tuple[str, str, int]
 
 def _state(out: Path) -> dict | None:
     try:
-        rec = json.loads((out / RUN_STATE).read_text())
+        rec = json.loads(RunDir(out).state_path.read_text())
     except (OSError, ValueError):
         return None
     return rec if isinstance(rec, dict) else None
@@ -108,17 +109,14 @@ def run_flights(
     n = n_flights or man.flights.count
     check_out(out, force)
     check_fly_out(out)
+    rd, man_hash = RunDir(out), man.hash()
     with RunLock(out):
-        check_out_dir(man, out, force)
+        check_out_dir(man, rd, force, man_hash)
         if force and is_ours(out):
             wipe(out)
             remove_flights(out)
-        out.mkdir(parents=True, exist_ok=True)
-        write_json(
-            out / RUN_STATE,
-            {"manifest_hash": man.hash(), "manifest": man.resolved(), "command": COMMAND},
-        )
-        plan = make_plan(man, out.resolve(), prepare_scenes(man, out))
+        rd.write_state({"manifest_hash": man_hash, "manifest": man.resolved(), "command": COMMAND})
+        plan = make_plan(man, rd.absolute(), prepare_scenes(man, rd), manifest_hash=man_hash)
         keys: dict[tuple[str, str], str] = {
             (m, p): flight_key(man, m, p) for m in man.flights.modes for p in names
         }

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from datafactory.camera import Pose
+from datafactory.config import derive
 from datafactory.flights.config import FlightsSection
 from datafactory.flights.dynamics import make_dynamics
 from datafactory.flights.motion import Collider, Command, next_pose, turn_toward_deeper_half
@@ -186,7 +187,7 @@ class FlightSim:
         self.dynamics = make_dynamics(self.renderer, self.fc)
         # a body's start keeps its radius from every surface (the pose sampler's check)
         poses = man.poses.with_body(self.dynamics.body_radius_m)
-        starts = man if poses is man.poses else man.model_copy(update={"poses": poses})
+        starts = man if poses is man.poses else derive(man, poses=poses)
         self.pose = start_pose(self.renderer, starts, mode, index)
         self.target = target_point(self.renderer, man, mode, self.pose.t, index)
         self.vox = scene_voxels(self.renderer.scene, self.fc.voxel_m)

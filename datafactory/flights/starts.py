@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from datafactory.camera import Pose
+from datafactory.config import derive
 from datafactory.errors import SceneError
 from datafactory.flights.scene import per_scene
 from datafactory.manifest import Manifest
@@ -81,7 +82,7 @@ def start_pose(renderer: Renderer, man: Manifest, mode: str, index: int) -> Pose
     """
     cfg = man.poses
     if mode == "2d":  # the same draws, so the same positions and yaws as in 3D
-        cfg = cfg.model_copy(update={"pitch_deg": (0.0, 0.0), "roll_deg": (0.0, 0.0)})
+        cfg = derive(cfg, pitch_deg=(0.0, 0.0), roll_deg=(0.0, 0.0))
     lo, hi = man.flights.start_height_m
     floors = scene_floors(renderer.scene)
     rng = rng_for(man.run.seed, Stage.FLIGHTS, index, START_SLOT)

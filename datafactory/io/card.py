@@ -7,7 +7,7 @@ scenes with their source and licence, the arrays (from :data:`datafactory.io.sch
 how to load it, a preview. It lists only the shards the index lists, so nothing that is
 incomplete; both files are written atomically (one PUT on an object store).
 
-The scene split, ``dataset.json``'s ``"split": {"train": [...], "validation": [...]}``, is
+The scene split, the run index's ``"split": {"train": [...], "validation": [...]}``, is
 :func:`scene_split`: seeded by the run seed, so every run of a manifest splits the same.
 """
 
@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from datafactory.io.location import Location, is_remote, write_bytes_atomic
+from datafactory.io.rundir import INDEX
 from datafactory.io.schema import ARRAYS, SCHEMA, ArraySpec
 from datafactory.seeding import Stage, rng_for
 
@@ -321,7 +322,7 @@ def card_text(
         "## Manifest",
         "",
         f"- manifest hash: `{index.get('manifest_hash', '?')}` (sha256 of the resolved manifest; "
-        "the whole manifest is in `dataset.json` under `manifest`)",
+        f"the whole manifest is in `{INDEX}` under `manifest`)",
         f"- run seed: {run.get('seed')}; every sample's seed tuple is in its shard's manifest "
         "(`shards/shard-NNNNN.manifest.json`)",
         f"- labels: {_labels_text(lab)}",
@@ -333,7 +334,7 @@ def card_text(
     ]
     if split:
         lines.append(
-            f"- split by scene (seeded by the run seed; `dataset.json` `split`): train "
+            f"- split by scene (seeded by the run seed; `{INDEX}` `split`): train "
             f"{by_split['train']} samples from scenes {split['train']}, validation "
             f"{by_split['validation']} samples from scenes {split['validation']}"
         )

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 
 import numpy as np
 import zarr
 
-from datafactory.errors import ShardError
-from datafactory.io.location import Location, as_location
-from datafactory.io.shard import SHARD_LEVEL_ARRAYS, open_group, read_array
+from datafactory.io.location import Location
+from datafactory.io.rundir import RunDir
+from datafactory.io.shard import SHARD_LEVEL_ARRAYS, read_array
 
 
 class Dataset:
@@ -22,14 +21,12 @@ class Dataset:
     >>> depth = ds.array("depth")                # (N, H, W) over all shards  # doctest: +SKIP
     """
 
-    def __init__(self, root: str | Location) -> None:
-        self.root = as_location(root)
-        index_path = self.root / "dataset.json"
-        if not index_path.is_file():
-            raise ShardError(f"{self.root}: not a finished dataset (no dataset.json)")
-        self.index = json.loads(index_path.read_text())
+    def __init__(self, root: str | Location | RunDir) -> None:
+        self.run_dir = RunDir.at(root)
+        self.root = self.run_dir.root
+        self.index = self.run_dir.read_index()
         self.manifest: dict = self.index["manifest"]
-        self._groups = [open_group(self.root / s["path"]) for s in self.index["shards"]]
+        self._groups = self.run_dir.shard_groups(self.index)
         self._sizes = [int(s["samples"]) for s in self.index["shards"]]
         self._offsets = np.concatenate([[0], np.cumsum(self._sizes)]).astype(np.int64)
 
@@ -86,5 +83,5 @@ class Dataset:
         return np.concatenate([read_array(g, name) for g in self._groups])
 
 
-def open_dataset(root: str | Location) -> Dataset:
-    return Dataset(as_location(root))
+def open_dataset(root: str | Location | RunDir) -> Dataset:
+    return Dataset(root)

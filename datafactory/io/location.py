@@ -69,6 +69,12 @@ def is_remote(loc: Location) -> TypeIs[UPath]:
     return not isinstance(loc, Path) and is_url(str(loc))
 
 
+def absolute(loc: Location) -> Location:
+    """``loc`` named so that another process (a worker elsewhere) finds it: a local path
+    resolved against this working directory; a URL as it is."""
+    return loc if is_remote(loc) else Path(loc).resolve()
+
+
 P = TypeVar("P", bound=Path)
 
 

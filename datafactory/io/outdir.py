@@ -13,24 +13,24 @@ that is the working directory, one of its parents, the home directory or ``/``.
 
 from __future__ import annotations
 
-import json
 import os
 import re
 from pathlib import Path
 
 from datafactory.errors import OutDirError
 from datafactory.io.location import Location, is_remote, remove_tree
+from datafactory.io.rundir import INDEX, RUN_STATE, RunDir
 
-RUN_STATE = "run.json"
 LOCK = ".lock"
+_INDEX, _STATE = re.escape(INDEX), re.escape(RUN_STATE)
 
 OWNED: dict[str, tuple[str, ...]] = {
     # folder of OUT ('' = OUT itself) -> regular expressions of the names datafactory gives
     "": (
-        r"dataset\.json",
-        r"run\.json",
+        _INDEX,
+        _STATE,
         r"\.lock",
-        r"\.(dataset|run)\.json\.tmp-.*",
+        rf"\.({_INDEX}|{_STATE})\.tmp-.*",
         r"README\.md",  # the dataset card (io/card.py) and its picture
         r"preview\.png",
         r"\.(README\.md|preview\.png)\.tmp-.*",
@@ -58,11 +58,7 @@ def _owned(folder: str, name: str) -> bool:
 
 def is_ours(out: Location) -> bool:
     """True when ``OUT/run.json`` is a run state datafactory wrote."""
-    try:
-        rec = json.loads((out / RUN_STATE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(rec, dict) and isinstance(rec.get("manifest_hash"), str) and "manifest" in rec
+    return RunDir(out).is_ours()
 
 
 def _dangerous(out: Path) -> str | None:

@@ -116,7 +116,7 @@ ARRAYS: tuple[ArraySpec, ...] = (
         "int32",
         "capture",
         "scene index",
-        "the scene the sample was captured in: a key of dataset.json 'scenes' "
+        "the scene the sample was captured in: a key of the run index's 'scenes' "
         "(OUT/scenes/scene-NNNNN.npz)",
     ),
     ArraySpec(

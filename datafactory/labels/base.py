@@ -15,6 +15,7 @@ from typing import Protocol
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
+from datafactory.config import derive
 from datafactory.labels.weighting import goto_lookat
 from datafactory.manifest import LabelsSection, Manifest
 from datafactory.render.base import Renderer
@@ -44,7 +45,7 @@ class LabelConfig:
 
     def with_labels(self, **update: object) -> LabelConfig:
         """This config with some ``[labels]`` settings changed (e.g. the audit's grids)."""
-        return replace(self, labels=self.labels.model_copy(update=update))
+        return replace(self, labels=derive(self.labels, **update))
 
 
 @dataclass(frozen=True)

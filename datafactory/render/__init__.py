@@ -42,6 +42,13 @@ def _load(spec: str) -> Any:
     return getattr(importlib.import_module(module), name)
 
 
+def estimate_bytes(backend: str, scene: SceneMesh) -> int:
+    """Bytes a ``backend`` renderer of ``scene`` will hold (:attr:`Renderer.nbytes`), before
+    it is built."""
+    cls: type[Renderer] = _load(BACKENDS[backend])
+    return cls.bytes_for(scene)
+
+
 def make_renderer(
     backend: str,
     scene: SceneMesh,
@@ -72,6 +79,7 @@ __all__ = [
     "Hits",
     "PaintOverlay",
     "Renderer",
+    "estimate_bytes",
     "make_renderer",
     "prepare_backend",
 ]

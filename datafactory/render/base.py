@@ -175,7 +175,12 @@ class Renderer(Protocol):
     @property
     def nbytes(self) -> int:
         """Bytes this renderer holds (its scene, acceleration structure and tables), as
-        estimated for a per-process cache bounded by memory."""
+        estimated for a per-process cache bounded by memory: ``bytes_for(scene)``."""
+        ...
+
+    @staticmethod
+    def bytes_for(scene: SceneMesh) -> int:
+        """:attr:`nbytes` of a renderer of ``scene``, before it is built."""
         ...
 
     def cast(self, origins: F64, dirs: F64) -> Hits:

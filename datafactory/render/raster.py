@@ -154,10 +154,14 @@ class RasterRenderer:
 
     @property
     def nbytes(self) -> int:
+        return self.bytes_for(self.scene)
+
+    @staticmethod
+    def bytes_for(scene: SceneMesh) -> int:
         """The scene's arrays, the ray caster's BVH (every run casts poses with it) and the
         z-buffer's copies."""
         per_tri = BVH_BYTES_PER_TRIANGLE + RASTER_BYTES_PER_TRIANGLE
-        return self.scene.nbytes + per_tri * len(self.scene.faces)
+        return scene.nbytes + per_tri * len(scene.faces)
 
     # -- pinhole views ------------------------------------------------------------
     def _backface(self, views: Views, faces: I64 | None = None) -> np.ndarray:

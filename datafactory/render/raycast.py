@@ -174,8 +174,12 @@ class RaycastRenderer:
 
     @property
     def nbytes(self) -> int:
+        return self.bytes_for(self.scene)
+
+    @staticmethod
+    def bytes_for(scene: SceneMesh) -> int:
         """The scene's arrays plus :data:`BVH_BYTES_PER_TRIANGLE` per triangle."""
-        return self.scene.nbytes + BVH_BYTES_PER_TRIANGLE * len(self.scene.faces)
+        return scene.nbytes + BVH_BYTES_PER_TRIANGLE * len(scene.faces)
 
     # -- queries -----------------------------------------------------------------
     def face_planes(self) -> I64:
