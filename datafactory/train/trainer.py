@@ -111,10 +111,17 @@ def end_to_end(cfg: TrainSection) -> bool:
 
 
 def epoch_order(n: int, seed: int, epoch: int, limit: int | None) -> np.ndarray:
-    """Positions 0..n-1 in epoch ``epoch``'s order (the first ``limit`` of them)."""
+    """Positions 0..n-1 in epoch ``epoch``'s order: the first ``limit`` of them, or, where
+    ``limit`` exceeds n, permutation after permutation up to ``limit`` (an epoch is then
+    ``limit`` samples whatever the pool's size: the same budget at every size of a
+    dataset-size curve)."""
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ORDER_KEY, epoch)))
     order = rng.permutation(n)
-    return order[:limit] if limit is not None else order
+    if limit is None:
+        return order
+    while order.size < limit and n > 0:
+        order = np.concatenate([order, rng.permutation(n)])
+    return order[:limit]
 
 
 def _sgd(params: Any, cfg: TrainSection) -> torch.optim.SGD:

@@ -285,3 +285,12 @@ def test_a_split_in_dataset_json_is_used_and_a_subset_draws_from_its_train_scene
     assert info["split"] == "dataset.json split"
     assert (info["train_scenes"], info["val_scenes"]) == ([0, 2, 3], [1])
     assert info["train_samples"] == 5 and info["val_samples"] == 4
+
+
+def test_an_epoch_is_samples_per_epoch_long_whatever_the_pools_size():
+    from datafactory.train.trainer import epoch_order
+
+    short = epoch_order(5, 0, 1, 12)
+    assert short.size == 12 and set(short[:5].tolist()) == set(range(5))  # whole passes first
+    assert np.array_equal(epoch_order(5, 0, 1, 12), short)
+    assert np.array_equal(epoch_order(10, 0, 1, 4), epoch_order(10, 0, 1, None)[:4])
