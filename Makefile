@@ -25,7 +25,7 @@ $(STAMP): pyproject.toml
 	[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[dev,train]'
-	$(BIN)/python -c 'from datafactory.render import prepare_backend; prepare_backend("raster")'  # compile the z-buffer once
+	$(BIN)/python -c 'from datafactory.render import prepare_backend; prepare_backend("raster"); from datafactory.flights.scene import warm_up; warm_up()'  # compile the numba kernels once
 	touch $(STAMP)
 
 run: setup

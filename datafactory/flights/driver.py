@@ -133,6 +133,12 @@ def run_flights(
         # Longest first (the oracle renders a dozen views a step), so no worker is left
         # with a long tail; results come back in the order given.
         order = sorted(todo, key=lambda t: (t[1] != "nbv", t))
+        if scheduler is None:  # compile the numba kernels once, before local workers start
+            from datafactory.flights.scene import warm_up
+            from datafactory.render import prepare_backend
+
+            prepare_backend(man.render.backend)
+            warm_up()
         with open_executor(workers, scheduler, len(order), man.render.threads) as ex:
             run_plan = replace(plan, render_threads=ex.render_threads)
             recs = ex.map(
