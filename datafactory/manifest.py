@@ -18,8 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, mode
 from pydantic_core import ErrorDetails
 
 from datafactory.config import derive
+from datafactory.config.flights import FlightsSection
 from datafactory.errors import ManifestError
-from datafactory.flights.config import FlightsSection
 from datafactory.train.config import TrainSection
 
 # Strict scalars: a TOML string, boolean or float is never coerced into an int (or a
@@ -300,25 +300,27 @@ HASH_EXCLUDED_SECTIONS: tuple[str, ...] = ("train", "flights")
 """Sections that configure work done *with* a finished dataset (not the dataset itself):
 never part of the manifest hash, so changing them never invalidates shards."""
 
-HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = {
-    ("render", "backend"): "raycast",
-    ("scenes", "allow_outside_paths"): False,
-    ("scenes", "max_triangles"): 5_000_000,
-    ("scenes", "draw"): "cycle",
-    ("poses", "body_radius_m"): 0.0,
-    ("scenes.procedural", "storeys"): [1, 1],
-    ("scenes.procedural", "stair_width_m"): 0.8,
-    ("scenes.procedural", "atrium_probability"): 0.0,
-    ("scenes.procedural", "furniture_set"): "basic",
-    ("scenes.procedural", "photo_texture_probability"): 0.0,
-}
-"""Settings added after the first release, with the value that makes the first release's
-data: they enter the manifest hash only when set to something else, so an OUT made by an
-earlier version from the same settings keeps its hash and resumes. ``[render] backend``
+ADDED_AFTER_FIRST_RELEASE: tuple[tuple[str, str], ...] = (
+    ("render", "backend"),
+    ("scenes", "allow_outside_paths"),
+    ("scenes", "max_triangles"),
+    ("scenes", "draw"),
+    ("poses", "body_radius_m"),
+    ("scenes.procedural", "storeys"),
+    ("scenes.procedural", "stair_width_m"),
+    ("scenes.procedural", "atrium_probability"),
+    ("scenes.procedural", "furniture_set"),
+    ("scenes.procedural", "photo_texture_probability"),
+)
+"""Settings added after the first release: they enter the manifest hash only when set
+away from the value that makes the first release's data (:data:`HASH_OMITTED_AT_DEFAULT`),
+so an OUT made by an earlier version from the same settings keeps its hash and resumes. A
+section may be a dotted path to a nested table (``scenes.procedural``)."""
+
+FIRST_RELEASE_NOT_DEFAULT: dict[tuple[str, str], object] = {("render", "backend"): "raycast"}
+"""The one added setting whose default is not the first release's data: ``[render] backend``
 defaults to ``"raster"`` since it was added, so it enters the hash unless set to
-``"raycast"``: an OUT of the first release resumes with ``backend = "raycast"``. A section may be a dotted path
-to a nested table (``scenes.procedural``); values are compared as resolved JSON (a tuple
-is a list)."""
+``"raycast"`` (an OUT of the first release resumes with ``backend = "raycast"``)."""
 
 IMPORT_FIRST_RELEASE: dict[str, object] = {"up_axis": "z", "appearance": "face"}
 """``[scenes]`` settings of imported scenes whose default changed (``up_axis = "auto"``,
@@ -350,9 +352,7 @@ class Manifest(_Strict):
         for section in HASH_EXCLUDED_SECTIONS:
             data.pop(section, None)
         for (section, key), default in HASH_OMITTED_AT_DEFAULT.items():
-            table = data
-            for part in section.split("."):  # "scenes.procedural": a nested table
-                table = table[part]
+            table = _table(data, section)
             if table.get(key, default) == default:
                 table.pop(key, None)
         labels = data["labels"]
@@ -367,6 +367,29 @@ class Manifest(_Strict):
             scenes.pop("appearance")
         blob = json.dumps(data, sort_keys=True, separators=(",", ":")).encode()
         return hashlib.sha256(blob).hexdigest()
+
+
+def _table(data: dict, section: str) -> dict:
+    """The table ``section`` (a dotted path: ``scenes.procedural``) of a resolved manifest."""
+    for part in section.split("."):
+        data = data[part]
+    return data
+
+
+def _hash_omitted() -> dict[tuple[str, str], object]:
+    defaults = Manifest().resolved()  # the models' own defaults, as resolved JSON
+    return {
+        (section, key): FIRST_RELEASE_NOT_DEFAULT.get(
+            (section, key), _table(defaults, section)[key]
+        )
+        for section, key in ADDED_AFTER_FIRST_RELEASE
+    }
+
+
+HASH_OMITTED_AT_DEFAULT: dict[tuple[str, str], object] = _hash_omitted()
+"""(section, key) of :data:`ADDED_AFTER_FIRST_RELEASE` -> the value at which it stays out
+of the hash: the model's default, or :data:`FIRST_RELEASE_NOT_DEFAULT`'s; values compared
+as resolved JSON (a tuple is a list)."""
 
 
 def _loc(loc: tuple) -> str:

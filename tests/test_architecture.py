@@ -172,8 +172,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 "Seams"): a package imports only from its own layer or below."""
 
 KNOWN_UPWARD: set[tuple[str, str]] = {
-    ("manifest", "flights"),  # manifest reads flights/config.py and train/config.py
-    ("manifest", "train"),
+    ("manifest", "train"),  # manifest reads train/config.py
 }
 """Edges that still point up; each is an open item of the house issue, listed so that no
 new one can join them unnoticed."""

@@ -185,3 +185,30 @@ def test_the_2d_fallback_setting_enters_the_hash_only_for_2d_labels():
     three = load_manifest(root / "manifests/smoke.toml")
     assert three.labels.mode == "3d"
     assert three.hash() == _image_fallback(three).hash()  # no effect in 3D, no new hash
+
+
+def test_the_hash_rules_come_from_the_models_defaults():
+    """A setting added after the first release stays out of the hash at its model's
+    default (``[render] backend`` at the first release's ``raycast``), set or not."""
+    from datafactory.manifest import (
+        ADDED_AFTER_FIRST_RELEASE,
+        FIRST_RELEASE_NOT_DEFAULT,
+        HASH_OMITTED_AT_DEFAULT,
+        Manifest,
+        parse_manifest,
+    )
+
+    defaults = Manifest().resolved()
+    assert set(HASH_OMITTED_AT_DEFAULT) == set(ADDED_AFTER_FIRST_RELEASE)
+    first = parse_manifest({"render": {"backend": "raycast"}})
+    for (section, key), value in HASH_OMITTED_AT_DEFAULT.items():
+        table = defaults
+        for part in section.split("."):
+            table = table[part]
+        assert value == FIRST_RELEASE_NOT_DEFAULT.get((section, key), table[key])
+        data: dict = {"render": {"backend": "raycast"}}
+        inner = data
+        for part in section.split("."):
+            inner = inner.setdefault(part, {})
+        inner[key] = value
+        assert parse_manifest(data).hash() == first.hash(), (section, key)

@@ -1,5 +1,5 @@
-"""Configuration below the manifest: :func:`derive`, the one way to make a changed copy of
-a manifest or one of its sections.
+"""Section models of the manifest that live in modules of their own (``[flights]``), and
+:func:`derive`, the one way to make a changed copy of a configuration.
 
 Bottom layer: nothing here imports datafactory above ``errors``.
 """

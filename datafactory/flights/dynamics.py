@@ -38,7 +38,7 @@ from typing import Protocol
 import numpy as np
 
 from datafactory.camera import Pose
-from datafactory.flights.config import FlightsSection
+from datafactory.config.flights import FlightsSection
 from datafactory.flights.motion import Collider, heading_yaw, yaw_matrix
 from datafactory.render.base import Renderer
 from datafactory.types import F64

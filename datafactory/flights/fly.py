@@ -26,7 +26,7 @@ import numpy as np
 
 from datafactory.camera import Pose
 from datafactory.config import derive
-from datafactory.flights.config import FlightsSection
+from datafactory.config.flights import FlightsSection
 from datafactory.flights.dynamics import make_dynamics
 from datafactory.flights.motion import Collider, Command, next_pose, turn_toward_deeper_half
 from datafactory.flights.painted import PaintedSurface, surface_probes
