@@ -426,7 +426,7 @@ def _allowed_keys(loc: tuple) -> list[str]:
     return sorted(model.model_fields)
 
 
-def _sections(model: type[BaseModel] = Manifest, at: tuple[str, ...] = ()):  # noqa: ANN202
+def _sections(model: type[BaseModel] = Manifest, at: tuple[str, ...] = ()):
     """Every table of the manifest with its model: ``(("scenes", "procedural"), model)``."""
     yield at, model
     for name, field in model.model_fields.items():

@@ -75,7 +75,7 @@ def room() -> SceneMesh:
     return box_room()
 
 
-def cam_pose(pos, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0):  # noqa: ANN001, ANN201
+def cam_pose(pos, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0):
     """A :class:`~datafactory.camera.Pose` at ``pos`` (metres) with yaw/pitch/roll in radians (z up)."""
     from datafactory.camera import Pose, rotation_from_ypr
 
@@ -85,7 +85,7 @@ def cam_pose(pos, yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0):  # n
     return Pose(T)
 
 
-def paint_overlay(renderer, depth_m, intr, pose, cfg=None):  # noqa: ANN001, ANN201
+def paint_overlay(renderer, depth_m, intr, pose, cfg=None):
     """(PaintMesh, overlay) of a capture, painted with ``cfg`` (default LabelsSection())."""
     from datafactory.manifest import LabelsSection
     from datafactory.stages.paint import paint

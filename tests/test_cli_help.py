@@ -12,7 +12,7 @@ from datafactory.cli import app
 runner = CliRunner()
 
 
-def cli(*args: str):  # noqa: ANN201
+def cli(*args: str):
     return runner.invoke(app, list(args), env={"CI": "1", "NO_COLOR": "1", "COLUMNS": "200"})
 
 

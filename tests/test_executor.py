@@ -56,7 +56,7 @@ def test_same_checksums_in_process_and_on_dask_with_1_or_2_workers(reference, tm
     for workers in (1, 2):
         prog_box = {}
 
-        def factory(m, box=prog_box):  # noqa: ANN001, ANN202
+        def factory(m, box=prog_box):
             box["p"] = QuietProgress(m)
             return box["p"]
 

@@ -153,7 +153,7 @@ def test_the_procedural_config_is_declared_once():
     assert ScenesSection.model_fields["procedural"].annotation is ProceduralConfig
 
 
-def _raycast(man):  # noqa: ANN001, ANN202
+def _raycast(man):
     return man.model_copy(update={"render": man.render.model_copy(update={"backend": "raycast"})})
 
 
@@ -176,7 +176,7 @@ def test_the_checked_in_manifests_keep_the_hash_of_the_first_release_on_the_ray_
         assert man.hash().startswith(now[name]), name
 
 
-def _image_fallback(man):  # noqa: ANN001, ANN202
+def _image_fallback(man):
     return man.model_copy(update={"labels": man.labels.model_copy(update={"fallback_2d": "image"})})
 
 

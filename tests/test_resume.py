@@ -35,7 +35,7 @@ from datafactory.run import run_dataset
 runner = CliRunner()
 
 
-def cli_run(man: Path, out: Path, *extra: str):  # noqa: ANN201
+def cli_run(man: Path, out: Path, *extra: str):
     return runner.invoke(
         app,
         ["run", str(man), "--out", str(out), "--workers", "0", *extra],

@@ -17,11 +17,11 @@ from datafactory.io.shard import shard_paths
 runner = CliRunner()
 
 
-def cli(*args: str):  # noqa: ANN201
+def cli(*args: str):
     return runner.invoke(app, list(args), env={"CI": "1", "NO_COLOR": "1"})
 
 
-def one_line(res) -> str:  # noqa: ANN001
+def one_line(res) -> str:
     assert res.exit_code == 2, res.output
     lines = [ln for ln in res.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
@@ -184,7 +184,7 @@ def test_the_index_never_lists_a_shard_being_made_again(tmp_path, monkeypatch):
     chunk = next(p for p in (zpath / "rgb").rglob("*") if p.is_file() and p.name != "zarr.json")
     chunk.write_bytes(b"\0" * 16)  # damaged: the checksum fails, so the run redoes it
 
-    def dies(plan, shard_id, progress=None):  # noqa: ANN001, ANN202
+    def dies(plan, shard_id, progress=None):
         raise ShardError("killed mid-redo")
 
     monkeypatch.setattr(run_mod, "make_shard", dies)
@@ -216,7 +216,7 @@ def test_a_read_only_filesystem_is_one_line(tmp_path, monkeypatch):
 
     import datafactory.run as run_mod
 
-    def read_only(man, out, man_hash=None):  # noqa: ANN001, ANN202
+    def read_only(man, out, man_hash=None):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(out.state_path))
 
     monkeypatch.setattr(run_mod, "write_run_state", read_only)

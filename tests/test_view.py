@@ -32,11 +32,11 @@ def run_dir(tmp_path_factory):
     return out
 
 
-def _invoke(*args):  # noqa: ANN002, ANN202
+def _invoke(*args):
     return CliRunner().invoke(app, [str(a) for a in args], env={"DISPLAY": None, "CI": "1"})
 
 
-def _read(path) -> dict[str, dict[str, list]]:  # noqa: ANN001
+def _read(path) -> dict[str, dict[str, list]]:
     """Every entity of an .rrd and its components' values, by rerun's reader."""
     from rerun.chunk import RrdReader
 

@@ -131,7 +131,7 @@ def interior_textures() -> list[np.ndarray]:
     return [cool_texture(64, 64, seed=10 + k, cell=8) for k in range(len(interior_surfaces()))]
 
 
-def write_interior_glb(path) -> None:  # noqa: ANN001
+def write_interior_glb(path) -> None:
     """The interior as a glTF binary: one node per surface, y-up (glTF's axes), PNGs inside."""
     import trimesh
     from PIL import Image
@@ -155,7 +155,7 @@ def write_interior_glb(path) -> None:  # noqa: ANN001
     scene.export(path)
 
 
-def write_interior_obj(folder) -> object:  # noqa: ANN001
+def write_interior_obj(folder) -> object:
     """The interior as room.obj + room.mtl + one PNG per surface (z-up, Kd 1 1 1)."""
     from PIL import Image
 
@@ -183,7 +183,7 @@ def _lum(rgb: np.ndarray) -> np.ndarray:
     return 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
 
 
-def surface_correlations(rgb, depth_m, pose, intr, min_pixels: int = 30) -> list[float]:  # noqa: ANN001
+def surface_correlations(rgb, depth_m, pose, intr, min_pixels: int = 30) -> list[float]:
     """Pearson correlation, per interior surface seen by >= ``min_pixels`` pixels, of a
     capture's luminance with its texture's level-0 luminance at each pixel's UV (from the
     back-projected point, the surface's plane and its UV axes: no renderer involved)."""

@@ -90,7 +90,7 @@ def quiet_env(**extra: str) -> dict[str, str]:
 
 def wait_for(
     cond, timeout_s: float, what: str, proc: subprocess.Popen | None = None, poll_s: float = 0.02
-):  # noqa: ANN001, ANN201
+):
     """Poll ``cond()`` until truthy; fail after ``timeout_s`` (or if ``proc`` exits first)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

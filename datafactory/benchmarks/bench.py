@@ -100,7 +100,7 @@ def machine() -> dict:
 T = TypeVar("T")
 
 
-def _counter(frame, threshold: float) -> Callable[[], object]:  # noqa: ANN001
+def _counter(frame, threshold: float) -> Callable[[], object]:
     """The reference ΔE count of one rendered candidate, as a thunk to time."""
     from datafactory.render.base import PAINT_RGB
     from datafactory.stages.count import count_unseen
@@ -114,7 +114,7 @@ def _timed(fn: Callable[[], T]) -> tuple[float, T]:
     return time.perf_counter() - t0, out
 
 
-def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN001
+def stage_costs(plan, n_samples: int) -> dict[str, float | None]:
     """Seconds per sample of each stage, on the first shard's captures, one thread."""
     from datafactory.camera import Pose
     from datafactory.pipeline import renderer_for
@@ -140,7 +140,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN00
         pose = Pose(cap.pose[i])
         bp += _timed(lambda: backproject_depth(cap.depth_m[i], intr, pose))[0]  # noqa: B023
 
-        def painted():  # noqa: ANN202
+        def painted():
             pm = paint_reference(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
             ov = r.make_overlay(pm.vertices, pm.faces)
             if r.culls_overlay:  # a paint BVH, built on first use: inside the clock
@@ -173,7 +173,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:  # noqa: ANN00
     return t
 
 
-def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # noqa: ANN001
+def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:
     """Seconds per sample of the geometric labeller, exact (stride 1) and adaptive (the
     manifest's ``geometric_stride``, 4 by default; 4 if the manifest says 1)."""
     stride = _adaptive_stride(man)
@@ -191,7 +191,7 @@ def _geometric_cost(r, intr, cap, man: Manifest) -> dict[str, float | None]:  # 
     return out
 
 
-def _geometric(r, intr, depth, pose, man: Manifest, stats: dict | None = None):  # noqa: ANN001, ANN202
+def _geometric(r, intr, depth, pose, man: Manifest, stats: dict | None = None):
     """The geometric labeller's labels (exact or adaptive by the manifest's stride),
     counting rays cast into ``stats``."""
     from datafactory.labels.base import label_sample as skeleton
@@ -209,7 +209,7 @@ def _with_stride(man: Manifest, stride: int) -> Manifest:
     return derive(man, labels={"geometric_stride": stride})
 
 
-def adaptive_error(plan, n_samples: int) -> dict:  # noqa: ANN001
+def adaptive_error(plan, n_samples: int) -> dict:
     """How far the adaptive geometric labeller's labels are from the exact ones (not
     timed), on ``n_samples`` captures spread over the run's shards (so over its scenes):
     rays cast per pixel, and the Goto / Lookat distance (pixels) and unseen-count error
@@ -265,7 +265,7 @@ class LabelDiff:
         self.count_rel: list[float] = []
         self.flips = 0
 
-    def add(self, ref, other) -> None:  # noqa: ANN001 - two SampleLabels
+    def add(self, ref, other) -> None:  # two SampleLabels
         self.goto.append(float(np.hypot(*(other.goto - ref.goto))))
         self.lookat.append(float(np.hypot(*(other.lookat - ref.lookat))))
         self.flips += int(other.non_exposing != ref.non_exposing)
@@ -284,7 +284,7 @@ class LabelDiff:
         }
 
 
-def backend_agreement(plan, n_samples: int, backend: str, reference: str = "raycast") -> dict:  # noqa: ANN001
+def backend_agreement(plan, n_samples: int, backend: str, reference: str = "raycast") -> dict:
     """How far ``backend``'s views and labels are from ``reference``'s (not timed), on
     ``n_samples`` captures spread over the run's shards: per capture view, the share of
     pixels both hit or both miss, and of the pixels both hit, the share whose depths agree
@@ -352,7 +352,7 @@ def backend_agreement(plan, n_samples: int, backend: str, reference: str = "rayc
     }
 
 
-def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:  # noqa: ANN001
+def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | None]:
     """K = 81: the default paint labeller at a 9x9 grid, and `audit density`'s own sample."""
     from datafactory.audits import AuditConfig
     from datafactory.audits.density import density_sample
@@ -393,7 +393,7 @@ def _dense_cost(r, intr, cap, man: Manifest, n: int = 2) -> dict[str, float | No
     return out
 
 
-def _fresh_plan(man: Manifest, root: Path, name: str, scenes: Path):  # noqa: ANN202
+def _fresh_plan(man: Manifest, root: Path, name: str, scenes: Path):
     from datafactory.run import plan_run, write_run_state
 
     out = root / name
@@ -719,7 +719,7 @@ def _min(mm: dict) -> float:
     return float(mm["min"]) if "min" in mm else float(mm["median"])
 
 
-def _backend_table(per: dict, workload: dict):  # noqa: ANN202 - a rich Table
+def _backend_table(per: dict, workload: dict):  # a rich Table
     """Every backend's stage costs and samples/s side by side, with the ratio to the ray
     caster's."""
     from rich.table import Table

@@ -19,7 +19,7 @@ from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.poses import sample_poses
 
 
-def _pybullet_depth(scene, intr: Intrinsics, poses, near: float = 0.05, far: float = 50.0):  # noqa: ANN001, ANN202
+def _pybullet_depth(scene, intr: Intrinsics, poses, near: float = 0.05, far: float = 50.0):
     import pybullet as p
 
     cid = p.connect(p.DIRECT)

@@ -75,11 +75,11 @@ def fail_each(exc: ManifestError) -> NoReturn:
     raise typer.Exit(2)
 
 
-def domain_errors(fn):  # noqa: ANN001, ANN201
+def domain_errors(fn):
     """A command that turns a :class:`DatafactoryError` into one line and exit code 2."""
 
     @functools.wraps(fn)
-    def wrapper(*args, **kwargs):  # noqa: ANN202
+    def wrapper(*args, **kwargs):
         try:
             return fn(*args, **kwargs)
         except DatafactoryError as exc:
@@ -97,12 +97,12 @@ def domain_errors(fn):  # noqa: ANN001, ANN201
     return wrapper
 
 
-def load(manifest: Path):  # noqa: ANN201
+def load(manifest: Path):
     from datafactory.manifest import load_manifest
 
     return load_manifest(manifest)
 
 
-def out_dir(man, out: Location | None) -> RunDir:  # noqa: ANN001
+def out_dir(man, out: Location | None) -> RunDir:
     """``--out``, or ``out/<run name>``: the run directory, made here once."""
     return RunDir(out if out is not None else Path("out") / man.run.name)

@@ -70,7 +70,7 @@ def fly(
         transient=False,
     ) as bar:
 
-        def progress(total: int, already: int):  # noqa: ANN202
+        def progress(total: int, already: int):
             task = bar.add_task("flights", total=total, completed=already)
             return lambda n: bar.advance(task, n)
 

@@ -19,13 +19,13 @@ from datafactory.cli.common import DirArg, ManifestArg, domain_errors, load
 SampleOpt = Annotated[int, typer.Option("--sample", "-s", help="Sample index in dataset order.")]
 
 
-def _context(run_dir: Path):  # noqa: ANN202
+def _context(run_dir: Path):
     from datafactory.pipeline import FinishedRun
 
     return FinishedRun(run_dir)
 
 
-def _sample(ctx, i: int):  # noqa: ANN001, ANN202
+def _sample(ctx, i: int):
     from datafactory.errors import ShardError
 
     if not 0 <= i < len(ctx.ds):

@@ -72,7 +72,7 @@ def scenes(
     typer.echo(f"{len(plan.scene_files)} scenes in {o.scenes_dir}")
 
 
-def _check_scenes(man) -> None:  # noqa: ANN001 - a Manifest
+def _check_scenes(man) -> None:  # a Manifest
     from datafactory.pipeline import check_scene
 
     n = man.scenes.n_scenes

@@ -53,7 +53,7 @@ class DaskExecutor:
     retries : extra tries of a task that raised an unexpected error.
     """
 
-    def __init__(self, client, render_threads: int = 1, retries: int = SHARD_RETRIES) -> None:  # noqa: ANN001
+    def __init__(self, client, render_threads: int = 1, retries: int = SHARD_RETRIES) -> None:
         self.client = client
         self.render_threads = render_threads
         self.retries = retries
@@ -152,7 +152,7 @@ def shard_task(task: ShardTask, plan: RunPlan, shard_id: int, topic: str = "") -
         return {"shard_id": shard_id, "error": cause(exc)}
 
 
-def _import_distributed():  # noqa: ANN202
+def _import_distributed():
     try:
         import distributed
     except ImportError as exc:  # pragma: no cover - dask[distributed] is a dependency
@@ -239,7 +239,7 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
                 os.environ[k] = v
 
 
-def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout_s: float = 60.0):  # noqa: ANN001, ANN202
+def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout_s: float = 60.0):
     """A Client of the scheduler at ``address`` that has at least one worker, or a clear error."""
     try:
         client = distributed.Client(address, timeout=f"{timeout_s}s", set_as_default=False)
@@ -259,7 +259,7 @@ def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout
     return client
 
 
-def _warn_malloc_trim(client) -> None:  # noqa: ANN001
+def _warn_malloc_trim(client) -> None:
     got = client.run(os.getenv, "MALLOC_TRIM_THRESHOLD_")
     slow = sorted(w for w, v in got.items() if v == "65536")
     if slow:
@@ -277,7 +277,7 @@ def _map_ordered(
     fn: Callable,
     args: Sequence[tuple],
     name: str,
-    progress: Progress | None,  # noqa: ANN001
+    progress: Progress | None,
     weights: Sequence[int] | None,
     retries: int,
 ) -> list:
@@ -317,7 +317,7 @@ def _map_shards(
     client,
     plan: RunPlan,
     shard_ids: Sequence[int],
-    task: ShardTask,  # noqa: ANN001
+    task: ShardTask,
     progress: Progress | None,
     retries: int,
 ) -> list[dict]:

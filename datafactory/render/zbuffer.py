@@ -367,7 +367,7 @@ def _resolve(
 @njit(cache=True, nogil=True, parallel=True)
 def _draw_views_parallel(
     verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf
-):  # noqa: ANN001
+):
     for g in prange(origins.shape[0]):
         _draw_view(
             verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]
@@ -375,7 +375,7 @@ def _draw_views_parallel(
 
 
 @njit(cache=True, nogil=True)
-def _draw_views_serial(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf):  # noqa: ANN001
+def _draw_views_serial(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf):
     for g in range(origins.shape[0]):
         _draw_view(
             verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]

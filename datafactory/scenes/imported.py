@@ -54,7 +54,7 @@ triangles (BENCHMARKS.md, "Big meshes")."""
 
 
 # -- the first release's importer (appearance = "face") ----------------------------
-def _face_colors(mesh) -> np.ndarray:  # noqa: ANN001 - a trimesh.Trimesh
+def _face_colors(mesh) -> np.ndarray:  # a trimesh.Trimesh
     visual = mesh.visual
     try:
         if visual.kind == "texture":
@@ -286,7 +286,7 @@ def resolve_up_axis(path: Path, up_axis: str) -> tuple[str, str]:
     return "z", "assumed for non-glTF files ([scenes] up_axis = 'y' for y-up exports)"
 
 
-def _instances(loaded) -> list[tuple[str, Any, np.ndarray]]:  # noqa: ANN001
+def _instances(loaded) -> list[tuple[str, Any, np.ndarray]]:
     """(node name, trimesh.Trimesh, (4, 4) world transform) of every triangle geometry,
     sorted by node name (a scene graph's order is not guaranteed)."""
     import trimesh
@@ -304,7 +304,7 @@ def _instances(loaded) -> list[tuple[str, Any, np.ndarray]]:  # noqa: ANN001
     return out
 
 
-def _image_array(img, what: str) -> np.ndarray:  # noqa: ANN001 - a PIL image
+def _image_array(img, what: str) -> np.ndarray:  # a PIL image
     try:
         return np.asarray(img.convert("RGB"), np.uint8)
     except Exception as exc:  # noqa: BLE001 - PIL raises many kinds
@@ -331,7 +331,7 @@ class _Part:
     factor_linear: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
 
-def _part(path: Path, node: str, mesh, T: np.ndarray, refs: _Refs) -> _Part:  # noqa: ANN001
+def _part(path: Path, node: str, mesh, T: np.ndarray, refs: _Refs) -> _Part:
     import trimesh
 
     v = np.asarray(mesh.vertices, np.float64)

@@ -295,7 +295,7 @@ class SceneMesh:
                 col[has] *= means[tex[has]] / 255.0
         return np.clip(np.rint(col), 0, 255).astype(np.uint8)
 
-    def to_trimesh(self):  # noqa: ANN201 - trimesh is optional at type level
+    def to_trimesh(self):  # trimesh is optional at type level
         import trimesh
 
         colors = np.concatenate(

@@ -178,7 +178,7 @@ def test_the_density_audit_labels_with_the_manifests_method(tmp_path: Path):
 
 @pytest.mark.parametrize("method", ["paint", "geometric"])
 @pytest.mark.parametrize("backend", ["raycast", "raster"])
-def test_the_sparse_label_from_the_dense_candidates_is_the_3x3_labelling(method, backend):  # noqa: ANN001
+def test_the_sparse_label_from_the_dense_candidates_is_the_3x3_labelling(method, backend):
     """The density audit takes the 3x3 label from the 9x9 candidates it shares with it (bit
     for bit the same pixels): equal to labelling the 3x3 grid on its own."""
     from datafactory.audits.density import density_sample, sparse_within_dense, with_grid

@@ -76,7 +76,7 @@ def s3() -> Iterator[dict[str, str]]:
                 os.environ[k] = v
 
 
-def cli(*args: str):  # noqa: ANN201
+def cli(*args: str):
     return runner.invoke(app, list(args), env={"CI": "1", "NO_COLOR": "1"})
 
 
@@ -172,7 +172,7 @@ def test_an_export_killed_mid_way_resumes_to_the_same_bytes(tiny_run, tmp_path, 
     real = type(exporter).shard_files
     calls = []
 
-    def dies_on_the_second_shard(self, shard):  # noqa: ANN001, ANN202
+    def dies_on_the_second_shard(self, shard):
         calls.append(shard.shard_id)
         if len(calls) == 2:
             raise KeyboardInterrupt  # a kill between two shards' writes

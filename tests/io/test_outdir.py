@@ -15,11 +15,11 @@ from datafactory.cli import app
 runner = CliRunner()
 
 
-def cli(*args: str):  # noqa: ANN201
+def cli(*args: str):
     return runner.invoke(app, list(args), env={"CI": "1", "NO_COLOR": "1"})
 
 
-def one_error_line(res) -> str:  # noqa: ANN001
+def one_error_line(res) -> str:
     assert res.exit_code == 2, res.output
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr

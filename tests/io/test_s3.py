@@ -64,7 +64,7 @@ def s3_checksums(url: str) -> dict[int, dict[str, str]]:
     return out
 
 
-def cli(*args: str):  # noqa: ANN201
+def cli(*args: str):
     return runner.invoke(app, list(args), env={"CI": "1", "NO_COLOR": "1"})
 
 

@@ -194,7 +194,7 @@ def test_label_capture_arrays_and_stats(tiny_intr: Intrinsics):
     assert "candidate_rgb" not in label_capture(r, tiny_intr, cap, LabelConfig.of(Manifest()))[0]
 
 
-def _smoke(shards: int, samples: int, **labels):  # noqa: ANN003, ANN202
+def _smoke(shards: int, samples: int, **labels):
     man = load_manifest("manifests/smoke.toml")
     return man.model_copy(
         update={

@@ -42,7 +42,7 @@ def test_far_from_paint_is_the_reference_delta_e(rng):
 # -- reachable_faces: which triangles some candidate ray can hit --------------------
 
 
-def _tri(*pts):  # noqa: ANN002, ANN202
+def _tri(*pts):
     return np.array(pts, np.float64)
 
 

@@ -21,7 +21,7 @@ TOL_M, TOL_REL = 0.03, 0.01
 BOX_Y = (1.5, 2.5)  # room_with_box's box: x in [2.5, 3.5], y in [1.5, 2.5], z in [0, 2]
 
 
-def _setup(intr):  # noqa: ANN001, ANN202
+def _setup(intr):
     r = RaycastRenderer(room_with_box())
     cap = cam_pose([0.8, 2.0, 1.2])
     return r, cap, r.render_depth(intr, cap)
@@ -83,14 +83,14 @@ def test_mask_agrees_with_rays_cast_from_the_capture(tiny_intr: Intrinsics):
         assert agree > 0.98, (offset, agree)
 
 
-def label_sample_geometric(renderer, intr, depth, pose, man, stats=None):  # noqa: ANN001, ANN201
+def label_sample_geometric(renderer, intr, depth, pose, man, stats=None):
     """The geometric labeller (exact or adaptive by the stride), counting rays in ``stats``."""
     from datafactory.labels.base import label_sample as skeleton
 
     return skeleton(Geometric(stats), renderer, intr, depth, pose, LabelConfig.of(man))
 
 
-def _manifest(method: str):  # noqa: ANN202
+def _manifest(method: str):
     return parse_manifest(
         {
             "camera": {"width": 64, "height": 48},
@@ -120,7 +120,7 @@ def test_geometric_labeller_and_dispatch(tiny_intr: Intrinsics):
 
 
 @pytest.fixture(scope="module")
-def procedural_captures():  # noqa: ANN201
+def procedural_captures():
     rng = np.random.default_rng(np.random.SeedSequence(2025))
     scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
     renderer = RaycastRenderer(scene, threads=1)
@@ -142,21 +142,21 @@ def _with_stride(man: Manifest, stride: int) -> Manifest:
 class _FakeCaster:
     """Every ray hits at 1 m; the plane of a ray is ``plane_of(its direction index)``."""
 
-    def __init__(self, dirs32, plane_of):  # noqa: ANN001
+    def __init__(self, dirs32, plane_of):
         self.dirs32, self.plane_of, self.rays = dirs32, plane_of, 0
 
-    def cast(self, rays):  # noqa: ANN001, ANN202
+    def cast(self, rays):
         self.rays += len(rays)
         pix = self._pix(rays[:, 3:])
         return np.ones(len(rays), np.float32), self.plane_of(pix)
 
-    def _pix(self, d):  # noqa: ANN001, ANN202
+    def _pix(self, d):
         key = {tuple(v): i for i, v in enumerate(self.dirs32)}
         return np.array([key[tuple(v)] for v in d], np.int64)
 
 
 @pytest.mark.parametrize(("h", "w", "stride"), [(13, 9, 8), (12, 16, 4), (7, 2, 2), (2, 2, 16)])
-def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, stride):  # noqa: ANN001
+def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, stride):
     """Every ray on its own plane: no cell is uniform, so every pixel is cast, whatever the
     image size and stride (odd sizes, cells cut short at the last row and column), and the
     result is the exact test's own on every pixel."""
@@ -165,7 +165,7 @@ def test_adaptive_sampling_casts_every_pixel_of_a_world_without_planes(h, w, str
     truth = np.random.default_rng(1).random((2, n)) < 0.5
     origins = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
 
-    def exact(t, pix, origin_rows):  # noqa: ANN001, ANN202
+    def exact(t, pix, origin_rows):
         return truth[origin_rows[0].astype(int), pix]  # origin x = candidate
 
     caster = _FakeCaster(dirs32, lambda pix: pix)
@@ -197,7 +197,7 @@ def test_adaptive_sampling_of_one_plane_casts_only_the_first_grid():
         assert np.all(unseen == seen_state)
 
 
-def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
+def _exact_masks(renderer, intr, depth, pose, man):
     """(K, N) exact unseen masks of the valid candidates, from full-resolution casts."""
     from datafactory.camera import Pose
     from datafactory.render.base import Views
@@ -228,7 +228,7 @@ def _exact_masks(renderer, intr, depth, pose, man):  # noqa: ANN001, ANN202
     return exact, poses[todo, :3, 3], views.dirs, tables, pose
 
 
-def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures):  # noqa: ANN001
+def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures):
     renderer, intr, cap, man = procedural_captures
     h, w = intr.shape
     aud = man.audit
@@ -240,7 +240,7 @@ def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures)
         if not len(origins):
             continue
 
-        def exact(t, pix, o, pose=pose, tables=tables):  # noqa: ANN001, ANN202
+        def exact(t, pix, o, pose=pose, tables=tables):
             return visibility.unseen_at(
                 t,
                 pix,
@@ -270,7 +270,7 @@ def test_adaptive_cast_pixels_are_exact_and_the_rest_nearly(procedural_captures)
     assert min(agree) > 0.995, agree
 
 
-def test_adaptive_labels_are_within_the_documented_tolerance(procedural_captures):  # noqa: ANN001
+def test_adaptive_labels_are_within_the_documented_tolerance(procedural_captures):
     """BENCHMARKS.md's tolerance at stride 4: Goto and Lookat within 1% of the image
     diagonal, unseen counts within 3% plus 0.1% of the image's pixels."""
     renderer, intr, cap, man = procedural_captures

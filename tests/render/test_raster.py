@@ -65,7 +65,7 @@ def _coverage(verts: np.ndarray, faces: np.ndarray, intr: Intrinsics, pose: Pose
 
 
 @pytest.mark.parametrize("flip_every", [0, 3])
-def test_a_grid_is_covered_exactly_once_even_where_rays_run_along_edges(flip_every):  # noqa: ANN001
+def test_a_grid_is_covered_exactly_once_even_where_rays_run_along_edges(flip_every):
     # 33 px, 90 deg, 1 m above a grid of 0.125 m squares: the centre pixel's ray passes
     # exactly through a grid vertex, the centre row and column exactly along grid lines
     intr = Intrinsics.from_fov(33, 33, 90.0)
@@ -114,7 +114,7 @@ def test_triangles_crossing_and_behind_the_camera_plane_match_the_ray_caster():
 
 
 @pytest.fixture(scope="module")
-def procedural():  # noqa: ANN201
+def procedural():
     rng = np.random.default_rng(np.random.SeedSequence(77))
     scene = generate_scene(ProceduralConfig(rooms_x=2, rooms_y=2), rng)
     intr = Intrinsics.from_fov(96, 72, 90.0)
@@ -150,7 +150,7 @@ def _agreement(scene: SceneMesh, intr: Intrinsics, poses: np.ndarray) -> tuple[f
     return same / n, surface / n, worst
 
 
-def test_procedural_views_agree_with_the_ray_caster(procedural):  # noqa: ANN001
+def test_procedural_views_agree_with_the_ray_caster(procedural):
     scene, intr, poses = procedural
     same, surface, worst = _agreement(scene, intr, poses)
     assert same >= 0.99 and surface == 1.0  # measured: 99.8 % the same triangle
@@ -175,7 +175,7 @@ def test_imported_views_agree_with_the_ray_caster():
     assert same >= 0.99 and surface >= 0.9999 and worst <= 1e-4
 
 
-def test_textured_frames_agree_with_the_ray_casters(tmp_path):  # noqa: ANN001
+def test_textured_frames_agree_with_the_ray_casters(tmp_path):
     from datafactory.scenes.imported import load_mesh_file
 
     write_interior_glb(tmp_path / "room.glb")
@@ -210,12 +210,12 @@ def _same_triangle_rgb(scene: SceneMesh, intr: Intrinsics, poses: np.ndarray) ->
     return equal / n, worst
 
 
-def test_frames_are_the_ray_casters_where_the_triangles_agree(procedural):  # noqa: ANN001
+def test_frames_are_the_ray_casters_where_the_triangles_agree(procedural):
     share, worst = _same_triangle_rgb(*procedural)
     assert share >= 0.999 and worst <= 2
 
 
-def test_labels_agree_with_the_ray_casters(procedural):  # noqa: ANN001
+def test_labels_agree_with_the_ray_casters(procedural):
     # the paint method on both backends: the same labels within the adaptive geometric
     # labeller's tolerance (1.6 px Goto at stride 4); measured identical on these views
     scene, intr, poses = procedural
@@ -235,7 +235,7 @@ def test_labels_agree_with_the_ray_casters(procedural):  # noqa: ANN001
     assert exposing >= 2
 
 
-def test_views_are_the_same_on_any_number_of_threads(procedural):  # noqa: ANN001
+def test_views_are_the_same_on_any_number_of_threads(procedural):
     scene, intr, poses = procedural
     views = Views(intr, Pose(poses[0]).R, poses[:, :3, 3])
     one = RasterRenderer(scene, threads=1).cast_t_shared(views)
@@ -243,7 +243,7 @@ def test_views_are_the_same_on_any_number_of_threads(procedural):  # noqa: ANN00
     assert one.tobytes() == two.tobytes()
 
 
-def test_a_big_scene_shows_by_the_ray_caster_and_paint_still_by_z_buffer(procedural, monkeypatch):  # noqa: ANN001
+def test_a_big_scene_shows_by_the_ray_caster_and_paint_still_by_z_buffer(procedural, monkeypatch):
     from datafactory.render import raster
 
     scene, intr, poses = procedural
@@ -287,7 +287,7 @@ def test_closed_solids_are_found_and_oriented():
     np.testing.assert_array_equal(box[part[0]], [[0, 0, 0], [1, 1, 1]])
 
 
-def test_skipping_the_far_side_of_closed_solids_changes_no_pixel(procedural):  # noqa: ANN001
+def test_skipping_the_far_side_of_closed_solids_changes_no_pixel(procedural):
     scene, intr, poses = procedural
     ras = RasterRenderer(scene, threads=1)
     assert (ras._side != 0).any()  # the procedural scene has closed solids to skip

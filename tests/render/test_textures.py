@@ -46,7 +46,7 @@ def test_a_captured_pixel_is_the_texel_at_its_hit_uv_times_the_shading(tiny_intr
     )
 
 
-def _dirs_z(intr: Intrinsics, pose) -> np.ndarray:  # noqa: ANN001
+def _dirs_z(intr: Intrinsics, pose) -> np.ndarray:
     return (pixel_rays(intr).reshape(-1, 3) @ pose.R.T)[:, 2].reshape(intr.shape)
 
 

@@ -29,14 +29,14 @@ S = 2.0  # quad side, metres
 UV = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
 
 
-def _render_floor(scene: SceneMesh, intr):  # noqa: ANN001, ANN202
+def _render_floor(scene: SceneMesh, intr):
     pose = looking_down(1.0, 1.0, 0.9)
     frame = RaycastRenderer(scene, texture_cone_rad=1.0 / intr.fx).render(intr, pose)
     inside, xy = floor_hits(intr, pose, S)
     return frame, inside, xy
 
 
-def _baked(img: np.ndarray, factor_linear) -> np.ndarray:  # noqa: ANN001
+def _baked(img: np.ndarray, factor_linear) -> np.ndarray:
     """The image times a linear factor, as sRGB uint8 -- the spec's formula, written out."""
     lin = srgb_to_linear(img / 255.0) * np.asarray(factor_linear)
     return np.rint(linear_to_srgb(lin) * 255.0).astype(np.uint8)
@@ -94,7 +94,7 @@ def test_scene_nodes_are_placed_in_world_coordinates(tmp_path):
     assert np.all(np.einsum("ij,ij->i", n, tri.mean(1) - centre) > 0)  # every face faces out
 
 
-def _write_obj(folder, tex_name: str | None, kd=(0.5, 0.5, 0.5)) -> object:  # noqa: ANN001
+def _write_obj(folder, tex_name: str | None, kd=(0.5, 0.5, 0.5)) -> object:
     lines = ["mtllib room.mtl", "usemtl floor"]
     lines += [f"v {x} {y} {z}" for x, y, z in [(0, 0, 0), (S, 0, 0), (S, S, 0), (0, S, 0)]]
     lines += [f"vt {u} {v}" for u, v in UV]

@@ -12,7 +12,7 @@ from datafactory.manifest import load_manifest, parse_manifest
 from datafactory.pipeline import scene_for_shard
 
 
-def _mesh(path) -> None:  # noqa: ANN001
+def _mesh(path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
 

@@ -16,7 +16,7 @@ from datafactory.progress import QuietProgress
 from datafactory.run import run_dataset
 
 
-def _checksums(out) -> dict:  # noqa: ANN001
+def _checksums(out) -> dict:
     return {
         p.name: {k: v["checksum"] for k, v in json.loads(p.read_text())["arrays"].items()}
         for p in sorted((out / "shards").glob("*.manifest.json"))

@@ -48,7 +48,7 @@ def _plane(p0, u, v, half=50.0) -> trimesh.Trimesh:
     return trimesh.Trimesh(quad, [[0, 2, 1], [0, 3, 2]])
 
 
-def _capture(renderer, intr, pose):  # noqa: ANN001, ANN202
+def _capture(renderer, intr, pose):
     return renderer.render(intr, pose).depth_m
 
 
@@ -93,7 +93,7 @@ def test_paint_matches_the_definition_on_a_real_capture(tiny_intr: Intrinsics):
     assert not np.isin(pm.faces[: pm.kept_triangles], hole).any()
 
 
-def _splats_on_a_slanted_plane(tiny_intr: Intrinsics, cfg: LabelsSection):  # noqa: ANN202
+def _splats_on_a_slanted_plane(tiny_intr: Intrinsics, cfg: LabelsSection):
     plane = _plane([5, 0, 0], [0, 1, 0], [0, 0, 1])
     r = RaycastRenderer(mesh_part(plane))
     pose = cam_pose([0.0, 0.0, 0.0], yaw=0.4, pitch=0.2)
@@ -149,7 +149,7 @@ def test_surface_splats_lie_on_the_surface_and_keep_their_footprint(tiny_intr: I
     np.testing.assert_allclose(uv, uv_ray, atol=1e-4)
 
 
-def _self_view(renderer, intr, pose):  # noqa: ANN001, ANN202
+def _self_view(renderer, intr, pose):
     depth = _capture(renderer, intr, pose)
     pm, ov = paint_overlay(renderer, depth, intr, pose, CFG)
     near_cull = binary_dilation(pm.cull_mask, iterations=2)
@@ -195,7 +195,7 @@ def test_self_view_bound_at_paper_resolution(paper_intr: Intrinsics):
     assert (u.mask & ~near_cull).sum() <= SELF_VIEW_MAX_OUTSIDE_CULL_PX
 
 
-def _painted_interior(tol_m: float, tol_rel: float, tilt_rad: float):  # noqa: ANN202
+def _painted_interior(tol_m: float, tol_rel: float, tilt_rad: float):
     """Paint a plane from A, render it from B ~1 m away; the pixels of B that see the
     interior of A's painted region (2 px inside A's image, 3 px from culled pixels)."""
     intr = Intrinsics.from_fov(64, 48, 90.0)

@@ -1,6 +1,6 @@
 """Prototype: triangle-id rasterisation through OpenGL (moderngl, headless EGL, Mesa llvmpipe).
 
-``python -m datafactory.benchmarks.raster_gl [--repeats N] [--samples N]`` measures what the
+``python tools/raster_gl.py [--repeats N] [--samples N]`` measures what the
 candidate renders of the paint labeller would cost if drawn by GL instead of cast by the
 BVH, on the bench workload (``bench_manifest``, 224x224, K = 9): context creation, scene
 upload, per view draw + readback of the scene ids (and depth), paint-mesh upload, per view
@@ -485,7 +485,7 @@ def main(argv: list[str] | None = None) -> None:
             env.pop("LP_NUM_THREADS", None)
             if lp is not None:
                 env["LP_NUM_THREADS"] = lp
-            cmd = [sys.executable, "-m", "datafactory.benchmarks.raster_gl", "--child"]
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--child"]
             cmd += ["--out", str(out), "--repeats", str(args.repeats)]
             cmd += ["--samples", str(args.samples)]
             p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
