@@ -20,9 +20,7 @@ def train_config(
     """The resolved ``[train]``: ``--config``'s (else the run's own manifest's), then the
     command-line overrides, validated as a manifest's section is. ``depth_weights`` and
     ``pixel_weights`` are relative to the ``--config`` file."""
-    import json
-
-    from datafactory.errors import ShardError
+    from datafactory.io.rundir import RunDir
     from datafactory.manifest import load_manifest, parse_manifest
 
     if config is not None:
@@ -32,13 +30,9 @@ def train_config(
             if section[key] is not None and not Path(section[key]).expanduser().is_absolute():
                 section[key] = str((config.parent / section[key]).resolve())
     else:
-        index = run_dir / "dataset.json"
-        if not index.is_file():
-            raise ShardError(
-                f"{run_dir}: not a finished run (no dataset.json); make it with `datafactory run`"
-            )
-        section = json.loads(index.read_text())["manifest"].get("train", {})
-        source = f"{index} [manifest]"
+        rd = RunDir.at(run_dir)
+        section = rd.read_index()["manifest"].get("train", {})
+        source = f"{rd.index_path} [manifest]"
     overrides = {"epochs": epochs, "size": size, "stages": stages}
     section.update({k: v for k, v in overrides.items() if v is not None})
     return parse_manifest({"train": section}, source).train

@@ -12,7 +12,6 @@ never pickled). Every random draw (the crop, the flip) comes from a generator se
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -22,7 +21,9 @@ import zarr
 from torch.utils.data import Dataset
 
 from datafactory.errors import ShardError
-from datafactory.io.shard import read_array
+from datafactory.io.location import Location
+from datafactory.io.rundir import INDEX, RunDir
+from datafactory.io.shard import open_group, read_array
 from datafactory.train.transforms import NetSample, make_net_sample, random_crop_box
 
 SPLIT_KEY = 1
@@ -35,14 +36,10 @@ SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
 """Read whole, once per shard and process (``blocked`` by :func:`read_blocked`)."""
 
 
-def read_index(run_dir: str | Path) -> dict:
-    """``RUN_DIR/dataset.json``, or a one-line error when the run is not finished."""
-    path = Path(run_dir) / "dataset.json"
-    if not path.is_file():
-        raise ShardError(
-            f"{run_dir}: not a finished run (no dataset.json); make it with `datafactory run`"
-        )
-    return json.loads(path.read_text())
+def read_index(run_dir: str | Path | Location) -> dict:
+    """The run's index (:meth:`RunDir.read_index`, local or ``s3://``), or a one-line
+    error when the run is not finished."""
+    return RunDir.at(run_dir).read_index()
 
 
 def _shard_offsets(index: dict) -> np.ndarray:
@@ -50,14 +47,9 @@ def _shard_offsets(index: dict) -> np.ndarray:
     return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
 
-def scene_ids(run_dir: str | Path) -> np.ndarray:
+def scene_ids(run_dir: str | Path | Location) -> np.ndarray:
     """(N,) int32 scene id of every sample, in dataset order."""
-    root = Path(run_dir)
-    index = read_index(root)
-    parts = [
-        read_array(zarr.open_group(str(root / s["path"]), mode="r"), "scene_id")
-        for s in index["shards"]
-    ]
+    parts = [read_array(g, "scene_id") for g in RunDir.at(run_dir).shard_groups()]
     return np.concatenate(parts).astype(np.int32) if parts else np.zeros(0, np.int32)
 
 
@@ -76,13 +68,9 @@ def read_blocked(group: zarr.Group) -> np.ndarray:
     return np.asarray(~valid.any(axis=1), dtype=bool)
 
 
-def blocked_flags(run_dir: str | Path) -> np.ndarray:
+def blocked_flags(run_dir: str | Path | Location) -> np.ndarray:
     """(N,) bool :func:`read_blocked` of every sample, in dataset order."""
-    root = Path(run_dir)
-    index = read_index(root)
-    parts = [
-        read_blocked(zarr.open_group(str(root / s["path"]), mode="r")) for s in index["shards"]
-    ]
+    parts = [read_blocked(g) for g in RunDir.at(run_dir).shard_groups()]
     return np.concatenate(parts) if parts else np.zeros(0, bool)
 
 
@@ -90,7 +78,7 @@ def run_split(
     index: dict, scenes: np.ndarray, val_fraction: float, seed: int
 ) -> tuple[list[int], list[int], str]:
     """(train scene ids, validation scene ids, where the split came from): the run's own
-    seeded split (``dataset.json``'s ``"split": {"train": [...], "validation": [...]}``,
+    seeded split (the run index's ``"split": {"train": [...], "validation": [...]}``,
     scene ids) when it has one, else :func:`split_scenes`."""
     split = index.get("split")
     if isinstance(split, dict) and "train" in split and "validation" in split:
@@ -99,15 +87,15 @@ def run_split(
         val = sorted(int(s) for s in split["validation"] if int(s) in present)
         if set(train) & set(val):
             raise ShardError(
-                f"dataset.json split: scenes {sorted(set(train) & set(val))} are in both "
+                f"{INDEX} split: scenes {sorted(set(train) & set(val))} are in both "
                 "train and validation"
             )
         if not train or not val:
             raise ShardError(
-                f"dataset.json split: {len(train)} train and {len(val)} validation scenes "
+                f"{INDEX} split: {len(train)} train and {len(val)} validation scenes "
                 "have samples; both need at least one"
             )
-        return train, val, "dataset.json split"
+        return train, val, f"{INDEX} split"
     train, val = split_scenes(scenes, val_fraction, seed)
     return train, val, f"seeded by [train] seed, val_fraction = {val_fraction}"
 
@@ -139,7 +127,7 @@ def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[li
 
 
 def split_by_scene(
-    run_dir: str | Path, val_fraction: float = 0.15, seed: int = 0
+    run_dir: str | Path | Location, val_fraction: float = 0.15, seed: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
     """(train sample indices, validation sample indices), int64 in dataset order: every
     sample of a scene lies on the same side (:func:`split_scenes`)."""
@@ -171,7 +159,7 @@ class RunSamples(Dataset):
 
     def __init__(
         self,
-        run_dir: str | Path,
+        run_dir: str | Path | Location,
         indices: np.ndarray | list[int],
         input_wh: tuple[int, int],
         augment: bool = False,
@@ -179,9 +167,9 @@ class RunSamples(Dataset):
         flip: bool = True,
         seed: int = 0,
     ) -> None:
-        self.root = Path(run_dir)
-        index = read_index(self.root)
-        self._paths = [str(self.root / s["path"]) for s in index["shards"]]
+        self.run = RunDir.at(run_dir)
+        index = self.run.read_index()
+        self._paths = [self.run.root / s["path"] for s in index["shards"]]
         self._offsets = _shard_offsets(index)
         self.indices = np.asarray(indices, np.int64)
         n = int(self._offsets[-1])
@@ -214,7 +202,7 @@ class RunSamples(Dataset):
             self._small, self._pid = {}, os.getpid()
         arrays = self._arrays[shard]
         if not arrays:
-            g = zarr.open_group(self._paths[shard], mode="r")
+            g = open_group(self._paths[shard])
             for name in IMAGE_ARRAYS:
                 a = g[name]
                 if not isinstance(a, zarr.Array):

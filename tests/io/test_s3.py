@@ -135,3 +135,43 @@ def test_a_dask_run_to_s3_equals_the_local_run(s3, tmp_path):
     res = cli("run", str(man), "--out", "s3://runs/dask", "--workers", "2")
     assert res.exit_code == 0, res.output
     assert s3_checksums("s3://runs/dask") == checksums(tmp_path / "local")
+
+
+def test_the_training_reader_reads_an_s3_run_as_the_local_one(s3, tmp_path):
+    """``datafactory train``'s data reader (train/data.py) goes through the run directory,
+    so an ``s3://`` run gives the same index, scenes, blocked flags, split and samples."""
+    pytest.importorskip("torch")
+    import pickle
+
+    import numpy as np
+
+    from datafactory.train.data import (
+        RunSamples,
+        blocked_flags,
+        read_index,
+        scene_ids,
+        split_by_scene,
+    )
+
+    man = write_manifest(tmp_path, shards=2, samples=2)
+    labelled = "[labels]\nkx = 2\nky = 2\n\n[audit]\ndensity_samples = 0\n"
+    man.write_text(man.read_text().replace("[labels]\nenabled = false\n", labelled))
+    local = tmp_path / "local"
+    assert cli("run", str(man), "--out", str(local), "--workers", "0").exit_code == 0
+    res = cli("run", str(man), "--out", "s3://runs/train", "--workers", "0")
+    assert res.exit_code == 0, res.output
+    url = "s3://runs/train"
+    assert read_index(url)["shards"] == read_index(local)["shards"]
+    np.testing.assert_array_equal(scene_ids(url), scene_ids(local))
+    np.testing.assert_array_equal(blocked_flags(url), blocked_flags(local))
+    for a, b in zip(split_by_scene(url), split_by_scene(local), strict=True):
+        np.testing.assert_array_equal(a, b)
+    remote = RunSamples(url, [0, 3], input_wh=(32, 24))
+    here = RunSamples(local, [0, 3], input_wh=(32, 24))
+    again = pickle.loads(pickle.dumps(remote))  # what a DataLoader worker gets
+    for k in range(2):
+        for name, value in here.raw(k).items():
+            np.testing.assert_array_equal(remote.raw(k)[name], value)
+            np.testing.assert_array_equal(again.raw(k)[name], value)
+        for name, value in here[k].items():
+            assert bool((remote[k][name] == value).all()), name
