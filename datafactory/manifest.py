@@ -19,8 +19,8 @@ from pydantic_core import ErrorDetails
 
 from datafactory.config import derive
 from datafactory.config.flights import FlightsSection
+from datafactory.config.train import TrainSection
 from datafactory.errors import ManifestError
-from datafactory.train.config import TrainSection
 
 # Strict scalars: a TOML string, boolean or float is never coerced into an int (or a
 # string into a float or a boolean); an int is accepted where a float is asked for.

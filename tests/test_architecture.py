@@ -171,11 +171,9 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 """The packages (and top-level modules) of ``datafactory`` from the bottom up (STYLE.md,
 "Seams"): a package imports only from its own layer or below."""
 
-KNOWN_UPWARD: set[tuple[str, str]] = {
-    ("manifest", "train"),  # manifest reads train/config.py
-}
-"""Edges that still point up; each is an open item of the house issue, listed so that no
-new one can join them unnoticed."""
+KNOWN_UPWARD: set[tuple[str, str]] = set()
+"""Edges that still point up (an open item each, listed so that no new one can join them
+unnoticed): none left; the manifest owns every section's model through ``config``."""
 
 
 def _package(mod: str) -> str:

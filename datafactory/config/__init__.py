@@ -1,4 +1,4 @@
-"""Section models of the manifest that live in modules of their own (``[flights]``), and
+"""Section models of the manifest that live in modules of their own (``[flights]``, ``[train]``), and
 :func:`derive`, the one way to make a changed copy of a configuration.
 
 Bottom layer: nothing here imports datafactory above ``errors``.

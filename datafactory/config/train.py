@@ -1,0 +1,106 @@
+"""``[train]``: how ``datafactory train`` fits GoToNet to a finished run.
+
+Every constant the paper gives is a setting with the paper's value as its default (SGD,
+lr 0.0005, momentum 0.9, weight decay 0.0005; 85/15 split; horizontal flips and crops of
+at least 90 %). It lives below the manifest (which holds every section's model), imports
+nothing from datafactory, and nothing heavy: the factory reads manifests without PyTorch.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+SizeName = Literal["paper", "lite"]
+Stages = Literal["depth", "pixel", "both", "end-to-end"]
+DepthSource = Literal["gt", "predicted"]
+
+
+class TrainSection(BaseModel):
+    """The ``[train]`` section of a manifest (never part of the manifest hash)."""
+
+    # strict: a TOML string or float is never coerced into a count; an int is a float.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
+
+    size: SizeName = "paper"
+    """``paper``: 224 x 224 input, VGG16 widths, a DenseNet-161 encoder. ``lite``: the same
+    code at 112 x 112 with narrow layers (``datafactory/train/nets.py`` lists both)."""
+    stages: Stages = "both"
+    """Which networks to train: the RGB-to-depth net, the gradients-to-pixels net, or both
+    (each from its own loss, the pixel net's input detached: the two-stage training).
+    ``end-to-end``: both nets as one model, the pixel net fed the depth net's prediction
+    and its loss back-propagated through the gradient maps into the depth net (the paper's
+    final "whole model" fine-tuning); starts from ``depth_weights`` and ``pixel_weights``
+    (a two-stage run's model.pt), which it needs."""
+    pixel_input: DepthSource = "gt"
+    """The depth whose Sobel-Feldman gradients feed the pixel net during training:
+    ground truth, or the depth net's prediction (then the depth net must be trained in
+    the same run or loaded from ``depth_weights``)."""
+    epochs: Annotated[int, Field(ge=1, le=100_000)] = 20
+    batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
+    lr: Annotated[float, Field(gt=0, le=10)] = 0.0005
+    momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
+    weight_decay: Annotated[float, Field(ge=0, le=1)] = 0.0005
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+    """Seeds the split, the sample order, the augmentations and the weight init."""
+    val_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    """Share of the run's *scenes* held out for validation (no scene in both sets)."""
+    samples_per_epoch: Annotated[int, Field(ge=1, le=100_000_000)] | None = None
+    """Train on this many (seeded, drawn anew each epoch) training samples per epoch;
+    None = all of them. For timing a size on a slow machine."""
+    val_samples: Annotated[int, Field(ge=1, le=100_000_000)] | None = None
+    """Evaluate on the first this many validation samples; None = all."""
+    flip: bool = True
+    """Random horizontal flips (probability 1/2); both pixels mirror, x -> W - 1 - x."""
+    crop_min: Annotated[float, Field(gt=0, le=1)] = 0.9
+    """Random crops keep at least this fraction of each side (1 = no crops); both pixels
+    follow the crop and the rescale."""
+    depth_min_m: Annotated[float, Field(gt=0, le=1000)] = 0.1
+    depth_max_m: Annotated[float, Field(gt=0, le=1000)] = 10.0
+    """DenseDepth's range: depth is clipped to [min, max] before 1000 / depth (in cm);
+    a ray that hits nothing (depth 0) counts as ``depth_max_m``."""
+    ssim_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """DenseDepth's loss (its original Keras release, ``loss.py``): ssim_weight x
+    clip((1 - SSIM) / 2, 0, 1) + edge_weight x the image-gradient term + l1_weight x L1,
+    all on 1000 / depth[cm]; DenseDepth's weights are 1, 1 and 0.1 (its ``theta``)."""
+    edge_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """The edge term: mean |dy_pred - dy_true| + |dx_pred - dx_true| of forward differences
+    (``tf.image.image_gradients``: the last row / column 0)."""
+    l1_weight: Annotated[float, Field(ge=0, le=1000)] = 0.1
+    blocked_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """Weight of the blocked head's loss (binary cross-entropy on the dataset's per-sample
+    ``blocked`` flag: no candidate move valid), beside the pixel MSE."""
+    blocked_pos_weight: Annotated[float, Field(gt=0, le=1e6)] = 1.0
+    """The blocked samples' weight in that cross-entropy (``pos_weight``): a few per cent of
+    samples are blocked, and a head trained with 1 learns their rate first and calls none;
+    about (1 - rate) / rate balances the two classes."""
+    e2e_depth_weight: Annotated[float, Field(ge=0, le=1000)] = 1.0
+    """``stages = "end-to-end"``: the depth loss's weight beside the pixel loss (it keeps
+    the prediction a depth image while the pixel loss shapes its gradients)."""
+    train_samples: Annotated[int, Field(ge=1, le=100_000_000)] | None = None
+    """Train on a seeded subset of this many of the training scenes' samples (the same
+    held-out scenes); None = all. For measuring RMSE against the dataset's size."""
+    depth_weights: str | None = None
+    """A local model file whose depth net initialises this run's, relative to the manifest
+    that sets it: a train OUT's model.pt (or checkpoint), or a torchvision state dict of a
+    DenseNet-161 (``torch.save(torchvision.models.densenet161(...).state_dict(), f)``),
+    whose encoder it loads at ``paper`` size (:mod:`datafactory.train.pretrained`)."""
+    pixel_weights: str | None = None
+    """A local model file whose pixel net initialises this run's (relative likewise): a
+    train OUT's model.pt, or a torchvision VGG16 (or VGG16-BN) state dict, whose first
+    five convolutions it loads at ``paper`` size."""
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    """``auto``: CUDA when available, else the CPU."""
+    threads: Annotated[int, Field(ge=0, le=1024)] = 0
+    """torch intra-op threads; 0 = one per core."""
+    num_workers: Annotated[int, Field(ge=0, le=256)] = 0
+    """DataLoader worker processes (each opens the shards itself)."""
+
+    @model_validator(mode="after")
+    def _consistent(self) -> TrainSection:
+        if self.depth_min_m >= self.depth_max_m:
+            raise ValueError(
+                f"depth_min_m = {self.depth_min_m} must be below depth_max_m = {self.depth_max_m}"
+            )
+        return self
