@@ -216,7 +216,6 @@ def write_curve_page(out: Path, curve: dict) -> Path:
     qa.mkdir(parents=True, exist_ok=True)
     pts = curve["points"]
     b = curve["baselines"]
-    sizes = [str(p["train_samples"]) for p in pts]
     chart = line_chart(
         {
             "RMSE, predicted depth": [p["rmse_px_pred_depth"] for p in pts],
@@ -225,7 +224,8 @@ def write_curve_page(out: Path, curve: dict) -> Path:
         "held-out RMSE (camera px) against training samples",
         hlines={"centre": float(b["centre_rmse_px"]), "mean label": float(b["mean_label_rmse_px"])},
         w=560,
-        x_ends=(f"{sizes[0]} samples", sizes[-1]) if sizes else None,
+        x=[float(p["train_samples"]) for p in pts],
+        xlabel="training samples (the same samples seen at every size)",
     )
     ok, buf = cv2.imencode(".png", chart)
     assert ok

@@ -294,3 +294,18 @@ def test_an_epoch_is_samples_per_epoch_long_whatever_the_pools_size():
     assert short.size == 12 and set(short[:5].tolist()) == set(range(5))  # whole passes first
     assert np.array_equal(epoch_order(5, 0, 1, 12), short)
     assert np.array_equal(epoch_order(10, 0, 1, 4), epoch_order(10, 0, 1, None)[:4])
+
+
+def test_the_size_curve_trains_each_size_on_the_same_budget(fake_run, tmp_path):
+    from datafactory.train.curve import size_curve
+
+    c = cfg(epochs=1, samples_per_epoch=8, val_samples=2, crop_min=1.0, flip=False)
+    curve = size_curve(fake_run, tmp_path / "curve", c, [4, 12])
+    pts = curve["points"]
+    assert [p["train_samples"] for p in pts] == [4, 12]
+    assert [p["samples_seen"] for p in pts] == [8, 8]  # the budget, whatever the pool
+    assert all(np.isfinite(p["rmse_px_pred_depth"]) for p in pts)
+    disk = json.loads((tmp_path / "curve" / "curve.json").read_text())
+    assert disk["points"] == pts
+    assert (tmp_path / "curve" / "qa" / "size_curve.png").read_bytes()[:4] == b"\x89PNG"
+    assert "against the dataset" in (tmp_path / "curve" / "qa" / "index.html").read_text()
