@@ -460,7 +460,7 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
                     "peak_rss_mib_max": max((max(v) for v in per_worker.values()), default=None),
                 }
             )
-            shutil.rmtree(plan.out_dir, ignore_errors=True)
+            shutil.rmtree(plan.out, ignore_errors=True)
     return {"runs": runs, "samples_per_s": statistics.median(r["samples_per_s"] for r in runs)}
 
 
