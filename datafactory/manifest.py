@@ -12,13 +12,14 @@ import json
 import math
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 from pydantic_core import ErrorDetails
 
 from datafactory.config import derive
 from datafactory.config.flights import FlightsSection
+from datafactory.config.registry import BACKENDS, LABELLERS
 from datafactory.config.train import TrainSection
 from datafactory.errors import ManifestError
 
@@ -33,6 +34,13 @@ Str = Annotated[str, Strict()]
 
 
 Fraction = Annotated[float, Strict(), Field(ge=0, le=1)]
+
+if TYPE_CHECKING:
+    BackendName = str
+    LabellerName = str
+else:  # the registries' names, not restated
+    BackendName = BACKENDS.literal()
+    LabellerName = LABELLERS.literal()
 MAX_SEED = 2**63 - 1
 
 
@@ -235,8 +243,8 @@ class LabelsSection(_Strict):
     enabled: Bool = True
     mode: Literal["3d", "2d"] = "3d"
     """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
-    method: Literal["paint", "geometric"] = "paint"
-    """A key of :data:`datafactory.labels.LABELLERS` (a test keeps the two the same)."""
+    method: LabellerName = "paint"
+    """A key of :data:`datafactory.config.registry.LABELLERS` (the choices are its names)."""
     geometric_stride: Literal[1, 2, 4, 8, 16] = 4
     """``method = "geometric"`` only. 1: every candidate pixel is ray cast (exact). s > 1:
     adaptive sampling: every s-th pixel is cast; a cell between four cast pixels takes
@@ -288,8 +296,8 @@ class AuditSection(_Strict):
 
 
 class RenderSection(_Strict):
-    backend: Literal["raycast", "raster"] = "raster"
-    """A key of :data:`datafactory.render.BACKENDS`: ``raster`` (numba z-buffer views, other
+    backend: BackendName = "raster"
+    """A key of :data:`datafactory.config.registry.BACKENDS` (the choices are its names): ``raster`` (numba z-buffer views, other
     queries by the ray caster; the default, chosen by ``datafactory bench``) or ``raycast``
     (open3d / Embree for everything: the exact reference, and the first release's bytes)."""
     threads: Annotated[int, Strict(), Field(ge=0, le=1024)] = 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import replace
 
-from datafactory.audits import AUDITS, AuditConfig
+from datafactory.audits import AUDITS, AuditConfig, audit_for
 from datafactory.errors import ManifestError, ShardError
 from datafactory.executor import Executor, Progress
 from datafactory.io.atomic import remove_stale_tmp
@@ -236,7 +236,7 @@ def audit_task(root: RunDir, name: str, idx: tuple[int, ...], render_threads: in
     """One audit task: the ``name`` audit's rows of samples ``idx`` (the run is opened once
     per process)."""
     run = open_run_cached(root, render_threads)
-    audit, cfg = AUDITS[name], AuditConfig.of(run.man)
+    audit, cfg = audit_for(name), AuditConfig.of(run.man)
     rows = []
     for i in idx:
         scene_id, depth, pose = run.capture(int(i))
@@ -263,7 +263,7 @@ def run_audit(
         progress,
         f"audit-{name}",
     )
-    arrays, summary = AUDITS[name].summarise(
+    arrays, summary = audit_for(name).summarise(
         [r for part in parts for r in part], idx, run.intr, AuditConfig.of(run.man)
     )
     run.write_audit(name, arrays, summary)

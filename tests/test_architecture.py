@@ -118,7 +118,7 @@ def test_no_backend_is_probed():
     """Callers use the declared Renderer contract: no hasattr anywhere; getattr only reads
     a class off the module the backend registry names, and the manifest's own fields."""
     allowed = {
-        ("render/__init__.py", "getattr(importlib.import_module(module), name)"),  # _load
+        ("config/registry.py", "getattr(importlib.import_module(module), attr)"),  # a spec
         ("manifest.py", "getattr(self, key)"),
     }
     found = set()

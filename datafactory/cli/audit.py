@@ -19,7 +19,7 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from datafactory.audits import AUDITS
+    from datafactory.audits import audit_for
     from datafactory.executor import AUDIT_CHUNK, open_executor
     from datafactory.pipeline import FinishedRun
     from datafactory.run import run_audit
@@ -43,7 +43,7 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
             workers, scheduler, -(-n // AUDIT_CHUNK), run.man.render.threads
         ) as executor:
             summary = run_audit(run_dir, name, executor, progress)
-    typer.echo(AUDITS[name].table(summary))
+    typer.echo(audit_for(name).table(summary))
 
 
 @audit_app.command("density")

@@ -15,9 +15,12 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
+from datafactory.config.registry import POLICIES
+
 Mode = Literal["3d", "2d"]
 
-BUILTIN_POLICIES: tuple[str, ...] = ("teacher", "nbv", "random", "forward")
+BUILTIN_POLICIES: tuple[str, ...] = POLICIES.names
+"""The built-in policies (:data:`datafactory.config.registry.POLICIES`), flown by default."""
 
 
 class FlightsSection(BaseModel):

@@ -29,6 +29,8 @@ from typing import Protocol
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
+from datafactory.config import derive
+from datafactory.config.registry import POLICIES
 from datafactory.errors import DatafactoryError
 from datafactory.flights.config import FlightsSection
 from datafactory.flights.motion import Collider, Command, next_pose, segment_crosses_boxes
@@ -344,7 +346,7 @@ def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: 
 
 
 def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    grid = man.labels.model_copy(update={"mode": mode}).grid
+    grid = derive(man.labels, mode=mode).grid
     return NextBestView(
         renderer, _intr(man), man.flights, grid, man.camera.fov_deg, level=mode == "2d"
     )
@@ -358,13 +360,7 @@ def _forward(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: 
     return Forward(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
 
 
-POLICIES: dict[str, PilotFactory] = {
-    "teacher": _teacher,  # our labeller: paint or geometric per [labels] method
-    "nbv": _nbv,  # the paper's baseline (Learn-to-Score-style), an exact voxel oracle
-    "random": _random,
-    "forward": _forward,
-}
-"""Built-in policy name -> ``factory(man, renderer, rng, mode) -> Pilot``."""
+# POLICIES (datafactory.config.registry): built-in policy name -> one of the factories above.
 
 MODEL_PREFIXES: dict[str, str] = {"model:": "predicted", "model-gt-depth:": "gt"}
 """``model[-gt-depth]:PATH`` -> the depth the model flies on."""

@@ -1,9 +1,10 @@
 """Goto and Lookat labellers behind one protocol, and the registry keyed by ``[labels] method``.
 
-A new labeller is one module implementing :class:`~datafactory.labels.base.Labeller`
-plus one line in :data:`LABELLERS`: its fast implementation and the reference it is
-tested against (the same class when there is only one). The reference is used where
-the fast one cannot do what is asked (``store_candidate_rgb``).
+A new labeller is one module implementing :class:`~datafactory.labels.base.Labeller`, an
+:class:`Entry` of its fast implementation and the reference it is tested against (the same
+class when there is only one), and one line in :data:`LABELLERS`
+(:mod:`datafactory.config.registry`). The reference is used where the fast one cannot do
+what is asked (``store_candidate_rgb``).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from datafactory.camera import Intrinsics, Pose
+from datafactory.config.registry import LABELLERS
 from datafactory.labels.base import LabelConfig, Labeller, SampleLabels
 from datafactory.labels.base import label_sample as _label_sample
 from datafactory.labels.geometric import Geometric, GeometricReference
@@ -25,17 +27,14 @@ class Entry(NamedTuple):
     reference: type
 
 
-LABELLERS: dict[str, Entry] = {
-    "paint": Entry(PaintFast, PaintReference),  # the paper's: paint, render, ΔE > 65
-    "geometric": Entry(Geometric, GeometricReference),  # exact visibility, adaptive by default
-}
-"""``[labels] method`` -> (fast labeller, reference labeller)."""
+PAINT = Entry(PaintFast, PaintReference)
+GEOMETRIC = Entry(Geometric, GeometricReference)
 
 
 def labeller_for(cfg: LabelConfig, reference: bool = False) -> Labeller:
     """The labeller ``cfg`` asks for: the fast one, unless ``reference`` or it cannot store
     the candidate images ``[labels] store_candidate_rgb`` asks for."""
-    entry = LABELLERS[cfg.labels.method]
+    entry: Entry = LABELLERS[cfg.labels.method]
     fast: Labeller = entry.fast()
     if reference or (cfg.labels.store_candidate_rgb and not fast.stores_candidate_rgb):
         ref: Labeller = entry.reference()
@@ -55,4 +54,12 @@ def label_sample(
     return _label_sample(labeller_for(cfg, reference), renderer, intr, depth_m, pose, cfg)
 
 
-__all__ = ["LABELLERS", "LabelConfig", "Labeller", "SampleLabels", "label_sample", "labeller_for"]
+__all__ = [
+    "LABELLERS",
+    "Entry",
+    "LabelConfig",
+    "Labeller",
+    "SampleLabels",
+    "label_sample",
+    "labeller_for",
+]

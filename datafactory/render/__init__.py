@@ -7,25 +7,13 @@ plus one line in :data:`BACKENDS`.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
+from datafactory.config.registry import BACKENDS, WARM_UP
 from datafactory.render.base import Frame, Hits, PaintOverlay, Renderer
 
 if TYPE_CHECKING:
     from datafactory.scenes.mesh import SceneMesh
-
-BACKENDS: dict[str, str] = {
-    "raycast": "datafactory.render.raycast:RaycastRenderer",  # open3d / Embree, the exact reference
-    "raster": "datafactory.render.raster:RasterRenderer",  # numba z-buffer views, rays by raycast
-}
-"""``[render] backend`` -> ``module:class`` (imported when first used: open3d is heavy)."""
-
-WARM_UP: dict[str, str] = {
-    "raster": "datafactory.render.zbuffer:warm_up",  # numba kernels: compiled once, cached
-}
-"""Backends with compiled kernels -> the ``module:function`` that loads them (compiling them
-the first time on a machine, ~10 s, then cached on disk)."""
 
 
 def prepare_backend(backend: str) -> None:
@@ -33,19 +21,13 @@ def prepare_backend(backend: str) -> None:
     calls it before its workers start, so they find the kernels cached instead of each
     compiling them at once."""
     if backend in WARM_UP:
-        _load(WARM_UP[backend])()
-
-
-def _load(spec: str) -> Any:
-    """The object ``module:name`` names (a registry entry)."""
-    module, name = spec.split(":")
-    return getattr(importlib.import_module(module), name)
+        WARM_UP[backend]()
 
 
 def estimate_bytes(backend: str, scene: SceneMesh) -> int:
     """Bytes a ``backend`` renderer of ``scene`` will hold (:attr:`Renderer.nbytes`), before
     it is built."""
-    cls: type[Renderer] = _load(BACKENDS[backend])
+    cls: type[Renderer] = BACKENDS[backend]
     return cls.bytes_for(scene)
 
 
@@ -61,7 +43,7 @@ def make_renderer(
 
     ``texture_cone_rad``: the angle one pixel subtends, for texture filtering (the run's
     camera; the default is the paper's 224 px, 90 degree camera)."""
-    cls = _load(BACKENDS[backend])
+    cls = BACKENDS[backend]
     renderer: Renderer = cls(
         scene,
         threads=threads,
