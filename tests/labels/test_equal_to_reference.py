@@ -10,13 +10,13 @@ from datafactory.camera import Intrinsics, Pose
 from datafactory.labels import LABELLERS, LabelConfig, label_sample, labeller_for
 from datafactory.labels import geometric as geometric_mod
 from datafactory.labels import paint_fast as paint_fast_mod
+from datafactory.labels.capture import label_capture
 from datafactory.manifest import parse_manifest
 from datafactory.render import BACKENDS, make_renderer
 from datafactory.render.base import Views, unpainted_hits_reference
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.capture import capture
-from datafactory.labels.capture import label_capture
 from datafactory.stages.poses import sample_poses
 
 FIELDS = (
