@@ -51,7 +51,8 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
 def audit_density_cmd(
     run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None
 ) -> None:
-    """Dense (k=9, argmax) versus sparse (k=3, weighted) labels, beside the paper's table."""
+    """Dense (a k = 9 grid side: K = 81 candidates, argmax) versus sparse (k = 3: K = 9,
+    N^2-weighted) labels, beside the paper's table."""
     _audit(run_dir, "density", workers, scheduler)
 
 

@@ -132,7 +132,8 @@ def paint(
 
 @domain_errors
 def candidates(run_dir: DirArg, i: SampleOpt = 0) -> None:
-    """Stage 5: one sample's K candidate pixels, moves and validity, as a table."""
+    """Stage 5: one sample's K candidates (K = kx x ky, the grid's sides in [labels]; one
+    row of kx in 2D): their pixels, moves and validity, as a table."""
     from rich.console import Console
     from rich.table import Table
 
@@ -172,7 +173,7 @@ def count(
         Path | None, typer.Option(help="Write each candidate's painted view as PNG here.")
     ] = None,
 ) -> None:
-    """Stage 6: render one sample's candidates with paint, count unseen pixels, weigh.
+    """Stage 6: render one sample's K candidates with paint, count unseen pixels N, weigh.
 
     Prints N and the centroid m per candidate, the Goto and Lookat this gives, and
     whether they equal the labels stored in the shard.

@@ -104,15 +104,20 @@ def _check_scenes(man) -> None:  # a Manifest
 
 @domain_errors
 def capture(
-    manifest: ManifestArg, out: OutOpt = None, workers: WorkersOpt = None, force: ForceOpt = False
+    manifest: ManifestArg,
+    out: OutOpt = None,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    force: ForceOpt = False,
 ) -> None:
-    """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels."""
+    """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels; then
+    the index, the dataset card and the QA page. Resumes after a kill."""
     from datafactory.config import derive
     from datafactory.run import run_dataset
 
     man = load(manifest)
     man = derive(man, labels={"enabled": False})
-    res = run_dataset(man, out_dir(man, out), workers=workers, force=force)
+    res = run_dataset(man, out_dir(man, out), workers=workers, force=force, scheduler=scheduler)
     typer.echo(
         f"{res['samples']} samples ({res['made']} shards made, {res['skipped']} kept) -> {res['index']}"
     )
@@ -126,7 +131,11 @@ def run(
     scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Every stage, shard by shard: scenes, poses, RGB-D, labels; then the index."""
+    """The whole job: scenes, collision-free poses, RGB-D captures and Goto/Lookat labels,
+    shard by shard; then the index and the dataset card (OUT/README.md), the audits
+    ([audit]: the dense k = 9 grid against the sparse k = 3 one, paint against exact
+    visibility) and the QA page OUT/report/index.html. Resumes after a kill; --force
+    starts over."""
     from datafactory.run import run_dataset
 
     man = load(manifest)
