@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import zarr
 
 import datafactory
@@ -74,6 +75,14 @@ def test_index_reader_and_shard_manifest(tmp_path):
     assert np.array_equal(ds.array("depth")[4], s["depth"])
     assert ds.intrinsics.shape == (3, 3) and np.isclose(ds.intrinsics[0, 0], 32.0)
     assert ds.scene_path(int(s["scene_id"])).is_file()
+    # a sequence: slices are lazy views, negative indices count from the end
+    part = ds[2:8:2]
+    assert len(part) == 3 and np.array_equal(part[1]["depth"], s["depth"])
+    assert [int(x["scene_id"]) for x in part] == [int(ds[i]["scene_id"]) for i in (2, 4, 6)]
+    assert len(part[1:]) == 2 and np.array_equal(ds[-1]["rgb"], ds[8]["rgb"])
+    assert "9 samples" in repr(ds) and "64x48 px" in repr(ds) and "rgb" in repr(ds)
+    with pytest.raises(IndexError):
+        ds[9]
 
 
 def test_reader_with_labels_keeps_shard_level_arrays_apart(tmp_path):

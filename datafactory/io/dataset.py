@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
+from typing import overload
 
 import numpy as np
 import zarr
@@ -62,8 +63,29 @@ class Dataset:
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         return s, i - int(self._offsets[s])
 
-    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
-        return self.get(i)
+    @overload
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> Samples: ...
+
+    def __getitem__(self, i: int | slice) -> dict[str, np.ndarray] | Samples:
+        """Sample ``i`` (negative counts from the end), or a lazy :class:`Samples` view of
+        a slice (nothing is read until a sample is asked for)."""
+        if isinstance(i, slice):
+            return Samples(self, range(len(self))[i])
+        return self.get(int(i))
+
+    def __repr__(self) -> str:
+        m = self.manifest
+        cam = m.get("camera", {})
+        return (
+            f"<datafactory Dataset {str(self.root)!r}: {len(self)} samples in "
+            f"{len(self._groups)} shards, {len(self.index.get('scenes', {}))} scenes, "
+            f"{cam.get('width')}x{cam.get('height')} px, labels "
+            f"{m.get('labels', {}).get('method')} {m.get('labels', {}).get('mode')}; "
+            f"arrays {', '.join(self.arrays)}>"
+        )
 
     def get(self, i: int, names: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """Sample ``i``'s arrays ``names`` (all of them by default): reading only those
@@ -83,5 +105,31 @@ class Dataset:
         return np.concatenate([read_array(g, name) for g in self._groups])
 
 
+class Samples(Sequence[dict[str, np.ndarray]]):
+    """A lazy slice of a :class:`Dataset`: ``len``, indexing, slicing again, iteration."""
+
+    def __init__(self, ds: Dataset, idx: range) -> None:
+        self.ds, self.idx = ds, idx
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    @overload
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> Samples: ...
+
+    def __getitem__(self, i: int | slice) -> dict[str, np.ndarray] | Samples:
+        if isinstance(i, slice):
+            return Samples(self.ds, self.idx[i])
+        return self.ds.get(self.idx[i])
+
+    def __repr__(self) -> str:
+        r = self.idx
+        return f"<{len(self)} samples of {self.ds.root} (range({r.start}, {r.stop}, {r.step}))>"
+
+
 def open_dataset(root: str | Location | RunDir) -> Dataset:
+    """The finished run at ``root`` (a folder or an ``s3://`` URL) as a sequence of samples."""
     return Dataset(root)
