@@ -154,13 +154,51 @@ def save_scene(scene: SceneMesh, path: Location, ply_only: bool = False) -> None
 def check_scene_files(man: Manifest, out: RunDir | None = None) -> dict[int, SceneMesh]:
     """Load every imported scene file not yet built into ``OUT/scenes/``, so that a bad file
     (not a mesh, no triangles, NaN vertices, a bad face index) is refused, naming it,
-    before anything is written. Returns the scenes built (by id), for
-    :func:`prepare_scenes` to save instead of building them again."""
-    return {
+    before anything is written. A scene no camera fits in is refused too
+    (:func:`check_usable`). Returns the scenes built (by id), for :func:`prepare_scenes`
+    to save instead of building them again."""
+    built = {
         sid: build_scene(man, sid)
         for sid in range(len(man.scenes.files))
         if out is None or not out.scene_path(sid).exists()
     }
+    for sid, scene in built.items():
+        check_usable(man, sid, scene)
+    return built
+
+
+def check_usable(man: Manifest, scene_id: int, scene: SceneMesh) -> None:
+    """Refuse an imported scene in which the pose sampler could find no camera position:
+    bounds that leave no room for ``[poses] clearance_m``, or not one free (clear and
+    enclosed) position among :data:`CHECK_POINTS` uniform draws (what ``datafactory
+    scenes --check`` reports as its pose acceptance rate).
+
+    Raises
+    ------
+    SceneError
+        Naming the file, what is wrong, and what to try.
+    """
+    from datafactory.stages.poses import free_space_mask
+
+    name = man.scenes.files[scene_id]
+    c = man.poses.clearance_m
+    lo, hi = scene.bounds[0] + c, scene.bounds[1] - c
+    if np.any(hi <= lo):
+        size = " x ".join(f"{v:.3g}" for v in scene.bounds[1] - scene.bounds[0])
+        raise SceneError(
+            f"[scenes].files[{scene_id}] {name!r}: the scene is {size} m, no room for a camera "
+            f"{c} m ([poses] clearance_m) from every surface; is it a whole room, in metres?"
+        )
+    r = make_renderer(man.render.backend, scene, threads=1)
+    rng = rng_for(man.run.seed, Stage.SCENE, scene_id, CHECK_SAMPLE)
+    pts = lo + rng.random((CHECK_POINTS, 3)) * (hi - lo)
+    if not free_space_mask(r, pts, c)[1].any():
+        raise SceneError(
+            f"[scenes].files[{scene_id}] {name!r}: no free camera position in "
+            f"{CHECK_POINTS} draws (clear of every surface by {c} m and enclosed); is the "
+            "scene a closed room with its normals facing in? (`datafactory scenes --check` "
+            "shows its pose acceptance rate)"
+        )
 
 
 CHECK_POINTS = 512

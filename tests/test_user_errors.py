@@ -91,6 +91,10 @@ BAD_SCENES = {
     b"property float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n",
     "badface.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n",
     "nan.obj": b"v 0 0 0\nv 1 0 nan\nv 0 1 0\nf 1 2 3\n",
+    # loads, but no camera fits: refused before OUT is made, not after the shards start
+    "triangle.obj": b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
+    "open-box.obj": b"v 0 0 0\nv 4 0 0\nv 4 4 0\nv 0 4 0\nv 0 0 3\nv 4 0 3\nv 4 4 3\nv 0 4 3\n"
+    b"f 1 2 3\nf 1 3 4\nf 1 5 6\nf 1 6 2\nf 2 6 7\nf 2 7 3\n",
 }
 
 
@@ -103,6 +107,10 @@ def test_a_bad_scene_file_is_named_by_validate_and_run_writes_nothing(tmp_path, 
     assert name in line
     if name == "nan.obj":
         assert "not finite" in line and "vertex 1" in line
+    if name == "triangle.obj":
+        assert "no room for a camera" in line
+    if name == "open-box.obj":
+        assert "no free camera position" in line
     out = tmp_path / "out"
     assert name in one_line(cli("run", str(m), "--out", str(out), "--workers", "0"))
     assert not out.exists()

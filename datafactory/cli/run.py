@@ -33,7 +33,7 @@ def validate(manifest: ManifestArg) -> None:
     except ManifestError as exc:
         fail_each(exc)
     files = check_scene_files(man)
-    checked = f", {files} scene files load" if files else ""
+    checked = f", {len(files)} scene files load and fit a camera" if files else ""
     typer.echo(
         f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
         f"{man.run.samples_per_shard} samples{checked}; about "
