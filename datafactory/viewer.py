@@ -99,7 +99,7 @@ def sample_view(root: str | Location, i: int) -> SampleView:
     ds = open_dataset(root)
     if not 0 <= i < len(ds):
         raise ShardError(f"--sample {i}: the run has samples 0..{len(ds) - 1}")
-    man = parse_manifest(ds.manifest, f"{ds.root / 'dataset.json'} [manifest]")
+    man = parse_manifest(ds.manifest, f"{ds.run_dir.index_path} [manifest]")
     names: list[str] = ["rgb", "depth", "pose", "scene_id"]
     labelled = all(n in ds.arrays for n in ("goto", "lookat", "candidate_valid"))
     if labelled:
