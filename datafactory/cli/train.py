@@ -8,34 +8,9 @@ from typing import Annotated, Literal
 import typer
 
 from datafactory.cli.common import DirArg, domain_errors
+from datafactory.train.settings import train_config
 
-
-def train_config(
-    run_dir: Path,
-    config: Path | None,
-    epochs: int | None = None,
-    size: str | None = None,
-    stages: str | None = None,
-):  # noqa: ANN201
-    """The resolved ``[train]``: ``--config``'s (else the run's own manifest's), then the
-    command-line overrides, validated as a manifest's section is. ``depth_weights`` and
-    ``pixel_weights`` are relative to the ``--config`` file."""
-    from datafactory.io.rundir import RunDir
-    from datafactory.manifest import load_manifest, parse_manifest
-
-    if config is not None:
-        section = load_manifest(config, check_files=False).train.model_dump(mode="json")
-        source = str(config)
-        for key in ("depth_weights", "pixel_weights"):  # relative to the manifest, as files are
-            if section[key] is not None and not Path(section[key]).expanduser().is_absolute():
-                section[key] = str((config.parent / section[key]).resolve())
-    else:
-        rd = RunDir.at(run_dir)
-        section = rd.read_index()["manifest"].get("train", {})
-        source = f"{rd.index_path} [manifest]"
-    overrides = {"epochs": epochs, "size": size, "stages": stages}
-    section.update({k: v for k, v in overrides.items() if v is not None})
-    return parse_manifest({"train": section}, source).train
+__all__ = ["register", "train_config"]
 
 
 def _require_torch() -> None:

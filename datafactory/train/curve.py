@@ -69,7 +69,7 @@ def size_curve(run_dir: Path, out: Path, cfg: TrainSection, sizes: list[int]) ->
 
 
 def main(argv: list[str] | None = None) -> None:
-    from datafactory.cli.train import train_config
+    from datafactory.train.settings import train_config
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
