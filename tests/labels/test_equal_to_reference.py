@@ -48,7 +48,7 @@ def _config(method: str, **labels: object) -> LabelConfig:
     params=[(m, b) for m in METHODS for b in sorted(BACKENDS)],
     ids=lambda p: f"{p[0]}-{p[1]}",
 )
-def captures(request):  # noqa: ANN001, ANN201
+def captures(request):
     """Captures of a procedural scene, per labeller and backend: each backend's fast
     labeller equals its reference on that backend's own views."""
     method, backend = request.param
@@ -63,7 +63,7 @@ def captures(request):  # noqa: ANN001, ANN201
     return method, renderer, intr, capture(renderer, intr, draws.poses), cfg
 
 
-def assert_same_labels(a, b) -> None:  # noqa: ANN001
+def assert_same_labels(a, b) -> None:
     for f in FIELDS:
         x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
         assert x.dtype == y.dtype and x.shape == y.shape, f
@@ -79,7 +79,7 @@ def test_the_registry_is_what_the_manifest_accepts():
     assert set(get_args(RenderSection.model_fields["backend"].annotation)) == set(BACKENDS)
 
 
-def test_fast_labels_equal_the_reference(captures):  # noqa: ANN001
+def test_fast_labels_equal_the_reference(captures):
     method, renderer, intr, cap, cfg = captures
     exposing = unseen = 0
     for i in range(len(cap.pose)):
@@ -93,7 +93,7 @@ def test_fast_labels_equal_the_reference(captures):  # noqa: ANN001
     assert type(labeller_for(cfg, reference=True)) is LABELLERS[method].reference
 
 
-def test_fast_labels_equal_the_reference_in_chunks_at_k81(captures, monkeypatch):  # noqa: ANN001
+def test_fast_labels_equal_the_reference_in_chunks_at_k81(captures, monkeypatch):
     method, renderer, intr, cap, _ = captures
     extra = (
         {"visibility_tolerance_m": 1e-3, "visibility_tolerance_rel": 0.0}
@@ -115,7 +115,7 @@ def test_fast_labels_equal_the_reference_in_chunks_at_k81(captures, monkeypatch)
         assert ref.unseen_count.sum() > 0
 
 
-def test_label_capture_uses_labels_equal_to_the_reference(captures):  # noqa: ANN001
+def test_label_capture_uses_labels_equal_to_the_reference(captures):
     _, renderer, intr, cap, cfg = captures
     arrays, _ = label_capture(renderer, intr, cap, cfg)
     for i in range(len(cap.pose)):
@@ -125,7 +125,7 @@ def test_label_capture_uses_labels_equal_to_the_reference(captures):  # noqa: AN
         np.testing.assert_array_equal(arrays["lookat"][i], ref.lookat)
 
 
-def test_stored_candidate_images_come_from_the_reference(captures):  # noqa: ANN001
+def test_stored_candidate_images_come_from_the_reference(captures):
     method, renderer, intr, cap, _ = captures
     store = _config(method, store_candidate_rgb=True)
     assert type(labeller_for(store)) is LABELLERS[method].reference
@@ -136,7 +136,7 @@ def test_stored_candidate_images_come_from_the_reference(captures):  # noqa: ANN
 class _PlainQuery(RaycastRenderer):
     """The ray caster with its batched paint query replaced by the plain definition."""
 
-    def unpainted_hits(self, overlay, views):  # noqa: ANN001, ANN201
+    def unpainted_hits(self, overlay, views):
         return unpainted_hits_reference(self, overlay, views)
 
 
@@ -154,7 +154,7 @@ def test_plain_paint_query_labels_equal_the_reference():
         assert_same_labels(ref, label_sample(plain_r, intr, cap.depth_m[i], cap.pose[i], cfg))
 
 
-def test_the_backend_paint_query_equals_its_definition(captures):  # noqa: ANN001
+def test_the_backend_paint_query_equals_its_definition(captures):
     method, renderer, intr, cap, cfg = captures
     if method != "paint":
         pytest.skip("one backend query; the paint captures exercise it")
