@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 
+import numpy as np
 import pytest
 from tiny_runs import checksums, write_manifest
 from typer.testing import CliRunner
@@ -116,6 +117,20 @@ def test_a_bad_scene_file_is_named_by_validate_and_run_writes_nothing(tmp_path, 
     assert not out.exists()
 
 
+def _room_obj(size: tuple[float, float, float] = (4.0, 4.0, 3.0)) -> str:
+    """A closed box room as OBJ text, its faces wound to face in (a usable scene)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=size)
+    v = box.vertices + np.asarray(size) / 2
+    lines = [f"v {x} {y} {z}" for x, y, z in v]
+    lines += [f"f {a + 1} {c + 1} {b + 1}" for a, b, c in box.faces]  # reversed: inwards
+    return "\n".join(lines) + "\n"
+
+
+ROOM_OBJ = _room_obj()
+
+
 def test_a_scene_path_outside_the_manifest_folder_and_working_directory_is_refused(
     tmp_path, monkeypatch
 ):
@@ -123,7 +138,7 @@ def test_a_scene_path_outside_the_manifest_folder_and_working_directory_is_refus
     inside.mkdir()
     monkeypatch.chdir(inside)
     (tmp_path / "elsewhere").mkdir()
-    (tmp_path / "elsewhere" / "a.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "elsewhere" / "a.obj").write_text(ROOM_OBJ)
     m = inside / "m.toml"
     m.write_text("[scenes]\nfiles = ['../elsewhere/a.obj']\n")
     line = one_line(cli("validate", str(m)))
