@@ -17,6 +17,7 @@ import argparse
 import time
 from pathlib import Path
 
+from datafactory.config import derive
 from datafactory.io.atomic import write_json
 from datafactory.train.config import TrainSection
 from datafactory.train.trainer import train
@@ -38,7 +39,7 @@ def size_curve(run_dir: Path, out: Path, cfg: TrainSection, sizes: list[int]) ->
     points = []
     for n in sizes:
         sub = out / f"n{n}"
-        c = cfg.model_copy(update={"train_samples": n})
+        c = derive(cfg, train_samples=n)
         t0 = time.perf_counter()
         done = sub / "metrics.json"
         if done.is_file() and (sub / "checkpoints" / "last.pt").is_file():
