@@ -204,7 +204,7 @@ def trajectory_map(vox: SceneVoxels, flights: list[dict], title: str) -> bytes:
     x1, y1 = x0 + nx * g.voxel_m, y0 + ny * g.voxel_m
     w_in = 3.8
     with charts.style():
-        fig, axes = charts.new_figure(w_in, 1.45 + (w_in - 0.75) * (y1 - y0) / max(x1 - x0, 1e-6))
+        fig, axes = charts.new_figure(w_in, 1.8 + (w_in - 0.75) * (y1 - y0) / max(x1 - x0, 1e-6))
         ax = axes[0, 0]
         ax.imshow(plan_rgb(vox, flights), extent=(x0, x1, y0, y1), origin="lower")
         for k, f in enumerate(flights):
