@@ -12,6 +12,7 @@ import gymnasium
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from tiny_flights import tiny
 
 from datafactory.env import ENV_ID, ExplorationEnv, command_action
 from datafactory.errors import ManifestError
@@ -22,17 +23,6 @@ from datafactory.pipeline import make_plan, prepare_scenes
 from datafactory.seeding import Stage, rng_for
 
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def tiny(**flights: object) -> dict:
-    """One small procedural scene (two rooms), a 64 x 48 camera."""
-    return {
-        "run": {"seed": 1},
-        "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
-        "camera": {"width": 64, "height": 48},
-        "labels": {"method": "geometric"},
-        "flights": {"painted_samples": 2000, **flights},
-    }
 
 
 @pytest.fixture(scope="module")

@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+from moto_s3 import s3_endpoint
 from typer.testing import CliRunner
 
 from datafactory import open_dataset
@@ -47,33 +47,9 @@ def tiny_run(tmp_path_factory) -> Path:
 def s3() -> Iterator[dict[str, str]]:
     """An S3 endpoint with a bucket ``exports``; yields the environment that reaches it."""
     pytest.importorskip("s3fs")
-    moto_server = pytest.importorskip("moto.server")
-    server = moto_server.ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    host, port = server.get_host_and_port()
-    env = {
-        "AWS_ACCESS_KEY_ID": "test",
-        "AWS_SECRET_ACCESS_KEY": "test",
-        "AWS_DEFAULT_REGION": "us-east-1",
-        "AWS_ENDPOINT_URL": f"http://{host}:{port}",
-    }
-    saved = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    import s3fs
-
-    s3fs.S3FileSystem.clear_instance_cache()
-    # moto's state is per process: a bucket of its own, whatever test_s3.py made
-    s3fs.S3FileSystem().makedirs("exports", exist_ok=True)
-    try:
+    pytest.importorskip("moto.server")
+    with s3_endpoint("exports") as env:
         yield env
-    finally:
-        server.stop()
-        s3fs.S3FileSystem.clear_instance_cache()
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def cli(*args: str):

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 from conftest import box_room, cam_pose, room_with_box
+from tiny_flights import tiny
 
 from datafactory.camera import Pose
 from datafactory.flights.config import FlightsSection
@@ -29,17 +30,6 @@ from datafactory.render import make_renderer
 from datafactory.stages.poses import body_clear, sample_poses
 
 RADIUS_M = 0.1
-
-
-def tiny(**flights: object) -> dict:
-    """The tiny flights manifest of ``tests/flights/test_fly.py``."""
-    return {
-        "run": {"seed": 1},
-        "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
-        "camera": {"width": 64, "height": 48},
-        "labels": {"method": "geometric"},
-        "flights": {"painted_samples": 2000, **flights},
-    }
 
 
 def _drone(scene, start: Pose, rule: str = "bbox") -> tuple[PybulletDrone, object]:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tiny_flights import tiny
 from typer.testing import CliRunner
 
 from datafactory.cli import app
@@ -20,17 +21,6 @@ from datafactory.flights.fly import flight_path, fly_one
 from datafactory.flights.motion import Command
 from datafactory.manifest import parse_manifest
 from datafactory.pipeline import make_plan, prepare_scenes
-
-TINY = {
-    "run": {"seed": 1},
-    "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},
-    "camera": {"width": 64, "height": 48},
-    "labels": {"method": "geometric"},
-}
-
-
-def tiny(**flights: object) -> dict:
-    return {**TINY, "flights": {"painted_samples": 2000, **flights}}
 
 
 @pytest.fixture(scope="module")
