@@ -39,6 +39,11 @@ class TrainSection(BaseModel):
     the same run or loaded from ``depth_weights``)."""
     epochs: Annotated[int, Field(ge=1, le=100_000)] = 20
     batch_size: Annotated[int, Field(ge=1, le=4096)] = 16
+    optimizer: Literal["sgd", "adam"] = "sgd"
+    """``sgd``: the paper's (``momentum``, ``weight_decay``). ``adam``: DenseDepth's own
+    (Adam, betas 0.9 / 0.999, ``weight_decay`` as L2; ``momentum`` unused): it fits a
+    from-scratch net in far fewer samples, which is what a CPU budget needs (DenseDepth
+    trained with lr 0.0001)."""
     lr: Annotated[float, Field(gt=0, le=10)] = 0.0005
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
     weight_decay: Annotated[float, Field(ge=0, le=1)] = 0.0005

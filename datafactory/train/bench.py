@@ -17,7 +17,13 @@ import torch
 
 from datafactory.train.config import TrainSection
 from datafactory.train.nets import SIZES, as_input
-from datafactory.train.trainer import build_model, pick_device, set_threads, train_step
+from datafactory.train.trainer import (
+    build_model,
+    make_optimiser,
+    pick_device,
+    set_threads,
+    train_step,
+)
 
 
 def bench_size(
@@ -29,8 +35,8 @@ def bench_size(
     dev = pick_device(cfg)
     model = build_model(cfg).to(dev).channels_last().train()
     opts = {
-        "depth": torch.optim.SGD(model.depth_net.parameters(), lr=cfg.lr, momentum=cfg.momentum),
-        "pixel": torch.optim.SGD(model.pixel_net.parameters(), lr=cfg.lr, momentum=cfg.momentum),
+        "depth": make_optimiser(model.depth_net.parameters(), cfg),
+        "pixel": make_optimiser(model.pixel_net.parameters(), cfg),
     }
     w, h = SIZES[size].input_wh
     g = torch.Generator().manual_seed(0)

@@ -124,7 +124,10 @@ def epoch_order(n: int, seed: int, epoch: int, limit: int | None) -> np.ndarray:
     return order[:limit]
 
 
-def _sgd(params: Any, cfg: TrainSection) -> torch.optim.SGD:
+def make_optimiser(params: Any, cfg: TrainSection) -> torch.optim.Optimizer:
+    """``[train] optimizer``: the paper's SGD with momentum, or DenseDepth's Adam."""
+    if cfg.optimizer == "adam":
+        return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
@@ -374,7 +377,13 @@ def _prepare_out(out: Path, resume: bool) -> Path | None:
 def _check_resume(ckpt: dict, cfg: TrainSection, dataset_hash: str, path: Path) -> None:
     old = ckpt["train"]
     new = cfg.model_dump(mode="json")
-    diff = sorted(k for k in new if k not in RESUMABLE_CHANGES and old.get(k) != new[k])
+    # a setting added since the checkpoint was written had its default then
+    fields = TrainSection.model_fields
+    diff = sorted(
+        k
+        for k in new
+        if k not in RESUMABLE_CHANGES and old.get(k, fields[k].default) != new[k]
+    )
     if diff:
         shown = ", ".join(f"{k} = {old.get(k)!r} -> {new[k]!r}" for k in diff)
         raise ManifestError(
@@ -418,15 +427,15 @@ def _depth_loss(norm: Tensor, depth: Tensor, cfg: TrainSection) -> Tensor:
     )
 
 
-def _optimisers(model: GoToNet, cfg: TrainSection) -> dict[str, torch.optim.SGD]:
+def _optimisers(model: GoToNet, cfg: TrainSection) -> dict[str, torch.optim.Optimizer]:
     """``depth`` and / or ``pixel`` (one per net, two-stage), or ``all`` (end-to-end)."""
     if end_to_end(cfg):
-        return {"all": _sgd(model.parameters(), cfg)}
+        return {"all": make_optimiser(model.parameters(), cfg)}
     opts = {}
     if trains_depth(cfg):
-        opts["depth"] = _sgd(model.depth_net.parameters(), cfg)
+        opts["depth"] = make_optimiser(model.depth_net.parameters(), cfg)
     if trains_pixels(cfg):
-        opts["pixel"] = _sgd(model.pixel_net.parameters(), cfg)
+        opts["pixel"] = make_optimiser(model.pixel_net.parameters(), cfg)
     return opts
 
 

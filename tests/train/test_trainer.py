@@ -309,3 +309,31 @@ def test_the_size_curve_trains_each_size_on_the_same_budget(fake_run, tmp_path):
     assert disk["points"] == pts
     assert (tmp_path / "curve" / "qa" / "size_curve.png").read_bytes()[:4] == b"\x89PNG"
     assert "against the dataset" in (tmp_path / "curve" / "qa" / "index.html").read_text()
+
+
+def test_the_optimizer_setting_picks_the_papers_sgd_or_densedepths_adam():
+    from datafactory.train.trainer import make_optimiser
+
+    w = torch.nn.Parameter(torch.zeros(3))
+    sgd = make_optimiser([w], cfg())
+    assert type(sgd) is torch.optim.SGD and sgd.defaults["momentum"] == 0.9
+    adam = make_optimiser([w], cfg(optimizer="adam", lr=1e-4))
+    assert type(adam) is torch.optim.Adam and adam.defaults["lr"] == 1e-4
+    # one Adam step moves every coordinate by about lr, whatever its gradient's size
+    w.grad = torch.tensor([1e-3, 1.0, -50.0])
+    adam.step()
+    assert torch.allclose(w.detach().abs(), torch.full((3,), 1e-4), rtol=1e-3)
+
+
+def test_a_checkpoint_from_before_a_setting_existed_still_resumes(trained, fake_run):
+    from datafactory.train.trainer import _check_resume
+
+    out, _ = trained
+    ck = torch.load(out / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
+    old = dict(ck["train"])
+    old.pop("optimizer")  # written before [train] optimizer: it was SGD then
+    same = cfg(epochs=4, crop_min=1.0, flip=False)
+    _check_resume({**ck, "train": old}, same, ck["dataset_hash"], out)
+    with pytest.raises(DatafactoryError, match="optimizer"):
+        adam = cfg(epochs=4, crop_min=1.0, flip=False, optimizer="adam")
+        _check_resume({**ck, "train": old}, adam, ck["dataset_hash"], out)
