@@ -380,9 +380,7 @@ def _check_resume(ckpt: dict, cfg: TrainSection, dataset_hash: str, path: Path) 
     # a setting added since the checkpoint was written had its default then
     fields = TrainSection.model_fields
     diff = sorted(
-        k
-        for k in new
-        if k not in RESUMABLE_CHANGES and old.get(k, fields[k].default) != new[k]
+        k for k in new if k not in RESUMABLE_CHANGES and old.get(k, fields[k].default) != new[k]
     )
     if diff:
         shown = ", ".join(f"{k} = {old.get(k)!r} -> {new[k]!r}" for k in diff)
