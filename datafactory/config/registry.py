@@ -90,6 +90,7 @@ POLICIES: Registry[Any] = Registry(
     {
         "teacher": "datafactory.flights.policies:_teacher",  # our labeller
         "nbv": "datafactory.flights.policies:_nbv",  # the paper's baseline, a voxel oracle
+        "nbv-moves": "datafactory.flights.policies:_nbv_moves",  # nbv without turns in place
         "random": "datafactory.flights.policies:_random",
         "forward": "datafactory.flights.policies:_forward",
     }

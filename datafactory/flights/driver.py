@@ -132,7 +132,7 @@ def run_flights(
         tick = progress(len(tasks), len(done)) if progress else None
         # Longest first (the oracle renders a dozen views a step), so no worker is left
         # with a long tail; results come back in the order given.
-        order = sorted(todo, key=lambda t: (t[1] != "nbv", t))
+        order = sorted(todo, key=lambda t: (not t[1].startswith("nbv"), t))
         if scheduler is None:  # compile the numba kernels once, before local workers start
             from datafactory.flights.scene import warm_up
             from datafactory.render import prepare_backend

@@ -91,18 +91,19 @@ def summarise(flights: list[dict]) -> dict:
 
 
 def versus(rows: dict[str, dict], policy: str = "teacher") -> list[str]:
-    """Lines that put ``policy``'s surface seen beside the oracle's (``nbv``: the share of
-    it) and the baselines' (``random``, ``forward``: the margin in their standard
+    """Lines that put ``policy``'s surface seen beside the oracles' (``nbv``, and
+    ``nbv-moves``, the oracle without turns in place: the share of each) and the baselines' (``random``, ``forward``: the margin in their standard
     deviations), for the policies present in ``rows`` (one mode's table)."""
     me = rows.get(policy, {}).get("surface_seen_pct", {})
     if me.get("mean") is None:
         return []
     out = []
-    nbv = rows.get("nbv", {}).get("surface_seen_pct", {})
-    if nbv.get("mean"):
-        out.append(
-            f"{policy} sees {100 * me['mean'] / nbv['mean']:.0f}% of what nbv (the oracle) sees"
-        )
+    oracles = {"nbv": "the oracle", "nbv-moves": "the oracle with only the moves it has"}
+    for name, what in oracles.items():
+        o = rows.get(name, {}).get("surface_seen_pct", {})
+        if o.get("mean"):
+            share = 100 * me["mean"] / o["mean"]
+            out.append(f"{policy} sees {share:.0f}% of what {name} ({what}) sees")
     for base in ("random", "forward"):
         b = rows.get(base, {}).get("surface_seen_pct", {})
         if b.get("mean") is None:

@@ -221,7 +221,12 @@ class NextBestView:
     and scored by the surface voxels it would see for the first time, counted exactly in
     its own copy of the flight's voxel map (built from the same captures); a move that
     would end the flight by collision is never taken. The best is taken, ties to the
-    first in that order. An upper bound of what a learned score could choose."""
+    first in that order. An upper bound of what a learned score could choose.
+
+    With ``turns=False`` (the policy ``nbv-moves``) it has only the moves: the oracle in
+    the teacher's own action space (a pixel move every step), blocked when no move is
+    safe (then ``[flights] blocked`` applies, as to the teacher). It separates what the
+    oracle gains from its exact map from what it gains from turning in place."""
 
     def __init__(
         self,
@@ -231,15 +236,16 @@ class NextBestView:
         grid: tuple[int, int],
         fov_deg: float,
         level: bool,
+        turns: bool = True,
     ) -> None:
         self.renderer, self.intr, self.fc = renderer, intr, fc
         self.fov_deg, self.level = fov_deg, level
         self.map = VoxelMap(scene_voxels(renderer.scene, fc.voxel_m), fc.ray_stride)
         self.collider: Collider | None = None
-        turns = (math.radians(fc.nbv_yaw_deg), -math.radians(fc.nbv_yaw_deg))
-        self.actions = [Command(p, None, 0.0) for p in candidate_pixels(intr, *grid)] + [
-            Command(None, None, y) for y in (*turns, math.radians(fc.nbv_turn_deg))
-        ]
+        yaws = (math.radians(fc.nbv_yaw_deg), -math.radians(fc.nbv_yaw_deg))
+        self.actions = [Command(p, None, 0.0) for p in candidate_pixels(intr, *grid)]
+        if turns:
+            self.actions += [Command(None, None, y) for y in (*yaws, math.radians(fc.nbv_turn_deg))]
 
     def scores(self, pose: Pose) -> np.ndarray:
         """(A,) int64 new surface voxels of each action from ``pose``; -1 where it collides.
@@ -325,7 +331,12 @@ class NextBestView:
                 self.fc.collision_margin_m,
             )
         self.map.integrate(obs.depth_m, obs.intr, pose)
-        return self.actions[int(np.argmax(self.scores(pose)))]
+        scores = self.scores(pose)
+        best = int(np.argmax(scores))
+        if scores[best] < 0:  # every action is a move and none is safe (``nbv-moves``)
+            p = fallback_pixel(obs.depth_m, obs.intr.cy if self.level else None)
+            return Command(p, p.copy(), blocked=True)
+        return self.actions[best]
 
 
 # -- the registry -----------------------------------------------------------------------
@@ -349,6 +360,19 @@ def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str)
     grid = derive(man.labels, mode=mode).grid
     return NextBestView(
         renderer, _intr(man), man.flights, grid, man.camera.fov_deg, level=mode == "2d"
+    )
+
+
+def _nbv_moves(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+    grid = derive(man.labels, mode=mode).grid
+    return NextBestView(
+        renderer,
+        _intr(man),
+        man.flights,
+        grid,
+        man.camera.fov_deg,
+        level=mode == "2d",
+        turns=False,
     )
 
 

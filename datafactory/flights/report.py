@@ -31,6 +31,7 @@ MAP_FLIGHTS = 6
 POLICY_COLOURS = {
     "teacher": "#d62728",
     "nbv": "#1f77b4",
+    "nbv-moves": "#9ecae1",
     "random": "#7f7f7f",
     "forward": "#2ca02c",
 }

@@ -69,3 +69,35 @@ def test_a_turn_in_place_is_scored_and_never_collides(tmp_path):
     turns = [i for i, a in enumerate(pilot.actions) if a.goto_px is None]
     assert (s[turns] >= 0).all()  # the 180 degree turn looks at what the start had behind it
     assert s[turns[-1]] > 0
+
+
+def test_nbv_moves_has_only_the_teachers_moves_and_is_blocked_facing_a_wall(tmp_path):
+    """``nbv-moves``: the oracle's scores for the label grid's moves alone (the teacher's
+    action space), the same numbers as ``nbv``'s for those moves; blocked, with a move
+    toward the deepest pixel, where a wall fills the view within a step."""
+    man = parse_manifest(_manifest("raster", "contact"))
+    plan = make_plan(man, tmp_path, prepare_scenes(man, tmp_path), render_threads=1)
+    r = renderer_for(plan, 0)
+    intr = plan.intrinsics
+    moves = make_policy("nbv-moves", man, r, rng_for(1, Stage.FLIGHTS, 0, 3), "3d")
+    full = make_policy("nbv", man, r, rng_for(1, Stage.FLIGHTS, 0, 3), "3d")
+    assert isinstance(moves, NextBestView) and isinstance(full, NextBestView)
+    assert len(moves.actions) == 9 and all(a.goto_px is not None for a in moves.actions)
+    pose = start_pose(r, man, "3d", 0)
+    obs = Observation(
+        r.render(intr, pose).rgb, r.render_depth(intr, pose), pose.T_world_cam, intr, 0
+    )
+    moves.command(obs), full.command(obs)
+    np.testing.assert_array_equal(moves.scores(pose), full.scores(pose)[:9])
+    # 0.3 m from a wall, facing it: every 1 m move meets the wall
+    lo, hi = r.scene.bounds
+    T = np.eye(4)
+    T[:3, :3] = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # looks +x
+    T[:3, 3] = [0.0, 0.5 * (lo[1] + hi[1]), 1.2]
+    hit = r.cast(T[:3, 3][None], np.array([[1.0, 0.0, 0.0]]))
+    T[0, 3] = float(hit.t_m[0]) - 0.3
+    wall = Pose(T)
+    d = r.render_depth(intr, wall)
+    cmd = moves.command(Observation(r.render(intr, wall).rgb, d, wall.T_world_cam, intr, 1))
+    assert cmd.blocked and cmd.goto_px is not None
+    assert (moves.scores(wall) < 0).all()
