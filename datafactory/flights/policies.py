@@ -71,9 +71,13 @@ class Policy(Protocol):
 
 class ModelPolicy(Policy, Protocol):
     """A trained model: a :class:`Policy` with a blocked head (``blocked(obs)``: it sees no
-    valid move; a model without a trained head never is)."""
+    valid move; a model without a trained head never is) and the depth it reads
+    (``depth_m(obs)``: (H, W) float32 metres along each ray of ``obs``'s image, predicted
+    from the RGB, or the depth camera's for a ``model-gt-depth:`` model)."""
 
     def blocked(self, obs: Observation) -> bool: ...
+
+    def depth_m(self, obs: Observation) -> F32: ...
 
 
 class Pilot(Protocol):
@@ -93,20 +97,50 @@ class PixelPilot:
         return Command.pixels(np.asarray(goto, np.float32), np.asarray(lookat, np.float32))
 
 
+@dataclass(frozen=True)
+class DepthCheck:
+    """A move tested on a depth image, the labeller's validity rule: the depth at its
+    pixel is at least ``step_m`` plus ``clearance_m``. ``level``: the 2D mode, whose
+    fallback is on the centre row."""
+
+    step_m: float
+    clearance_m: float
+    level: bool
+
+    def ok(self, depth_m: F32, px: np.ndarray) -> bool:
+        p = np.asarray(px, np.float32)[None]
+        return bool(candidate_valid(depth_m, p, self.step_m, self.clearance_m)[0])
+
+    def fallback(self, depth_m: F32, intr: Intrinsics) -> Command:
+        """The deepest pixel (of the centre row in 2D) as Goto and Lookat; blocked where
+        that move fails the rule too."""
+        p = fallback_pixel(depth_m, intr.cy if self.level else None)
+        return Command(p, p.copy(), blocked=not self.ok(depth_m, p))
+
+
 class ModelPilot:
     """A trained model as a pilot: its Goto and Lookat pixels, blocked when its blocked
-    head fires (then ``[flights] blocked`` turns it in place, as it turns the teacher)."""
+    head fires (then ``[flights] blocked`` turns it in place, as it turns the teacher).
 
-    def __init__(self, policy: ModelPolicy) -> None:
-        self.policy = policy
+    With ``check`` (``[flights] model_checks_moves``) the model tests its Goto on the
+    depth it reads itself (:meth:`ModelPolicy.depth_m`: for ``model:``, its depth net's
+    prediction from the RGB, so the flight stays RGB-only), as ``forward`` tests its
+    centre pixel on the depth camera's: where the move fails the labeller's rule it flies
+    to its deepest predicted pixel instead, and is blocked where that fails too."""
+
+    def __init__(self, policy: ModelPolicy, check: DepthCheck | None = None) -> None:
+        self.policy, self.check = policy, check
 
     def command(self, obs: Observation) -> Command:
         goto, lookat = self.policy.act(obs)
-        return Command(
-            np.asarray(goto, np.float32),
-            np.asarray(lookat, np.float32),
-            blocked=bool(self.policy.blocked(obs)),
-        )
+        goto = np.asarray(goto, np.float32)
+        cmd = Command(goto, np.asarray(lookat, np.float32), blocked=self.policy.blocked(obs))
+        if self.check is None or cmd.blocked:
+            return cmd
+        depth = np.asarray(self.policy.depth_m(obs), np.float32)
+        if self.check.ok(depth, goto):
+            return cmd
+        return self.check.fallback(depth, obs.intr)
 
 
 # -- built-in policies ------------------------------------------------------------------
@@ -206,12 +240,11 @@ class Forward:
         self.step_m, self.clearance_m, self.level = step_m, clearance_m, level
 
     def command(self, obs: Observation) -> Command:
-        centre = np.array([[obs.intr.cx, obs.intr.cy]], np.float32)
-        if candidate_valid(obs.depth_m, centre, self.step_m, self.clearance_m)[0]:
-            return Command.pixels(centre[0], centre[0])
-        p = fallback_pixel(obs.depth_m, obs.intr.cy if self.level else None)
-        ok = bool(candidate_valid(obs.depth_m, p[None], self.step_m, self.clearance_m)[0])
-        return Command(p, p.copy(), blocked=not ok)
+        check = DepthCheck(self.step_m, self.clearance_m, self.level)
+        centre = np.array([obs.intr.cx, obs.intr.cy], np.float32)
+        if check.ok(obs.depth_m, centre):
+            return Command.pixels(centre, centre.copy())
+        return check.fallback(obs.depth_m, obs.intr)
 
 
 class NextBestView:
@@ -476,7 +509,10 @@ def make_policy(
     ``rng`` is the flight's own generator for this policy; ``mode`` is ``"3d"`` or ``"2d"``.
     """
     if model_spec(name) is not None:
-        return ModelPilot(load_model(name))
+        check = None
+        if man.flights.model_checks_moves:
+            check = DepthCheck(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
+        return ModelPilot(load_model(name), check)
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode)

@@ -131,6 +131,9 @@ def test_a_model_policy_flies_through_the_seam(plan_of, tmp_path, monkeypatch):
         def blocked(self, obs: pol.Observation) -> bool:  # its head fires at the 3rd step
             return obs.step == 2
 
+        def depth_m(self, obs: pol.Observation) -> np.ndarray:
+            return np.full(obs.depth_m.shape, 5.0, np.float32)  # open space: moves pass
+
     module = types.ModuleType("datafactory.train.policy")
     module.ModelPolicy = ModelPolicy  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "datafactory.train.policy", module)

@@ -19,6 +19,7 @@ from datafactory.errors import DatafactoryError  # noqa: E402
 from datafactory.train.config import TrainSection  # noqa: E402
 from datafactory.train.policy import ModelPolicy  # noqa: E402
 from datafactory.train.trainer import train  # noqa: E402
+from datafactory.train.transforms import CropBox, crop_resize  # noqa: E402
 
 TINY = {
     "size": "lite",
@@ -123,6 +124,17 @@ def test_the_model_acts_as_a_policy_in_the_observations_frame(trained, fake_run,
         obs = Obs(rgb, dep, np.eye(4), Intrinsics.from_fov(w, h, 90.0))
         goto, lookat = pol.act(obs)
         assert isinstance(pol.blocked(obs), bool) and pol.has_blocked_head
+        seen = pol.depth_m(obs)  # what the pilot tests its move on, in obs's own pixels
+        assert seen.shape == (h, w) and seen.dtype == np.float32
+        if depth == "gt":
+            np.testing.assert_array_equal(seen, dep)
+        else:  # the depth net's prediction, within its clipping range
+            assert (seen >= 0.1 - 1e-5).all() and (seen <= 10.0 + 1e-4).all()
+            small_rgb = crop_resize(rgb, CropBox.whole(w, h), (112, 112))
+            x = torch.from_numpy(small_rgb).permute(2, 0, 1).float().div(255.0)[None]
+            with torch.no_grad():
+                half = pol.model.predict_depth_m(x)[0, 0].numpy()  # 56 x 56
+            assert np.isclose(seen.mean(), half.mean(), rtol=0.05)
         assert 0.0 <= pol.blocked_probability(obs) <= 1.0
         for p in (goto, lookat):
             assert p.shape == (2,) and p.dtype == np.float32 and np.isfinite(p).all()

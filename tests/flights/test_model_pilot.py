@@ -1,0 +1,71 @@
+"""A model pilot tests its Goto on the depth it reads itself (``[flights]
+model_checks_moves``): the labeller's rule, the fallback to its deepest pixel, blocked
+where that fails too; the network's pixels as they come without the check."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from datafactory.camera import Intrinsics
+from datafactory.flights.policies import DepthCheck, ModelPilot, Observation
+
+INTR = Intrinsics.from_fov(16, 12, 90.0)
+
+
+class Model:
+    """A fake ModelPolicy: a fixed Goto and Lookat, a fixed depth, a head that never fires."""
+
+    def __init__(self, goto: tuple[float, float], depth: np.ndarray, blocked: bool = False):
+        self.goto, self.depth, self.fires = np.array(goto, np.float32), depth, blocked
+
+    def act(self, obs):
+        return self.goto, self.goto + 1
+
+    def blocked(self, obs):
+        return self.fires
+
+    def depth_m(self, obs):
+        return self.depth
+
+
+def _obs() -> Observation:
+    # the depth camera's image says nothing near: the pilot must read the model's own depth
+    far = np.full(INTR.shape, 9.0, np.float32)
+    return Observation(np.zeros((*INTR.shape, 3), np.uint8), far, np.eye(4), INTR, 0)
+
+
+CHECK = DepthCheck(step_m=1.0, clearance_m=0.3, level=False)
+
+
+def test_a_move_its_own_depth_clears_is_flown_as_the_network_gave_it():
+    depth = np.full(INTR.shape, 1.31, np.float32)  # just past step + clearance
+    cmd = ModelPilot(Model((3.0, 4.0), depth), CHECK).command(_obs())
+    np.testing.assert_array_equal(cmd.goto_px, [3.0, 4.0])
+    np.testing.assert_array_equal(cmd.lookat_px, [4.0, 5.0])
+    assert not cmd.blocked
+
+
+def test_a_move_into_a_predicted_wall_goes_to_the_deepest_pixel_instead():
+    depth = np.full(INTR.shape, 0.8, np.float32)
+    depth[2, 13] = 4.0  # one deep pixel: row 2, column 13
+    cmd = ModelPilot(Model((3.0, 4.0), depth), CHECK).command(_obs())
+    np.testing.assert_array_equal(cmd.goto_px, [13.0, 2.0])
+    np.testing.assert_array_equal(cmd.lookat_px, [13.0, 2.0])
+    assert not cmd.blocked
+    # in 2D the fallback stays on the centre row, where the level flight goes
+    level = DepthCheck(1.0, 0.3, level=True)
+    depth[5:7, 1] = 3.0
+    cmd = ModelPilot(Model((3.0, 4.0), depth), level).command(_obs())
+    assert cmd.goto_px[1] == INTR.cy and cmd.goto_px[0] == 1.0
+
+
+def test_all_of_the_predicted_view_within_a_step_is_blocked_and_unchecked_flies_it():
+    near = np.full(INTR.shape, 0.5, np.float32)
+    cmd = ModelPilot(Model((3.0, 4.0), near), CHECK).command(_obs())
+    assert cmd.blocked
+    raw = ModelPilot(Model((3.0, 4.0), near), None).command(_obs())
+    np.testing.assert_array_equal(raw.goto_px, [3.0, 4.0])
+    assert not raw.blocked
+    # a head that fires is blocked whatever the depth says
+    fired = ModelPilot(Model((3.0, 4.0), np.full(INTR.shape, 9.0), True), CHECK)
+    assert fired.command(_obs()).blocked
