@@ -69,13 +69,15 @@ class FlightsSection(BaseModel):
     """The teacher tests its move with the flight's collision rule (as ``nbv`` does) and
     takes its best safe candidate instead of a move that would end the flight
     (:class:`~datafactory.flights.policies.Teacher`); false: the plain labels."""
-    model_checks_moves: Annotated[bool, Strict()] = True
-    """A ``model:`` pilot tests its Goto on the depth it reads itself (its depth net's
-    prediction from the RGB; the depth camera's for ``model-gt-depth:``) with the
+    model_checks_moves: Annotated[bool, Strict()] = False
+    """True: a ``model:`` pilot tests its Goto on the depth it reads itself (its depth
+    net's prediction from the RGB; the depth camera's for ``model-gt-depth:``) with the
     labeller's rule, as ``forward`` tests its centre pixel, and flies to its deepest
     pixel where the move fails (blocked where that fails too)
-    (:class:`~datafactory.flights.policies.ModelPilot`); false: the network's pixels as
-    they come."""
+    (:class:`~datafactory.flights.policies.ModelPilot`). Off by default: on the RGB
+    model of BENCHMARKS.md it changed nothing measurable (3D surface seen 14.3% with it,
+    14.8% without; the collisions left cross furniture bounding boxes no depth shows).
+    False: the network's pixels as they come."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
     degrees (a quarter turn toward the freer side) explored more than 180 (back where the

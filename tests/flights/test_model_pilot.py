@@ -69,3 +69,19 @@ def test_all_of_the_predicted_view_within_a_step_is_blocked_and_unchecked_flies_
     # a head that fires is blocked whatever the depth says
     fired = ModelPilot(Model((3.0, 4.0), np.full(INTR.shape, 9.0), True), CHECK)
     assert fired.command(_obs()).blocked
+
+
+def test_the_setting_gives_model_pilots_the_check(monkeypatch):
+    import datafactory.flights.policies as pol
+    from datafactory.manifest import parse_manifest
+
+    near = np.full(INTR.shape, 0.5, np.float32)
+    monkeypatch.setattr(pol, "load_model", lambda name: Model((3.0, 4.0), near))
+    rng = np.random.default_rng(0)
+    for on, mode in ((True, "3d"), (True, "2d"), (False, "3d")):
+        man = parse_manifest({"flights": {"model_checks_moves": on}})
+        pilot = pol.make_policy("model:/x.pt", man, None, rng, mode)  # type: ignore[arg-type]
+        assert isinstance(pilot, ModelPilot)
+        if on:
+            assert pilot.check == DepthCheck(1.0, man.poses.clearance_m, level=mode == "2d")
+        assert pilot.command(_obs()).blocked is on
