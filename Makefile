@@ -48,15 +48,15 @@ bench: setup
 fly: setup
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke
 
-# The RGB explorer (issue 20, BENCHMARKS.md "The RGB explorer"): data drawn like the flights'
-# rooms, two-stage then end-to-end training within the manifests' budget, then flown from
-# RGB beside random and forward. Re-running resumes or keeps what is done.
+# The RGB explorer (issue 20, BENCHMARKS.md "The RGB explorer at scale"): 20,000 samples
+# drawn like the flights' rooms, the two-stage training within the manifest's budget
+# (80,000 samples seen on one thread, about 100 minutes here), then flown from RGB beside
+# random and forward. Re-running resumes or keeps what is done.
 .PHONY: train-explorer
 train-explorer: setup
-	$(BIN)/datafactory run manifests/train-explorer.toml --out out/train-explorer --workers 2
-	$(BIN)/datafactory train out/train-explorer --out out/train-explorer-model --config manifests/train-explorer.toml --resume
-	$(BIN)/datafactory train out/train-explorer --out out/train-explorer-e2e --config manifests/train-explorer-e2e.toml --resume
-	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer --policy random --policy forward --policy model:out/train-explorer-e2e/model.pt --policy model:out/train-explorer-model/model.pt
+	$(BIN)/datafactory run manifests/train-explorer-20k.toml --out out/train-explorer-20k --workers 2
+	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k.toml --resume
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer-20k --policy random --policy forward --policy model:out/train-explorer-20k-model/model.pt
 
 clean:
 	rm -rf out .pytest_cache

@@ -77,8 +77,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--config", type=Path, required=True)
     ap.add_argument("--sizes", required=True, help="comma-separated training-set sizes")
     ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--epochs", type=int, help="the budget: epochs of samples_per_epoch each")
     a = ap.parse_args(argv)
     cfg = train_config(a.run_dir, a.config)
+    if a.epochs is not None:
+        cfg = derive(cfg, epochs=a.epochs)
     curve = size_curve(a.run_dir, a.out, cfg, [int(v) for v in a.sizes.split(",")])
     for p in curve["points"]:
         print(  # noqa: T201 - the command's report

@@ -349,3 +349,19 @@ def test_a_checkpoint_from_before_a_setting_existed_still_resumes(trained, fake_
     with pytest.raises(DatafactoryError, match="optimizer"):
         adam = cfg(epochs=4, crop_min=1.0, flip=False, optimizer="adam")
         _check_resume({**ck, "train": old}, adam, ck["dataset_hash"], out)
+
+
+def test_the_curve_command_takes_its_budget_in_epochs(fake_run, tmp_path, capsys):
+    from datafactory.train.curve import main
+
+    conf = tmp_path / "curve.toml"
+    conf.write_text(
+        '[train]\nsize = "lite"\nbatch_size = 6\nthreads = 2\nval_fraction = 0.25\n'
+        'device = "cpu"\nepochs = 5\nsamples_per_epoch = 6\nval_samples = 2\n'
+        "crop_min = 1.0\nflip = false\n"
+    )
+    out = tmp_path / "c"
+    main([str(fake_run), "--config", str(conf), "--epochs", "1", "--sizes", "6", "--out", str(out)])
+    curve = json.loads((out / "curve.json").read_text())
+    assert curve["train"]["epochs"] == 1 and curve["points"][0]["samples_seen"] == 6
+    assert "6 samples: RMSE" in capsys.readouterr().out
