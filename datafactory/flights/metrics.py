@@ -92,8 +92,9 @@ def summarise(flights: list[dict]) -> dict:
 
 def versus(rows: dict[str, dict], policy: str = "teacher") -> list[str]:
     """Lines that put ``policy``'s surface seen beside the oracles' (``nbv``, and
-    ``nbv-moves``, the oracle without turns in place: the share of each) and the baselines' (``random``, ``forward``: the margin in their standard
-    deviations), for the policies present in ``rows`` (one mode's table)."""
+    ``nbv-moves``, the oracle without turns in place: the share of each) and the
+    baselines' (``random``, ``forward``: the margin in their standard deviations), for
+    the policies present in ``rows`` (one mode's table)."""
     me = rows.get(policy, {}).get("surface_seen_pct", {})
     if me.get("mean") is None:
         return []

@@ -114,8 +114,16 @@ class DepthCheck:
     def fallback(self, depth_m: F32, intr: Intrinsics) -> Command:
         """The deepest pixel (of the centre row in 2D) as Goto and Lookat; blocked where
         that move fails the rule too."""
-        p = fallback_pixel(depth_m, intr.cy if self.level else None)
-        return Command(p, p.copy(), blocked=not self.ok(depth_m, p))
+        cmd = deepest(depth_m, intr, self.level)
+        assert cmd.goto_px is not None
+        return Command(cmd.goto_px, cmd.lookat_px, blocked=not self.ok(depth_m, cmd.goto_px))
+
+
+def deepest(depth_m: F32, intr: Intrinsics, level: bool) -> Command:
+    """Goto and Lookat at the deepest pixel (of the centre row with ``level``, the 2D
+    mode): the paper's fallback move."""
+    p = fallback_pixel(depth_m, intr.cy if level else None)
+    return Command(p, p.copy())
 
 
 class ModelPilot:
@@ -367,8 +375,8 @@ class NextBestView:
         scores = self.scores(pose)
         best = int(np.argmax(scores))
         if scores[best] < 0:  # every action is a move and none is safe (``nbv-moves``)
-            p = fallback_pixel(obs.depth_m, obs.intr.cy if self.level else None)
-            return Command(p, p.copy(), blocked=True)
+            cmd = deepest(obs.depth_m, obs.intr, self.level)
+            return Command(cmd.goto_px, cmd.lookat_px, blocked=True)
         return self.actions[best]
 
 
@@ -389,24 +397,18 @@ def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: 
     return Teacher(renderer, cfg, check)
 
 
-def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+def _oracle(man: Manifest, renderer: Renderer, mode: str, turns: bool) -> NextBestView:
     grid = derive(man.labels, mode=mode).grid
-    return NextBestView(
-        renderer, _intr(man), man.flights, grid, man.camera.fov_deg, level=mode == "2d"
-    )
+    fov = man.camera.fov_deg
+    return NextBestView(renderer, _intr(man), man.flights, grid, fov, mode == "2d", turns)
+
+
+def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+    return _oracle(man, renderer, mode, turns=True)
 
 
 def _nbv_moves(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    grid = derive(man.labels, mode=mode).grid
-    return NextBestView(
-        renderer,
-        _intr(man),
-        man.flights,
-        grid,
-        man.camera.fov_deg,
-        level=mode == "2d",
-        turns=False,
-    )
+    return _oracle(man, renderer, mode, turns=False)
 
 
 def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:

@@ -107,7 +107,7 @@ class ModelPolicy:
         self.has_blocked_head = bool(info["has"]["blocked_head"])
         """False for a model file written before the blocked head: :meth:`blocked` then
         never fires."""
-        self._last: tuple[_Obs, PixelOut, np.ndarray] | None = None
+        self._last: tuple[_Obs, PixelOut, torch.Tensor | None] | None = None
 
     def _run(self, obs: _Obs) -> PixelOut:
         """The model on ``obs``, once per observation (``act`` then ``blocked`` on the
@@ -122,29 +122,29 @@ class ModelPolicy:
                 out = self.model.pixels_from_depth(
                     as_input(torch.from_numpy(np.ascontiguousarray(d))[None, None], self.device)
                 )
-                seen = np.asarray(obs.depth_m, np.float32)
+                pred = None
             else:
                 rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
                 x = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None]
                 pred = self.model.predict_depth_m(as_input(x, self.device))
                 out = self.model.pixels_from_depth(pred)
-                # the prediction at the observation's own pixels (bilinear, as the
-                # pixel net's gradients are taken of it upsampled)
-                full = F.interpolate(
-                    pred.float(), size=(h, w), mode="bilinear", align_corners=False
-                )
-                seen = full[0, 0].cpu().numpy().astype(np.float32)
         res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu())
-        self._last = (obs, res, seen)
+        self._last = (obs, res, pred)
         return res
 
     def depth_m(self, obs: _Obs) -> np.ndarray:
         """(H, W) float32 metres along each pixel's ray of ``obs``'s image: the depth the
-        model reads, its depth net's prediction from the RGB (``depth = "predicted"``) or
-        the observation's own depth (``"gt"``)."""
+        model reads, its depth net's prediction from the RGB (``depth = "predicted"``,
+        upsampled bilinearly, as the pixel net's gradients are taken of it) or the
+        observation's own depth (``"gt"``)."""
         self._run(obs)
         assert self._last is not None
-        return self._last[2]
+        pred = self._last[2]
+        if pred is None:
+            return np.asarray(obs.depth_m, np.float32)
+        hw = (int(obs.intr.height), int(obs.intr.width))
+        full = F.interpolate(pred.float(), size=hw, mode="bilinear", align_corners=False)
+        return full[0, 0].cpu().numpy().astype(np.float32)
 
     def act(self, obs: _Obs) -> tuple[np.ndarray, np.ndarray]:
         """Goto and Lookat, each (2,) float32 pixels (x right, y down) of ``obs``'s image.
