@@ -16,12 +16,13 @@ from datafactory.cli.common import (
     load,
     out_dir,
 )
+from datafactory.config.registry import POLICIES
 
 PolicyOpt = Annotated[
     list[str] | None,
     typer.Option(
         "--policy",
-        help="A policy to fly (repeat for several): teacher, nbv, random, forward, "
+        help=f"A policy to fly (repeat for several): {', '.join(POLICIES.names)}, "
         "model:PATH or model-gt-depth:PATH. Default: \\[flights] policies.",
         show_default=False,
     ),
