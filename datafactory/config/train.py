@@ -45,6 +45,13 @@ class TrainSection(BaseModel):
     from-scratch net in far fewer samples, which is what a CPU budget needs (DenseDepth
     trained with lr 0.0001)."""
     lr: Annotated[float, Field(gt=0, le=10)] = 0.0005
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    """``constant``: ``lr`` throughout (the paper gives no decay). ``cosine``: from ``lr``
+    down to ``lr_final`` x ``lr`` along a half cosine over every step of ``epochs``, set
+    from the step's number (so a resume continues it; a resume that changes ``epochs``
+    stretches what is left)."""
+    lr_final: Annotated[float, Field(ge=0, le=1)] = 0.0
+    """``cosine``: the last step's rate as a fraction of ``lr``."""
     momentum: Annotated[float, Field(ge=0, lt=1)] = 0.9
     weight_decay: Annotated[float, Field(ge=0, le=1)] = 0.0005
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0

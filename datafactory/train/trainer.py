@@ -131,6 +131,14 @@ def make_optimiser(params: Any, cfg: TrainSection) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def lr_at(cfg: TrainSection, step: int, total: int) -> float:
+    """``[train] lr_schedule``'s rate at 0-based ``step`` of ``total`` (every epoch's)."""
+    if cfg.lr_schedule == "constant" or total <= 1:
+        return cfg.lr
+    t = min(max(step, 0), total - 1) / (total - 1)
+    return cfg.lr * (cfg.lr_final + (1.0 - cfg.lr_final) * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+
 def build_model(cfg: TrainSection, loaded: dict[str, str] | None = None) -> GoToNet:
     """GoToNet of ``cfg.size``, seeded, with any local weights the config names: a model
     file or checkpoint of ours, or a torchvision DenseNet-161 / VGG16 state dict
@@ -653,7 +661,12 @@ def _train_epoch(
         model.pixel_net.eval()
     losses: dict[str, list[float]] = {"depth": [], "pixel": [], "blocked": []}
     steps = len(loader)
+    total = steps * cfg.epochs
     for step, batch in enumerate(loader, 1):
+        rate = lr_at(cfg, (epoch - 1) * steps + step - 1, total)
+        for opt in opts.values():
+            for group in opt.param_groups:
+                group["lr"] = rate
         rgb, depth = as_input(batch["rgb"], device), as_input(batch["depth"], device)
         got = train_step(
             model,

@@ -337,6 +337,37 @@ def test_the_optimizer_setting_picks_the_papers_sgd_or_densedepths_adam():
     assert torch.allclose(w.detach().abs(), torch.full((3,), 1e-4), rtol=1e-3)
 
 
+def test_the_cosine_schedule_runs_from_lr_to_lr_final_and_constant_stays_put():
+    from datafactory.train.trainer import lr_at
+
+    const = cfg(lr=0.01)
+    assert [lr_at(const, s, 10) for s in (0, 5, 9)] == [0.01, 0.01, 0.01]
+    cos = cfg(lr=0.01, lr_schedule="cosine", lr_final=0.1)
+    rates = [lr_at(cos, s, 11) for s in range(11)]
+    assert rates[0] == pytest.approx(0.01) and rates[-1] == pytest.approx(0.001)
+    assert rates[5] == pytest.approx(0.0055)  # half-way: the mean of the two ends
+    assert all(a > b for a, b in zip(rates, rates[1:], strict=False))
+
+
+def test_a_cosine_run_ends_its_last_epoch_at_lr_final(fake_run, tmp_path):
+    from datafactory.train.trainer import train
+
+    c = cfg(
+        epochs=2,
+        samples_per_epoch=8,
+        val_samples=2,
+        lr=0.01,
+        lr_schedule="cosine",
+        lr_final=0.25,
+        stages="depth",
+    )
+    train(fake_run, tmp_path / "m", c)
+    ck = torch.load(
+        tmp_path / "m" / "checkpoints" / "last.pt", map_location="cpu", weights_only=True
+    )
+    assert ck["optimisers"]["depth"]["param_groups"][0]["lr"] == pytest.approx(0.0025)
+
+
 def test_a_checkpoint_from_before_a_setting_existed_still_resumes(trained, fake_run):
     from datafactory.train.trainer import _check_resume
 
