@@ -266,6 +266,16 @@ class LabelsSection(_Strict):
     paint_tolerance_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.02
     paint_tolerance_rel: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.01
     store_candidate_rgb: Bool = False
+    move_rule: Literal["depth", "bbox"] = "depth"
+    """When a candidate's move is valid. ``depth`` (the paper's dataset, and the first
+    release's): the capture's depth at its pixel exceeds ``step_m`` + ``[poses]
+    clearance_m``. ``bbox``: that, and its move crosses no object's bounding box (the
+    test flights' rule, ``[flights] collision = "bbox"``: the space under a table, in front
+    of a shelf, which no depth shows; the boxes holding the capture are enclosures, left
+    out); a Goto or fallback pixel whose own move crosses one is replaced by the most
+    exposing valid candidate, as the flights' teacher does (``teacher_checks_moves``).
+    Data that teaches a model what the flights judge it by; in the manifest hash only
+    when ``bbox``."""
     fallback_2d: Literal["centre_row", "image"] = "centre_row"
     """``mode = "2d"`` only: where the non-exposing fallback (the deepest pixel) is looked
     for. ``centre_row``: on the centre row, the line the 2D labels lie on (the paper's
@@ -319,6 +329,7 @@ ADDED_AFTER_FIRST_RELEASE: tuple[tuple[str, str], ...] = (
     ("scenes.procedural", "atrium_probability"),
     ("scenes.procedural", "furniture_set"),
     ("scenes.procedural", "photo_texture_probability"),
+    ("labels", "move_rule"),
 )
 """Settings added after the first release: they enter the manifest hash only when set
 away from the value that makes the first release's data (:data:`HASH_OMITTED_AT_DEFAULT`),

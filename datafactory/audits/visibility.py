@@ -112,7 +112,7 @@ def visibility_sample(
     geometric_only]} pixel counts.
     """
     lab, lc = cfg.labels.labels, cfg.labels
-    cands = plan(depth_m, intr, pose, lc)
+    cands = plan(renderer, depth_m, intr, pose, lc)
     pixels, valid, poses = cands.pixels, cands.valid, cands.poses
     k = len(pixels)
     pm = paint_reference(depth_m, intr, pose, lab)

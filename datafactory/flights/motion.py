@@ -14,7 +14,9 @@ the dataset was made with). A scene here is one triangle soup, so an *object* is
 connected component of its mesh (triangles sharing vertices): in a procedural scene
 every box, slab and cylinder it was built from. A box that contains the start position
 is an enclosure (the room of an imported single-mesh scene), not an obstacle, and is
-left out for that flight. Touching the mesh is tested by a ray cast along the move.
+left out for that flight. Touching the mesh is tested by a ray cast along the move. The
+collision test lives in :mod:`datafactory.stages.obstacles` (the labels' ``move_rule =
+"bbox"`` uses it too) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -23,12 +25,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from datafactory.camera import Intrinsics, Pose, pixel_rays
-from datafactory.render.base import Renderer
-from datafactory.types import F32, F64, Bool
+from datafactory.stages.obstacles import (
+    Collider,
+    boxes_containing,
+    object_boxes,
+    segment_crosses_boxes,
+)
+from datafactory.types import F32, F64
 
 
 @dataclass(frozen=True)
@@ -113,96 +118,6 @@ def next_pose(
 
 
 # -- collisions ---------------------------------------------------------------------------
-def object_boxes(vertices: F64, faces: np.ndarray) -> F64:
-    """(B, 2, 3) float64 axis-aligned bounding boxes (min, max corners, metres) of the
-    connected components of a mesh: triangles that share a vertex index belong together.
-
-    Vertices are not welded by position: a procedural scene keeps each box, slab and
-    cylinder it was built from as its own vertices, so walls that touch stay separate
-    objects (welded, a room's walls would be one box the size of the room). An imported
-    mesh is welded by its loader.
-    """
-    v = np.asarray(vertices, np.float64)
-    f = np.asarray(faces, np.int64)
-    n = len(v)
-    rows = np.concatenate([f[:, 0], f[:, 1]])
-    cols = np.concatenate([f[:, 1], f[:, 2]])
-    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n, n))
-    k, label = connected_components(graph, directed=False)
-    used = np.zeros(n, bool)
-    used[f.ravel()] = True
-    lo = np.full((k, 3), np.inf)
-    hi = np.full((k, 3), -np.inf)
-    np.minimum.at(lo, label[used], v[used])
-    np.maximum.at(hi, label[used], v[used])
-    keep = np.isfinite(lo).all(axis=1)
-    return np.stack([lo[keep], hi[keep]], axis=1)
-
-
-def boxes_containing(boxes: F64, point: F64) -> Bool:
-    """(B,) bool: the boxes (B, 2, 3) that contain ``point`` (3,) (closed)."""
-    p = np.asarray(point, np.float64)
-    return np.all((boxes[:, 0] <= p) & (p <= boxes[:, 1]), axis=1)
-
-
-def segment_crosses_boxes(p0: F64, p1: F64, boxes: F64) -> Bool:
-    """(B,) bool: the segment p0 -> p1 meets the closed box (slab test)."""
-    p0 = np.asarray(p0, np.float64)
-    d = np.asarray(p1, np.float64) - p0
-    lo, hi = boxes[:, 0] - p0, boxes[:, 1] - p0  # (B, 3), relative to p0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ta, tb = lo / d, hi / d
-    moving = d != 0
-    t_near = np.where(moving, np.minimum(ta, tb), np.where((lo <= 0) & (hi >= 0), -np.inf, np.inf))
-    t_far = np.where(moving, np.maximum(ta, tb), np.where((lo <= 0) & (hi >= 0), np.inf, -np.inf))
-    enter, leave = t_near.max(axis=1), t_far.min(axis=1)
-    return (enter <= leave) & (leave >= 0.0) & (enter <= 1.0)
-
-
-@dataclass(frozen=True)
-class Collider:
-    """The collision test of one flight.
-
-    boxes : (B, 2, 3) float64 obstacle boxes (enclosures of the start left out, margin
-    added); rule : ``"bbox"`` or ``"contact"`` (which one ends a flight).
-    """
-
-    renderer: Renderer
-    boxes: F64
-    rule: str
-
-    @staticmethod
-    def for_start(
-        renderer: Renderer, boxes: F64, start: F64, rule: str, margin_m: float
-    ) -> Collider:
-        keep = boxes[~boxes_containing(boxes, start)].copy()
-        keep[:, 0] -= margin_m
-        keep[:, 1] += margin_m
-        return Collider(renderer, keep, rule)
-
-    def check(self, p0: F64, p1: F64) -> tuple[bool, bool]:
-        """(the move crosses an obstacle's bounding box, the move touches the mesh)."""
-        bbox = bool(segment_crosses_boxes(p0, p1, self.boxes).any()) if len(self.boxes) else False
-        d = np.asarray(p1, np.float64) - np.asarray(p0, np.float64)
-        length = float(np.linalg.norm(d))
-        contact = False
-        if length > 0:
-            hits = self.renderer.cast(np.asarray(p0, np.float64)[None], (d / length)[None])
-            contact = bool(hits.t_m[0] <= length)
-        return bbox, contact
-
-    def end_reason(self, bbox: bool, contact: bool) -> str | None:
-        """Why the move ends the flight (``"bbox"`` or ``"contact"``), or None. A move
-        through the mesh ends it under either rule: under ``bbox`` a wall of an enclosing
-        room has no box that counts, and flying through it is never allowed."""
-        if bbox and self.rule == "bbox":
-            return "bbox"
-        return "contact" if contact else None
-
-    def ends_flight(self, bbox: bool, contact: bool) -> bool:
-        return self.end_reason(bbox, contact) is not None
-
-
 def turn_toward_deeper_half(depth_m: F32, intr: Intrinsics, turn_deg: float) -> Command:
     """A blocked pilot's turn in place: ``turn_deg`` toward the half of the view (left or
     right of the principal point) whose mean depth is larger (no hit counts as 1 km; left
@@ -213,3 +128,19 @@ def turn_toward_deeper_half(depth_m: F32, intr: Intrinsics, turn_deg: float) -> 
     left, right = float(d[:, :split].mean()), float(d[:, split:].mean())
     sign = 1.0 if left >= right else -1.0
     return Command(None, None, sign * math.radians(turn_deg), blocked=True)
+
+
+__all__ = [
+    "Collider",
+    "Command",
+    "boxes_containing",
+    "heading_yaw",
+    "lookat_yaw",
+    "move_direction",
+    "next_pose",
+    "object_boxes",
+    "pixel_ray_world",
+    "segment_crosses_boxes",
+    "turn_toward_deeper_half",
+    "yaw_matrix",
+]

@@ -19,7 +19,8 @@ from datafactory.config import derive
 from datafactory.labels.weighting import goto_lookat
 from datafactory.manifest import LabelsSection, Manifest
 from datafactory.render.base import Renderer
-from datafactory.stages.candidates import plan_candidates
+from datafactory.stages.candidates import candidate_poses, plan_candidates
+from datafactory.stages.obstacles import moves_cross_boxes
 from datafactory.types import F32, F64, I32, U8, Bool
 
 
@@ -144,10 +145,43 @@ def count_and_centroid(pix: np.ndarray, w: int) -> tuple[int, F32]:
     return int(pix.size), np.array([cols.mean(), rows.mean()], np.float32)
 
 
-def plan(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelConfig) -> CandidatePlan:
-    """The K candidates of one capture as ``cfg`` defines them (grid, step, clearance)."""
+def plan(
+    renderer: Renderer, depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelConfig
+) -> CandidatePlan:
+    """The K candidates of one capture as ``cfg`` defines them (grid, step, clearance;
+    ``[labels] move_rule = "bbox"`` also drops those whose move crosses an object's box)."""
     pixels, valid, poses = plan_candidates(depth_m, intr, pose, cfg.labels, cfg.clearance_m)
+    if cfg.labels.move_rule == "bbox" and valid.any():
+        todo = np.flatnonzero(valid)
+        valid = valid.copy()
+        valid[todo] = ~moves_cross_boxes(renderer, pose.t, poses[todo, :3, 3])
     return CandidatePlan(pixels, valid, poses)
+
+
+def safe_goto(
+    renderer: Renderer,
+    intr: Intrinsics,
+    pose: Pose,
+    cfg: LabelConfig,
+    labels: tuple[F32, F32, bool],
+    counts: np.ndarray,
+    centroids: F32,
+    cands: CandidatePlan,
+) -> tuple[F32, F32, bool]:
+    """``move_rule = "bbox"``: the Goto (or the fallback) whose own move crosses an object's
+    box gives way to the valid candidate with the most unseen pixels (its pixel as Goto,
+    its unseen centroid, or its pixel where it has none, as Lookat: the flights' teacher's
+    rule). Unchanged under ``depth``, or when no candidate is valid (the sample is blocked)."""
+    goto, lookat, non_exp = labels
+    if cfg.labels.move_rule != "bbox" or not cands.valid.any():
+        return goto, lookat, non_exp
+    end = candidate_poses(pose, intr, goto[None], cfg.labels.step_m)[0, :3, 3]
+    if not moves_cross_boxes(renderer, pose.t, end[None])[0]:
+        return goto, lookat, non_exp
+    n = np.where(cands.valid, counts.astype(np.int64), -1)
+    k = int(np.argmax(n))  # the first of the most exposing valid candidates
+    look = centroids[k] if np.isfinite(centroids[k]).all() else cands.pixels[k]
+    return cands.pixels[k].astype(np.float32), np.asarray(look, np.float32).copy(), non_exp
 
 
 def label_sample(
@@ -166,7 +200,7 @@ def label_sample(
     pose : (4, 4) T_world_cam of the capture, or a :class:`Pose`.
     """
     pose = pose if isinstance(pose, Pose) else Pose(pose)
-    cands = plan(depth_m, intr, pose, cfg)
+    cands = plan(renderer, depth_m, intr, pose, cfg)
     k = len(cands.pixels)
     counts = np.zeros(k, np.int32)
     centroids = np.full((k, 2), np.nan, np.float32)
@@ -175,7 +209,7 @@ def label_sample(
     assert len(u.pixels) == todo.size, "one pixel set per valid candidate"
     for i, pix in zip(todo, u.pixels, strict=True):
         counts[i], centroids[i] = count_and_centroid(pix, intr.width)
-    goto, lookat, non_exp = goto_lookat(
+    weighted = goto_lookat(
         counts,
         centroids,
         cands.pixels,
@@ -184,6 +218,7 @@ def label_sample(
         cfg.labels.non_exposing_fraction,
         cfg.labels.fallback_row(intr.height),
     )
+    goto, lookat, non_exp = safe_goto(renderer, intr, pose, cfg, weighted, counts, centroids, cands)
     return SampleLabels(
         goto,
         lookat,

@@ -164,7 +164,7 @@ def test_the_backend_paint_query_equals_its_definition(captures):
 
     for i in range(3):
         pose = Pose(cap.pose[i])
-        cands = plan(cap.depth_m[i], intr, pose, cfg)
+        cands = plan(renderer, cap.depth_m[i], intr, pose, cfg)
         origins = cands.poses[cands.todo, :3, 3]
         pm = paint_reference(cap.depth_m[i], intr, pose, cfg.labels)
         overlay = renderer.make_overlay(
