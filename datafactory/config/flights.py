@@ -69,6 +69,12 @@ class FlightsSection(BaseModel):
     """The teacher tests its move with the flight's collision rule (as ``nbv`` does) and
     takes its best safe candidate instead of a move that would end the flight
     (:class:`~datafactory.flights.policies.Teacher`); false: the plain labels."""
+    model_goto: Literal["regressed", "best_candidate"] = "regressed"
+    """Where a ``model:`` pilot flies. ``regressed``: the pixel net's Goto (the paper's;
+    trained toward the labels' weighted mean of the candidates, so between two good moves
+    it learns their mean, which may be the obstacle between them). ``best_candidate``:
+    the candidate move its candidate head finds most likely to expose most (a model
+    trained with ``[train] candidate_weight`` > 0), the Lookat still the regressed one."""
     model_checks_moves: Annotated[bool, Strict()] = False
     """True: a ``model:`` pilot tests its Goto on the depth it reads itself (its depth
     net's prediction from the RGB; the depth camera's for ``model-gt-depth:``) with the

@@ -84,6 +84,12 @@ class TrainSection(BaseModel):
     """Weight of the blocked head's loss (binary cross-entropy on the dataset's per-sample
     ``blocked`` flag: no candidate move valid), beside the pixel MSE."""
     blocked_pos_weight: Annotated[float, Field(gt=0, le=1e6)] = 1.0
+    candidate_weight: Annotated[float, Field(ge=0, le=1000)] = 0.0
+    """Weight of the candidate head's loss: the cross-entropy of its softmax over the 3 x 3
+    candidate moves against the labels' own weights N^2 / sum N^2 (the Goto is their
+    weighted mean), on the samples that expose. 0 (the paper's model) leaves the head
+    untrained. A pilot flying ``[flights] model_goto = "best_candidate"`` takes the
+    head's most likely move, never the mean between two good ones."""
     """The blocked samples' weight in that cross-entropy (``pos_weight``): a few per cent of
     samples are blocked, and a head trained with 1 learns their rate first and calls none;
     about (1 - rate) / rate balances the two classes."""

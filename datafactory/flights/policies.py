@@ -79,6 +79,11 @@ class ModelPolicy(Policy, Protocol):
 
     def depth_m(self, obs: Observation) -> F32: ...
 
+    @property
+    def has_candidate_head(self) -> bool: ...
+
+    def best_candidate(self, obs: Observation) -> F32: ...
+
 
 class Pilot(Protocol):
     """What a flight calls each step."""
@@ -136,11 +141,15 @@ class ModelPilot:
     centre pixel on the depth camera's: where the move fails the labeller's rule it flies
     to its deepest predicted pixel instead, and is blocked where that fails too."""
 
-    def __init__(self, policy: ModelPolicy, check: DepthCheck | None = None) -> None:
-        self.policy, self.check = policy, check
+    def __init__(
+        self, policy: ModelPolicy, check: DepthCheck | None = None, best_candidate: bool = False
+    ) -> None:
+        self.policy, self.check, self.best = policy, check, best_candidate
 
     def command(self, obs: Observation) -> Command:
         goto, lookat = self.policy.act(obs)
+        if self.best:  # [flights] model_goto = "best_candidate"
+            goto = self.policy.best_candidate(obs)
         goto = np.asarray(goto, np.float32)
         cmd = Command(goto, np.asarray(lookat, np.float32), blocked=self.policy.blocked(obs))
         if self.check is None or cmd.blocked:
@@ -514,7 +523,14 @@ def make_policy(
         check = None
         if man.flights.model_checks_moves:
             check = DepthCheck(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
-        return ModelPilot(load_model(name), check)
+        model = load_model(name)
+        best = man.flights.model_goto == "best_candidate"
+        if best and not model.has_candidate_head:
+            raise PolicyError(
+                f'policy {name!r}: [flights] model_goto = "best_candidate" needs a model '
+                "trained with [train] candidate_weight > 0; this one has no candidate head"
+            )
+        return ModelPilot(model, check, best)
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode)

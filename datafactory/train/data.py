@@ -24,7 +24,8 @@ from datafactory.errors import ShardError
 from datafactory.io.location import Location
 from datafactory.io.rundir import INDEX, RunDir
 from datafactory.io.shard import open_group, read_array
-from datafactory.train.transforms import NetSample, make_net_sample, random_crop_box
+from datafactory.labels.weighting import weights
+from datafactory.train.transforms import CropBox, NetSample, make_net_sample, random_crop_box
 
 SPLIT_KEY = 1
 """Spawn-key prefixes of this module's generators (apart from everything else's)."""
@@ -34,6 +35,31 @@ IMAGE_ARRAYS = ("rgb", "depth")
 """Read one sample at a time (one chunk of the shard's file)."""
 SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
 """Read whole, once per shard and process (``blocked`` by :func:`read_blocked`)."""
+
+
+MIRROR = np.array([2, 1, 0, 5, 4, 3, 8, 7, 6])
+"""A horizontal flip's permutation of the 3 x 3 candidates (row-major from the top left)."""
+
+
+def candidate_targets(g: zarr.Group) -> np.ndarray:
+    """(N, 9) float32 per sample: the labels' weights w = N^2 / sum N^2 of the 3 x 3
+    candidates (:func:`datafactory.labels.weighting.weights`: Goto is sum w p) where the
+    sample exposes; all zeros where it does not (non-exposing: the Goto is the fallback,
+    no candidate) or where the shard has no ``unseen_count`` or another grid."""
+    n = len(read_array(g, "goto"))
+    if "unseen_count" not in g:
+        return np.zeros((n, 9), np.float32)
+    counts = np.asarray(read_array(g, "unseen_count"))
+    if counts.ndim != 2 or counts.shape[1] != 9:
+        return np.zeros((n, 9), np.float32)
+    non_exp = (
+        np.asarray(read_array(g, "non_exposing"), bool)
+        if "non_exposing" in g
+        else np.zeros(n, bool)
+    )
+    out = np.stack([weights(c) for c in counts]).astype(np.float32)
+    out[non_exp] = 0.0
+    return out
 
 
 def read_index(run_dir: str | Path | Location) -> dict:
@@ -210,6 +236,7 @@ class RunSamples(Dataset):
                 arrays[name] = a
             small = {name: read_array(g, name) for name in SMALL_ARRAYS if name != "blocked"}
             small["blocked"] = read_blocked(g)
+            small["candidates"] = candidate_targets(g)
             self._small[shard] = small
         return arrays, self._small[shard]
 
@@ -229,18 +256,32 @@ class RunSamples(Dataset):
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         return bool(self._shard(s)[1]["blocked"][i - int(self._offsets[s])])
 
+    def _draw(self, k: int, w: int, h: int) -> tuple[CropBox | None, bool]:
+        """Item ``k``'s crop and flip this epoch (None, False without ``augment``)."""
+        if not self.augment:
+            return None, False
+        rng = augment_rng(self.seed, self.epoch, int(self.indices[k]))
+        box = random_crop_box(w, h, self.crop_min, rng)
+        return box, bool(self.flip and rng.random() < 0.5)
+
     def net_sample(self, k: int) -> NetSample:
         """Item ``k`` cropped, rescaled and mirrored as this epoch draws it (numpy)."""
         a = self.raw(k)
         h, w = a["depth"].shape
-        box, flip = None, False
-        if self.augment:
-            rng = augment_rng(self.seed, self.epoch, int(self.indices[k]))
-            box = random_crop_box(w, h, self.crop_min, rng)
-            flip = bool(self.flip and rng.random() < 0.5)
+        box, flip = self._draw(k, w, h)
         return make_net_sample(
             a["rgb"], a["depth"], a["goto"], a["lookat"], self.input_wh, box=box, flip=flip
         )
+
+    def candidate_target(self, k: int) -> np.ndarray:
+        """Item ``k``'s (9,) float32 candidate weights (:func:`candidate_targets`), its grid
+        mirrored when this epoch flips it (a crop keeps each candidate's ray)."""
+        i = int(self.indices[k])
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        t = self._shard(s)[1]["candidates"][i - int(self._offsets[s])]
+        a = self._shard(s)[0]["depth"]
+        _, flip = self._draw(k, int(a.shape[2]), int(a.shape[1]))
+        return t[MIRROR] if flip else t
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         s = self.net_sample(k)
@@ -249,5 +290,6 @@ class RunSamples(Dataset):
             "depth": torch.from_numpy(s.depth_m)[None],
             "target": torch.from_numpy(s.target),
             "blocked": torch.tensor(float(self.raw_blocked(k)), dtype=torch.float32),
+            "candidates": torch.from_numpy(np.ascontiguousarray(self.candidate_target(k))),
             "index": torch.tensor(int(self.indices[k]), dtype=torch.int64),
         }

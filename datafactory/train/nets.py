@@ -305,12 +305,19 @@ def cbr(c_in: int, c_out: int) -> nn.Sequential:
     )
 
 
+CANDIDATES = (3, 3)
+"""The candidate head's grid (kx, ky): the paper's 3 x 3, ``[labels]``'s default."""
+
+
 class PixelOut(NamedTuple):
-    """The pixel net's two heads: ``pixels`` (B, 4) (goto_u, goto_v, lookat_u, lookat_v)
-    in [-1, 1]; ``blocked_logit`` (B,) the logit of "no candidate move is valid"."""
+    """The pixel net's heads: ``pixels`` (B, 4) (goto_u, goto_v, lookat_u, lookat_v) in
+    [-1, 1]; ``blocked_logit`` (B,) the logit of "no candidate move is valid";
+    ``candidate_logits`` (B, K) the logits of which of the K = 3 x 3 candidate moves
+    exposes most (row-major from the top left, as the labels' grid), or None."""
 
     pixels: Tensor
     blocked_logit: Tensor
+    candidate_logits: Tensor | None = None
 
 
 class PixelNet(nn.Module):
@@ -346,17 +353,22 @@ class PixelNet(nn.Module):
         )
         self.head = nn.Conv2d(n2, 4, g, bias=True)
         self.blocked_head = nn.Conv2d(n2, 1, g, bias=True)
+        self.candidate_head = nn.Conv2d(n2, CANDIDATES[0] * CANDIDATES[1], g, bias=True)
         # start at the image centre (0, 0) and at p(blocked) = 1/2: a default-initialised
         # head over g x g x n features starts tens of units off and the first SGD steps
         # overshoot
         with torch.no_grad():
-            for h in (self.head, self.blocked_head):
+            for h in (self.head, self.blocked_head, self.candidate_head):
                 h.weight.zero_()
                 h.bias.zero_()  # type: ignore[union-attr]  # bias=True
 
     def forward(self, grads: Tensor) -> PixelOut:
         f = self.features(grads)
-        return PixelOut(self.head(f).flatten(1), self.blocked_head(f).flatten())
+        return PixelOut(
+            self.head(f).flatten(1),
+            self.blocked_head(f).flatten(),
+            self.candidate_head(f).flatten(1),
+        )
 
 
 VGG_CONV_INDICES = (0, 1, 3, 4, 6)
@@ -370,6 +382,7 @@ def load_pixel_state(net: PixelNet, state: dict[str, Tensor]) -> bool:
     has_blocked = any(k.startswith("blocked_head.") for k in state)
     missing, unexpected = net.load_state_dict(state, strict=False)
     allowed = {"blocked_head.weight", "blocked_head.bias"} if not has_blocked else set()
+    allowed |= {"candidate_head.weight", "candidate_head.bias"}  # older files: uniform
     bad = [k for k in missing if k not in allowed]
     if bad or unexpected:
         raise RuntimeError(  # load_state_dict's own strict complaint, for the same mistake

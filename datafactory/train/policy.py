@@ -17,9 +17,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 
+from datafactory.camera import Intrinsics
 from datafactory.errors import ShardError
+from datafactory.stages.candidates import candidate_pixels
 from datafactory.train.checkpoint import load_file
-from datafactory.train.nets import SIZES, GoToNet, PixelOut, as_input, load_pixel_state
+from datafactory.train.nets import (
+    CANDIDATES,
+    SIZES,
+    GoToNet,
+    PixelOut,
+    as_input,
+    load_pixel_state,
+)
 from datafactory.train.transforms import CropBox, crop_resize, from_unit
 
 
@@ -68,6 +77,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Go
             "pixel_net": stages != "depth" or train.get("pixel_weights") is not None,
         }
         has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
+        has["candidate_head"] = has["pixel_net"] and float(train.get("candidate_weight", 0.0)) > 0
     else:
         has = {"depth_net": rec.get("depth_net") is not None}
         if has["depth_net"]:
@@ -75,6 +85,7 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Go
         has["pixel_net"] = rec.get("pixel_net") is not None
         in_file = has["pixel_net"] and load_pixel_state(model.pixel_net, rec["pixel_net"])
         has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
+        has["candidate_head"] = has["pixel_net"] and bool(rec.get("candidate_head", False))
     model.to(device).channels_last().eval()
     return model, {"size": size, "has": has, "epoch": rec.get("epoch")}
 
@@ -107,6 +118,8 @@ class ModelPolicy:
         self.has_blocked_head = bool(info["has"]["blocked_head"])
         """False for a model file written before the blocked head: :meth:`blocked` then
         never fires."""
+        self.has_candidate_head = bool(info["has"]["candidate_head"])
+        """Whether its candidate head was trained (``[train] candidate_weight`` > 0)."""
         self._last: tuple[_Obs, PixelOut, torch.Tensor | None] | None = None
 
     def _run(self, obs: _Obs) -> PixelOut:
@@ -128,7 +141,8 @@ class ModelPolicy:
                 x = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None]
                 pred = self.model.predict_depth_m(as_input(x, self.device))
                 out = self.model.pixels_from_depth(pred)
-        res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu())
+        cand = None if out.candidate_logits is None else out.candidate_logits.cpu()
+        res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu(), cand)
         self._last = (obs, res, pred)
         return res
 
@@ -156,6 +170,16 @@ class ModelPolicy:
         w, h = int(obs.intr.width), int(obs.intr.height)
         p = from_unit(self._run(obs).pixels.numpy().reshape(2, 2), w, h)
         return p[0].astype(np.float32), p[1].astype(np.float32)
+
+    def best_candidate(self, obs: _Obs) -> np.ndarray:
+        """(2,) float32: the pixel of the 3 x 3 candidate move (the labels' grid on
+        ``obs``'s image) that the candidate head finds most likely to expose most."""
+        logits = self._run(obs).candidate_logits
+        if not self.has_candidate_head or logits is None:
+            raise ShardError("this model has no trained candidate head ([train] candidate_weight)")
+        w, h = int(obs.intr.width), int(obs.intr.height)
+        grid = candidate_pixels(Intrinsics.from_fov(w, h, 90.0), *CANDIDATES)
+        return grid[int(torch.argmax(logits[0]))].astype(np.float32)
 
     def blocked_probability(self, obs: _Obs) -> float:
         """The blocked head's p(no candidate move is valid) for ``obs`` (0 without a

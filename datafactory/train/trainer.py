@@ -31,9 +31,11 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
+from datafactory.camera import Intrinsics
 from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.lock import RunLock
+from datafactory.stages.candidates import candidate_pixels
 from datafactory.train.checkpoint import MODEL_FORMAT, check_record, net_state, save_atomic
 from datafactory.train.config import TrainSection
 from datafactory.train.data import (
@@ -224,6 +226,29 @@ def _blocked_scores(prob: np.ndarray, truth: np.ndarray) -> dict[str, float | No
     }
 
 
+def _candidate_scores(
+    best: np.ndarray,
+    cand_w: list[np.ndarray],
+    labels_px: list[np.ndarray],
+    cam_wh: tuple[int, int],
+    name: str,
+) -> dict[str, float | None]:
+    """The candidate head on the exposing samples: how often its most likely move is the
+    labels' most weighted one, and the RMSE (camera px) of that move's pixel against the
+    label's Goto (beside ``goto_rmse_px_*``: the error of flying the head's choice)."""
+    w = np.concatenate(cand_w)
+    has = w.sum(axis=1) > 0
+    if not has.any():
+        return {f"candidate_top1_{name}_depth": None, f"candidate_goto_rmse_px_{name}_depth": None}
+    grid = candidate_pixels(Intrinsics.from_fov(cam_wh[0], cam_wh[1], 90.0), 3, 3)
+    goto = np.concatenate(labels_px)[has]
+    err = grid[best[has]] - goto
+    return {
+        f"candidate_top1_{name}_depth": float((best[has] == w[has].argmax(axis=1)).mean()),
+        f"candidate_goto_rmse_px_{name}_depth": float(np.sqrt((err**2).mean())),
+    }
+
+
 def evaluate(
     model: GoToNet,
     loader: DataLoader,
@@ -246,6 +271,9 @@ def evaluate(
     sq: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     sq_unit: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     probs: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    best: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    cand_w: list[np.ndarray] = []
+    labels_px: list[np.ndarray] = []
     truth: list[np.ndarray] = []
     d_abs_rel: list[float] = []
     d_sq: list[float] = []
@@ -257,6 +285,8 @@ def evaluate(
             target = batch["target"].numpy()
             truth.append(batch["blocked"].numpy() > 0.5)
             label = from_unit(target.reshape(-1, 2, 2), *cam_wh)
+            cand_w.append(batch["candidates"].numpy())
+            labels_px.append(label[:, 0])
             sources: list[tuple[str, Tensor]] = [("gt", depth)]
             if has_depth:
                 norm = model.depth_net(rgb)
@@ -280,6 +310,8 @@ def evaluate(
                 sq[name].append((pred - label) ** 2)
                 sq_unit[name].append((out - target) ** 2)
                 probs[name].append(torch.sigmoid(res_out.blocked_logit).cpu().numpy())
+                if res_out.candidate_logits is not None:
+                    best[name].append(res_out.candidate_logits.argmax(dim=1).cpu().numpy())
     res: dict[str, float | None] = {}
     blocked = np.concatenate(truth) if truth else np.zeros(0, bool)
     for name in ("gt", "pred"):
@@ -292,6 +324,10 @@ def evaluate(
         res[f"rmse_224px_{name}_depth"] = float(
             112.0 * np.sqrt(np.concatenate(sq_unit[name]).mean())
         )
+        if cfg.candidate_weight > 0 and best[name]:
+            res.update(
+                _candidate_scores(np.concatenate(best[name]), cand_w, labels_px, cam_wh, name)
+            )
         b = _blocked_scores(np.concatenate(probs[name]), blocked)
         res[f"blocked_precision_{name}_depth"] = b["precision"]
         res[f"blocked_recall_{name}_depth"] = b["recall"]
@@ -355,6 +391,7 @@ def model_file(
         "depth_net": model.depth_net.state_dict() if _needs_depth_net(cfg) else None,
         "pixel_net": model.pixel_net.state_dict() if _has_pixel_net(cfg) else None,
         "blocked_head": trains_pixels(cfg) if blocked_head is None else blocked_head,
+        "candidate_head": trains_pixels(cfg) and cfg.candidate_weight > 0,
         "epoch": epoch,
         "train": cfg.model_dump(mode="json"),
     }
@@ -569,12 +606,26 @@ def _train(
     return _metrics(info, history, baselines)
 
 
+def candidate_loss(logits: Tensor, weights: Tensor) -> Tensor:
+    """Cross-entropy of softmax(``logits``) (B, K) against the label weights (B, K) (each
+    row sums to 1, or to 0 where the sample does not expose: left out); 0 when no row
+    counts."""
+    has = weights.sum(dim=1) > 0
+    if not bool(has.any()):
+        return logits.sum() * 0.0
+    logp = nn.functional.log_softmax(logits[has], dim=1)
+    return -(weights[has] * logp).sum(dim=1).mean()
+
+
 def _pixel_losses(
-    out: PixelOut, target: Tensor, blocked: Tensor, cfg: TrainSection
+    out: PixelOut, target: Tensor, blocked: Tensor, cfg: TrainSection, cands: Tensor | None = None
 ) -> tuple[Tensor, Tensor]:
-    """(MSE of the pixels in [-1, 1] units, binary cross-entropy of the blocked head, the
+    """(MSE of the pixels in [-1, 1] units + ``candidate_weight`` x the candidate head's
+    cross-entropy (:func:`candidate_loss`), binary cross-entropy of the blocked head, the
     blocked samples weighted ``blocked_pos_weight``)."""
     mse = nn.functional.mse_loss(out.pixels, target)
+    if cfg.candidate_weight > 0 and cands is not None and out.candidate_logits is not None:
+        mse = mse + cfg.candidate_weight * candidate_loss(out.candidate_logits, cands)
     pos = torch.tensor(cfg.blocked_pos_weight, dtype=out.blocked_logit.dtype, device=blocked.device)
     bce = nn.functional.binary_cross_entropy_with_logits(out.blocked_logit, blocked, pos_weight=pos)
     return mse, bce
@@ -588,6 +639,7 @@ def train_step(
     blocked: Tensor,
     cfg: TrainSection,
     opts: Mapping[str, torch.optim.Optimizer],
+    cands: Tensor | None = None,
 ) -> dict[str, float]:
     """One batch; returns its losses (``depth``, ``pixel`` (MSE), ``blocked`` (BCE)).
 
@@ -602,14 +654,16 @@ def train_step(
     ----------
     rgb : (B, 3, H, W) in [0, 1]; depth : (B, 1, H, W) metres, 0 = no hit;
     target : (B, 4) Goto and Lookat in [-1, 1] (:func:`~datafactory.train.transforms.to_unit`);
-    blocked : (B,) float32, 1 where no candidate move is valid.
+    blocked : (B,) float32, 1 where no candidate move is valid;
+    cands : (B, 9) float32 the labels' candidate weights (the candidate head's target,
+    used when ``candidate_weight`` > 0; its cross-entropy is added to ``pixel``).
     """
     res: dict[str, float] = {}
     if "all" in opts:
         norm = model.depth_net(rgb)
         ld = _depth_loss(norm, depth, cfg)
         out = model.pixels_from_depth(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m))
-        mse, bce = _pixel_losses(out, target, blocked, cfg)
+        mse, bce = _pixel_losses(out, target, blocked, cfg, cands)
         loss = cfg.e2e_depth_weight * ld + mse + cfg.blocked_weight * bce
         opts["all"].zero_grad(set_to_none=True)
         loss.backward()
@@ -635,7 +689,7 @@ def train_step(
                 with torch.no_grad():
                     norm = model.depth_net(rgb)
             depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
-        mse, bce = _pixel_losses(model.pixels_from_depth(depth_in), target, blocked, cfg)
+        mse, bce = _pixel_losses(model.pixels_from_depth(depth_in), target, blocked, cfg, cands)
         loss = mse + cfg.blocked_weight * bce
         opts["pixel"].zero_grad(set_to_none=True)
         loss.backward()
@@ -676,6 +730,7 @@ def _train_epoch(
             batch["blocked"].to(device),
             cfg,
             opts,
+            batch["candidates"].to(device),
         )
         for k, v in got.items():
             losses[k].append(v)

@@ -27,6 +27,11 @@ class Model:
     def depth_m(self, obs):
         return self.depth
 
+    has_candidate_head = True
+
+    def best_candidate(self, obs):
+        return np.array([13.5, 1.5], np.float32)  # the top right cell of a 3 x 3 grid
+
 
 def _obs() -> Observation:
     # the depth camera's image says nothing near: the pilot must read the model's own depth
@@ -85,3 +90,25 @@ def test_the_setting_gives_model_pilots_the_check(monkeypatch):
         if on:
             assert pilot.check == DepthCheck(1.0, man.poses.clearance_m, level=mode == "2d")
         assert pilot.command(_obs()).blocked is on
+
+
+def test_best_candidate_flies_the_candidate_heads_move_and_keeps_the_regressed_lookat(
+    monkeypatch,
+):
+    import pytest
+
+    import datafactory.flights.policies as pol
+    from datafactory.manifest import parse_manifest
+
+    far = np.full(INTR.shape, 9.0, np.float32)
+    cmd = ModelPilot(Model((3.0, 4.0), far), None, best_candidate=True).command(_obs())
+    np.testing.assert_array_equal(cmd.goto_px, [13.5, 1.5])
+    np.testing.assert_array_equal(cmd.lookat_px, [4.0, 5.0])
+    model = Model((3.0, 4.0), far)
+    monkeypatch.setattr(pol, "load_model", lambda name: model)
+    man = parse_manifest({"flights": {"model_goto": "best_candidate"}})
+    pilot = pol.make_policy("model:/x.pt", man, None, np.random.default_rng(0))  # type: ignore[arg-type]
+    assert isinstance(pilot, ModelPilot) and pilot.best
+    model.has_candidate_head = False  # a model trained without the head: one clear line
+    with pytest.raises(pol.PolicyError, match="candidate_weight"):
+        pol.make_policy("model:/x.pt", man, None, np.random.default_rng(0))  # type: ignore[arg-type]

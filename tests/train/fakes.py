@@ -39,7 +39,17 @@ def fake_sample(
     rgb = (rgb + rng.integers(0, 8, rgb.shape)).clip(0, 255).astype(np.uint8)
     goto = np.array([c, (h - 1) / 2.0], np.float32)
     lookat = np.array([(c + w - 1) / 2.0, (h - 1) / 2.0 + 4.0], np.float32)
-    return {"rgb": rgb, "depth": depth, "goto": goto, "lookat": lookat, "candidate_valid": valid}
+    # the valid candidates of the grid column nearest the edge expose most
+    col = np.abs((np.arange(3) + 0.5) * w / 3 - 0.5 - c).argmin()
+    counts = np.where(valid, np.where(np.arange(K) % 3 == col, 100, 10), 0).astype(np.int32)
+    return {
+        "rgb": rgb,
+        "depth": depth,
+        "goto": goto,
+        "lookat": lookat,
+        "candidate_valid": valid,
+        "unseen_count": counts,
+    }
 
 
 def make_fake_run(

@@ -4,6 +4,7 @@ its model flies as a policy."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -396,3 +397,62 @@ def test_the_curve_command_takes_its_budget_in_epochs(fake_run, tmp_path, capsys
     curve = json.loads((out / "curve.json").read_text())
     assert curve["train"]["epochs"] == 1 and curve["points"][0]["samples_seen"] == 6
     assert "6 samples: RMSE" in capsys.readouterr().out
+
+
+def test_the_candidate_loss_is_the_cross_entropy_against_the_label_weights_by_hand():
+    from datafactory.train.trainer import candidate_loss
+
+    logits = torch.zeros(3, 9)  # uniform: every candidate 1/9
+    logits[1, 4] = math.log(8.0)  # candidate 4 at 8/16 = 1/2, the other eight at 1/16
+    w = torch.zeros(3, 9)
+    w[0, 2] = 1.0
+    w[1, 4], w[1, 0] = 0.5, 0.5
+    # row 2 does not expose (all zeros): left out of the mean
+    expected = (math.log(9.0) + 0.5 * math.log(2.0) + 0.5 * math.log(16.0)) / 2
+    assert float(candidate_loss(logits, w)) == pytest.approx(expected, rel=1e-6)
+    assert float(candidate_loss(logits, torch.zeros(3, 9))) == 0.0
+
+
+def test_the_candidate_target_is_the_labels_weights_and_mirrors_with_the_image(fake_run):
+    from datafactory import open_dataset
+    from datafactory.train.data import MIRROR, RunSamples
+
+    counts = open_dataset(fake_run).array("unseen_count").astype(np.float64)
+    plain = RunSamples(fake_run, np.arange(12), (64, 48), augment=False)
+    flipped = RunSamples(fake_run, np.arange(12), (64, 48), True, crop_min=1.0, flip=True)
+    flips = 0
+    for k in range(12):
+        t = plain.candidate_target(k)
+        if plain.raw_blocked(k):  # no valid move: non-exposing, no candidate to learn
+            assert t.sum() == 0
+            continue
+        np.testing.assert_allclose(t, counts[k] ** 2 / (counts[k] ** 2).sum(), rtol=1e-6)
+        mirrored = not np.array_equal(flipped.net_sample(k).depth_m, plain.net_sample(k).depth_m)
+        np.testing.assert_array_equal(flipped.candidate_target(k), t[MIRROR] if mirrored else t)
+        flips += mirrored
+    assert 0 < flips < 9  # some drawn flipped, some not
+
+
+def test_a_run_with_the_candidate_head_reports_it_and_flies_its_best_move(
+    fake_run, trained, tmp_path
+):
+    import types
+
+    c = cfg(epochs=2, val_samples=6, crop_min=1.0, flip=False, candidate_weight=1.0, lr=0.01)
+    metrics = train(fake_run, tmp_path / "cand", c)
+    last = metrics["history"][-1]
+    assert 0.0 <= last["val_candidate_top1_gt_depth"] <= 1.0
+    assert last["val_candidate_goto_rmse_px_gt_depth"] > 0
+    pol = ModelPolicy(tmp_path / "cand" / "model.pt")
+    assert pol.has_candidate_head
+    intr = Intrinsics.from_fov(64, 48, 90.0)
+    obs = types.SimpleNamespace(
+        rgb=np.zeros((48, 64, 3), np.uint8), depth_m=np.ones((48, 64), np.float32), intr=intr
+    )
+    grid = [(x, y) for y in (7.5, 23.5, 39.5) for x in (10.1667, 31.5, 52.8333)]
+    assert min(np.abs(pol.best_candidate(obs) - np.array(g)).max() for g in grid) < 1e-3
+    # a model trained without the head (candidate_weight = 0, the paper's) says so
+    out, _ = trained
+    assert not ModelPolicy(out / "model.pt").has_candidate_head
+    with pytest.raises(DatafactoryError, match="candidate head"):
+        ModelPolicy(out / "model.pt").best_candidate(obs)
