@@ -82,7 +82,9 @@ class FlightsSection(BaseModel):
     pixel where the move fails (blocked where that fails too)
     (:class:`~datafactory.flights.policies.ModelPilot`). Off by default: on the RGB
     model of BENCHMARKS.md it changed nothing measurable (3D surface seen 14.3% with it,
-    14.8% without; the collisions left cross furniture bounding boxes no depth shows).
+    14.8% without; on the cosine-trained one 16.1% against 15.2%: 6 of its 8 crashes on
+    seed 5 were into a surface 0.5-0.9 m along its Goto ray that its predicted depth put
+    beyond step + clearance).
     False: the network's pixels as they come."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
