@@ -37,7 +37,7 @@ SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
 """Read whole, once per shard and process (``blocked`` by :func:`read_blocked`)."""
 
 
-MIRROR = np.array([2, 1, 0, 5, 4, 3, 8, 7, 6])
+MIRROR = np.arange(9).reshape(3, 3)[:, ::-1].ravel()  # [2, 1, 0, 5, 4, 3, 8, 7, 6]
 """A horizontal flip's permutation of the 3 x 3 candidates (row-major from the top left)."""
 
 
@@ -278,9 +278,9 @@ class RunSamples(Dataset):
         mirrored when this epoch flips it (a crop keeps each candidate's ray)."""
         i = int(self.indices[k])
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
-        t = self._shard(s)[1]["candidates"][i - int(self._offsets[s])]
-        a = self._shard(s)[0]["depth"]
-        _, flip = self._draw(k, int(a.shape[2]), int(a.shape[1]))
+        arrays, small = self._shard(s)
+        t = small["candidates"][i - int(self._offsets[s])]
+        _, flip = self._draw(k, int(arrays["depth"].shape[2]), int(arrays["depth"].shape[1]))
         return t[MIRROR] if flip else t
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:

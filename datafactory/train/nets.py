@@ -29,9 +29,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 from torch import Tensor, nn
+
+from datafactory.camera import Intrinsics
+from datafactory.stages.candidates import candidate_pixels
 
 
 @dataclass(frozen=True)
@@ -307,6 +311,13 @@ def cbr(c_in: int, c_out: int) -> nn.Sequential:
 
 CANDIDATES = (3, 3)
 """The candidate head's grid (kx, ky): the paper's 3 x 3, ``[labels]``'s default."""
+
+
+def candidate_grid_px(width: int, height: int) -> np.ndarray:
+    """(9, 2) float32 pixels of the candidate head's moves on a ``width`` x ``height``
+    image: the labels' grid (:func:`~datafactory.stages.candidates.candidate_pixels`,
+    which reads only the image size)."""
+    return candidate_pixels(Intrinsics.from_fov(width, height, 90.0), *CANDIDATES)
 
 
 class PixelOut(NamedTuple):

@@ -17,16 +17,14 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 
-from datafactory.camera import Intrinsics
 from datafactory.errors import ShardError
-from datafactory.stages.candidates import candidate_pixels
 from datafactory.train.checkpoint import load_file
 from datafactory.train.nets import (
-    CANDIDATES,
     SIZES,
     GoToNet,
     PixelOut,
     as_input,
+    candidate_grid_px,
     load_pixel_state,
 )
 from datafactory.train.transforms import CropBox, crop_resize, from_unit
@@ -178,8 +176,7 @@ class ModelPolicy:
         if not self.has_candidate_head or logits is None:
             raise ShardError("this model has no trained candidate head ([train] candidate_weight)")
         w, h = int(obs.intr.width), int(obs.intr.height)
-        grid = candidate_pixels(Intrinsics.from_fov(w, h, 90.0), *CANDIDATES)
-        return grid[int(torch.argmax(logits[0]))].astype(np.float32)
+        return candidate_grid_px(w, h)[int(torch.argmax(logits[0]))].astype(np.float32)
 
     def blocked_probability(self, obs: _Obs) -> float:
         """The blocked head's p(no candidate move is valid) for ``obs`` (0 without a

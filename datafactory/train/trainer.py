@@ -31,11 +31,9 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
-from datafactory.camera import Intrinsics
 from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.lock import RunLock
-from datafactory.stages.candidates import candidate_pixels
 from datafactory.train.checkpoint import MODEL_FORMAT, check_record, net_state, save_atomic
 from datafactory.train.config import TrainSection
 from datafactory.train.data import (
@@ -51,6 +49,7 @@ from datafactory.train.nets import (
     GoToNet,
     PixelOut,
     as_input,
+    candidate_grid_px,
     depth_loss,
     load_pixel_state,
     norm_to_depth,
@@ -240,7 +239,7 @@ def _candidate_scores(
     has = w.sum(axis=1) > 0
     if not has.any():
         return {f"candidate_top1_{name}_depth": None, f"candidate_goto_rmse_px_{name}_depth": None}
-    grid = candidate_pixels(Intrinsics.from_fov(cam_wh[0], cam_wh[1], 90.0), 3, 3)
+    grid = candidate_grid_px(*cam_wh)
     goto = np.concatenate(labels_px)[has]
     err = grid[best[has]] - goto
     return {
