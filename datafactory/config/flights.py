@@ -86,6 +86,12 @@ class FlightsSection(BaseModel):
     seed 5 were into a surface 0.5-0.9 m along its Goto ray that its predicted depth put
     beyond step + clearance).
     False: the network's pixels as they come."""
+    model_check_margin_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.0
+    """With ``model_checks_moves``: how much more depth than ``step_m + [poses]
+    clearance_m`` the model's check asks of its own (predicted) depth, for both its Goto
+    and its deepest-pixel fallback (blocked where neither has it). A depth net from RGB
+    errs most near obstacles: BENCHMARKS.md, "The RGB explorer, decayed", found its
+    crashes into surfaces 0.5-0.9 m away that it put beyond 1.3 m."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
     degrees (a quarter turn toward the freer side) explored more than 180 (back where the

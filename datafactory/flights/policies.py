@@ -522,7 +522,9 @@ def make_policy(
     if model_spec(name) is not None:
         check = None
         if man.flights.model_checks_moves:
-            check = DepthCheck(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
+            fc = man.flights
+            clear = man.poses.clearance_m + fc.model_check_margin_m
+            check = DepthCheck(fc.step_m, clear, level=mode == "2d")
         model = load_model(name)
         best = man.flights.model_goto == "best_candidate"
         if best and not model.has_candidate_head:

@@ -5,6 +5,7 @@ where that fails too; the network's pixels as they come without the check."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from datafactory.camera import Intrinsics
 from datafactory.flights.policies import DepthCheck, ModelPilot, Observation
@@ -90,6 +91,16 @@ def test_the_setting_gives_model_pilots_the_check(monkeypatch):
         if on:
             assert pilot.check == DepthCheck(1.0, man.poses.clearance_m, level=mode == "2d")
         assert pilot.command(_obs()).blocked is on
+    # a margin asks that much more of the model's own depth: 1.5 m clears 1 + 0.3, not + 0.5
+    mid = np.full(INTR.shape, 1.5, np.float32)
+    monkeypatch.setattr(pol, "load_model", lambda name: Model((3.0, 4.0), mid))
+    for margin, blocked in ((0.0, False), (0.5, True)):
+        flights = {"model_checks_moves": True, "model_check_margin_m": margin}
+        man = parse_manifest({"flights": flights})
+        pilot = pol.make_policy("model:/x.pt", man, None, rng, "3d")  # type: ignore[arg-type]
+        assert isinstance(pilot, ModelPilot) and pilot.check is not None
+        assert pilot.check.clearance_m == pytest.approx(man.poses.clearance_m + margin)
+        assert pilot.command(_obs()).blocked is blocked
 
 
 def test_best_candidate_flies_the_candidate_heads_move_and_keeps_the_regressed_lookat(
