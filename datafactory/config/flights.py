@@ -92,6 +92,11 @@ class FlightsSection(BaseModel):
     and its deepest-pixel fallback (blocked where neither has it). A depth net from RGB
     errs most near obstacles: BENCHMARKS.md, "The RGB explorer, decayed", found its
     crashes into surfaces 0.5-0.9 m away that it put beyond 1.3 m."""
+    model_check_radius_m: Annotated[float, Strict(), Field(ge=0, le=10.0)] = 0.0
+    """With ``model_checks_moves``: > 0 also sweeps a body of this radius along the
+    model's move, which must keep clear of every surface point of the depth it reads
+    (not only the one at its Goto pixel): a table top just above the ray, a door frame
+    beside it. 0: the labeller's one-pixel rule alone."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
     degrees (a quarter turn toward the freer side) explored more than 180 (back where the

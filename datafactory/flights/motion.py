@@ -118,6 +118,27 @@ def next_pose(
 
 
 # -- collisions ---------------------------------------------------------------------------
+def sweep_clear(
+    depth_m: F32, intr: Intrinsics, direction_cam: F64, length_m: float, radius_m: float
+) -> bool:
+    """Whether a body of ``radius_m`` moved ``length_m`` along ``direction_cam`` (a unit
+    vector in the camera frame) from the camera keeps clear of every surface point the
+    depth image shows: no point ahead of the start (positive along the move) lies within
+    ``radius_m`` of the segment. A depth of 0 (no hit) is open space. What the depth
+    cannot show (behind a surface, inside a bounding box) it cannot clear either."""
+    d = np.asarray(depth_m, np.float64)
+    hit = d > 0
+    if not hit.any():
+        return True
+    pts = pixel_rays(intr)[hit] * d[hit][:, None]  # (N, 3) camera-frame surface points
+    u = np.asarray(direction_cam, np.float64)
+    along = pts @ u
+    ahead = along > 0
+    t = np.minimum(along[ahead], length_m)
+    off = pts[ahead] - t[:, None] * u[None]
+    return not bool((np.einsum("ij,ij->i", off, off) < radius_m * radius_m).any())
+
+
 def turn_toward_deeper_half(depth_m: F32, intr: Intrinsics, turn_deg: float) -> Command:
     """A blocked pilot's turn in place: ``turn_deg`` toward the half of the view (left or
     right of the principal point) whose mean depth is larger (no hit counts as 1 km; left

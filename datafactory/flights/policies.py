@@ -33,7 +33,14 @@ from datafactory.config import derive
 from datafactory.config.registry import POLICIES
 from datafactory.errors import DatafactoryError
 from datafactory.flights.config import FlightsSection
-from datafactory.flights.motion import Collider, Command, next_pose, segment_crosses_boxes
+from datafactory.flights.motion import (
+    Collider,
+    Command,
+    move_direction,
+    next_pose,
+    segment_crosses_boxes,
+    sweep_clear,
+)
 from datafactory.flights.scene import scene_boxes, scene_voxels
 from datafactory.flights.voxels import VoxelMap
 from datafactory.labels import LabelConfig, label_sample
@@ -106,22 +113,38 @@ class PixelPilot:
 class DepthCheck:
     """A move tested on a depth image, the labeller's validity rule: the depth at its
     pixel is at least ``step_m`` plus ``clearance_m``. ``level``: the 2D mode, whose
-    fallback is on the centre row."""
+    fallback is on the centre row. ``radius_m`` > 0 (``[flights] model_check_radius_m``)
+    also sweeps a body of that radius along the move: it must keep clear of every surface
+    point the depth shows (:func:`~datafactory.flights.motion.sweep_clear`), which
+    catches a table top just above the Goto ray or a door frame beside it."""
 
     step_m: float
     clearance_m: float
     level: bool
+    radius_m: float = 0.0
 
     def ok(self, depth_m: F32, px: np.ndarray) -> bool:
         p = np.asarray(px, np.float32)[None]
         return bool(candidate_valid(depth_m, p, self.step_m, self.clearance_m)[0])
 
-    def fallback(self, depth_m: F32, intr: Intrinsics) -> Command:
+    def clear(self, depth_m: F32, px: np.ndarray, intr: Intrinsics, pose: Pose) -> bool:
+        """:meth:`ok`, and with ``radius_m`` > 0 the move's sweep is clear too."""
+        if not self.ok(depth_m, px):
+            return False
+        if self.radius_m <= 0:
+            return True
+        u = move_direction(pose, intr, np.asarray(px, np.float32), self.level)
+        if not u.any():  # a vertical ray in the 2D mode: no level move
+            return False
+        return sweep_clear(depth_m, intr, pose.R.T @ u, self.step_m, self.radius_m)
+
+    def fallback(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> Command:
         """The deepest pixel (of the centre row in 2D) as Goto and Lookat; blocked where
-        that move fails the rule too."""
+        that move fails the check too."""
         cmd = deepest(depth_m, intr, self.level)
         assert cmd.goto_px is not None
-        return Command(cmd.goto_px, cmd.lookat_px, blocked=not self.ok(depth_m, cmd.goto_px))
+        ok = self.clear(depth_m, cmd.goto_px, intr, pose)
+        return Command(cmd.goto_px, cmd.lookat_px, blocked=not ok)
 
 
 def deepest(depth_m: F32, intr: Intrinsics, level: bool) -> Command:
@@ -155,9 +178,10 @@ class ModelPilot:
         if self.check is None or cmd.blocked:
             return cmd
         depth = np.asarray(self.policy.depth_m(obs), np.float32)
-        if self.check.ok(depth, goto):
+        pose = Pose(obs.pose)
+        if self.check.clear(depth, goto, obs.intr, pose):
             return cmd
-        return self.check.fallback(depth, obs.intr)
+        return self.check.fallback(depth, obs.intr, pose)
 
 
 # -- built-in policies ------------------------------------------------------------------
@@ -261,7 +285,7 @@ class Forward:
         centre = np.array([obs.intr.cx, obs.intr.cy], np.float32)
         if check.ok(obs.depth_m, centre):
             return Command.pixels(centre, centre.copy())
-        return check.fallback(obs.depth_m, obs.intr)
+        return check.fallback(obs.depth_m, obs.intr, Pose(obs.pose))
 
 
 class NextBestView:
@@ -524,7 +548,7 @@ def make_policy(
         if man.flights.model_checks_moves:
             fc = man.flights
             clear = man.poses.clearance_m + fc.model_check_margin_m
-            check = DepthCheck(fc.step_m, clear, level=mode == "2d")
+            check = DepthCheck(fc.step_m, clear, mode == "2d", fc.model_check_radius_m)
         model = load_model(name)
         best = man.flights.model_goto == "best_candidate"
         if best and not model.has_candidate_head:

@@ -123,3 +123,27 @@ def test_best_candidate_flies_the_candidate_heads_move_and_keeps_the_regressed_l
     model.has_candidate_head = False  # a model trained without the head: one clear line
     with pytest.raises(pol.PolicyError, match="candidate_weight"):
         pol.make_policy("model:/x.pt", man, None, np.random.default_rng(0))  # type: ignore[arg-type]
+
+
+def test_a_swept_check_turns_away_from_a_ceiling_the_one_pixel_rule_flies_under():
+    from datafactory.camera import pixel_rays
+
+    r = pixel_rays(INTR)
+    up = r[..., 1] < 0
+    depth = np.where(up, -0.2 / np.where(up, r[..., 1], -1.0), 9.0 / r[..., 2])
+    depth = np.minimum(depth, 9.0 / r[..., 2]).astype(np.float32)  # a ceiling 0.2 m up
+    centre = (7.5, 5.5)
+    one_pixel = ModelPilot(Model(centre, depth), CHECK).command(_obs())
+    np.testing.assert_array_equal(one_pixel.goto_px, centre)
+    swept = DepthCheck(1.0, 0.3, level=False, radius_m=0.3)
+    cmd = ModelPilot(Model(centre, depth), swept).command(_obs())
+    assert not np.array_equal(cmd.goto_px, centre)  # the fallback, or blocked
+    assert cmd.blocked or swept.clear(depth, cmd.goto_px, INTR, _pose())
+    # a radius of 0 is the one-pixel rule exactly
+    assert DepthCheck(1.0, 0.3, False, 0.0).clear(depth, np.array(centre), INTR, _pose())
+
+
+def _pose():
+    from datafactory.camera import Pose
+
+    return Pose(np.eye(4))

@@ -113,3 +113,37 @@ def test_bounding_box_is_stricter_than_contact():
     wide = Collider.for_start(r, boxes, np.array([1.0, 1.0, 1.0]), "bbox", 0.5)
     assert wide.check(np.array([1.0, 2.0, 1.0]), np.array([1.9, 2.0, 1.0]))[0]
     assert not bbox_rule.check(np.array([1.0, 2.0, 1.0]), np.array([1.9, 2.0, 1.0]))[0]
+
+
+def _planes_depth(intr, wall_z: float, ceiling_y: float | None = None) -> np.ndarray:
+    """Depth along each ray of ``intr`` (camera frame, y down) of a wall z = wall_z and,
+    optionally, a ceiling y = ceiling_y < 0 above the camera: the nearer hit."""
+    from datafactory.camera import pixel_rays
+
+    r = pixel_rays(intr)
+    t = wall_z / r[..., 2]
+    if ceiling_y is not None:
+        up = r[..., 1] < 0
+        tc = np.where(up, ceiling_y / np.where(up, r[..., 1], -1.0), np.inf)
+        t = np.minimum(t, tc)
+    return t.astype(np.float32)
+
+
+def test_a_swept_body_clears_a_far_wall_and_hits_a_near_one_or_a_low_ceiling():
+    from datafactory.camera import Intrinsics
+    from datafactory.flights.motion import sweep_clear
+
+    intr = Intrinsics.from_fov(64, 48, 90.0)
+    fwd = np.array([0.0, 0.0, 1.0])
+    wall = _planes_depth(intr, 2.0)
+    assert sweep_clear(wall, intr, fwd, 1.0, 0.3)  # the wall is 1 m past the end
+    assert not sweep_clear(wall, intr, fwd, 1.8, 0.3)  # 0.2 m past it: inside the body
+    # a ceiling 0.2 m above the move: a body of 0.3 m touches it, one of 0.1 m does not,
+    # while the one-pixel rule (the wall's 5 m at the centre) sees nothing near at all
+    low = _planes_depth(intr, 5.0, ceiling_y=-0.2)
+    assert low[24, 32] > 4.9
+    assert not sweep_clear(low, intr, fwd, 1.0, 0.3)
+    assert sweep_clear(low, intr, fwd, 1.0, 0.1)
+    # what lies behind the start along the move never blocks it; no hit is open space
+    assert sweep_clear(wall, intr, -fwd, 1.0, 0.3)
+    assert sweep_clear(np.zeros_like(wall), intr, fwd, 1.0, 0.3)
