@@ -50,7 +50,7 @@ fly: setup
 
 # The RGB explorer (issue 20, BENCHMARKS.md "The RGB explorer at scale"): 20,000 samples
 # drawn like the flights' rooms, the two-stage training within the manifest's budget
-# (80,000 samples seen on one thread, about 90 minutes here), then flown from RGB beside
+# (120,000 samples seen on both cores, about 87 minutes here), then flown from RGB beside
 # random and forward. Re-running resumes or keeps what is done.
 .PHONY: train-explorer
 train-explorer: setup
