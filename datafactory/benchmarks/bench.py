@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
 
@@ -461,7 +461,8 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
                 }
             )
             shutil.rmtree(plan.out, ignore_errors=True)
-    return {"runs": runs, "samples_per_s": statistics.median(r["samples_per_s"] for r in runs)}
+    rates = [float(cast(float, r["samples_per_s"])) for r in runs]
+    return {"runs": runs, "samples_per_s": statistics.median(rates)}
 
 
 def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> float:
