@@ -461,7 +461,7 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
                 }
             )
             shutil.rmtree(plan.out, ignore_errors=True)
-    rates = [float(cast(float, r["samples_per_s"])) for r in runs]
+    rates = [cast(float, r["samples_per_s"]) for r in runs]
     return {"runs": runs, "samples_per_s": statistics.median(rates)}
 
 

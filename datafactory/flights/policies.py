@@ -547,8 +547,8 @@ def make_policy(
         check = None
         if man.flights.model_checks_moves:
             fc = man.flights
-            clear = man.poses.clearance_m + fc.model_check_margin_m
-            check = DepthCheck(fc.step_m, clear, mode == "2d", fc.model_check_radius_m)
+            clearance = man.poses.clearance_m + fc.model_check_margin_m
+            check = DepthCheck(fc.step_m, clearance, mode == "2d", fc.model_check_radius_m)
         model = load_model(name)
         best = man.flights.model_goto == "best_candidate"
         if best and not model.has_candidate_head:
