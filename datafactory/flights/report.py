@@ -304,6 +304,29 @@ def coverage_chart(
         return charts.png_bytes(fig)
 
 
+def checks_paragraph(fs: dict, modes: dict) -> str:
+    """How the pilots tested their moves (``[flights]`` settings): the teacher's, and each
+    model pilot's (with its sweep radius, margin and Goto), so a page says what it flew."""
+    parts = [
+        "the teacher "
+        + ("tests its moves" if fs.get("teacher_checks_moves") else "does not test its moves")
+    ]
+    pilots = {p for rec in modes.values() for p in rec["policies"] if p.startswith("model")}
+    if pilots:
+        if fs.get("model_checks_moves"):
+            how = (
+                f"checks each move against its own depth (swept radius "
+                f"{float(fs.get('model_check_radius_m', 0.0)):g} m, margin "
+                f"{float(fs.get('model_check_margin_m', 0.0)):g} m)"
+            )
+        else:
+            how = "does not check its moves"
+        parts.append(
+            f"a model pilot {how}; its Goto: {html.escape(str(fs.get('model_goto', 'regressed')))}"
+        )
+    return "<p>Move checks: " + "; ".join(parts) + ".</p>"
+
+
 def write_flights_report(out: Path | str, result: dict) -> Path:
     """Write ``OUT/report/index.html`` from ``flights.json`` content and the flight files."""
     out = Path(out)
@@ -329,6 +352,7 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
         f"{' by ' + format(fs['blocked_turn_deg'], 'g') + ' degrees' if fs.get('blocked') == 'turn' else ''}. Painted surface: the share of the surface facing free space that the "
         "captures painted (beyond the paper). The paper's distances carry no unit; its voxel "
         "size is not given, so voxel counts compare only between our policies.</p>",
+        checks_paragraph(fs, result["modes"]),
     ]
     scene = SceneMesh.load(out / "scenes" / "scene-00000.npz")
     vox = SceneVoxels.of(scene.vertices, scene.faces, scene.bounds, float(fs["voxel_m"]))

@@ -289,3 +289,23 @@ def test_cli_flies_and_reports(tmp_path):
     )
     assert res.exit_code == 0 and "1 flights flown, 0 kept" in res.output, res.output
     assert not (out / "flights" / "2d" / "random").exists()  # --force removed what fly wrote
+
+
+def test_report_says_how_pilots_checked_their_moves():
+    from datafactory.flights.report import checks_paragraph
+
+    modes = {"3d": {"policies": {"teacher": {}, "model:m.pt": {}}}}
+    fs = {
+        "teacher_checks_moves": True,
+        "model_checks_moves": True,
+        "model_check_radius_m": 0.3,
+        "model_check_margin_m": 0.0,
+        "model_goto": "regressed",
+    }
+    line = checks_paragraph(fs, modes)
+    assert "the teacher tests its moves" in line
+    assert "swept radius 0.3 m, margin 0 m" in line and "regressed" in line
+    off = checks_paragraph({**fs, "model_checks_moves": False}, modes)
+    assert "a model pilot does not check its moves" in off
+    # no model pilot flown: nothing said about one
+    assert "model pilot" not in checks_paragraph(fs, {"3d": {"policies": {"teacher": {}}}})
