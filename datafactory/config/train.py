@@ -114,6 +114,11 @@ class TrainSection(BaseModel):
     """torch intra-op threads; 0 = one per core."""
     num_workers: Annotated[int, Field(ge=0, le=256)] = 0
     """DataLoader worker processes (each opens the shards itself)."""
+    cache_in_memory: bool = False
+    """Keep each shard's images in memory once read (per process: each DataLoader worker
+    holds its own), so the epochs after the first read no Zarr chunk. The same samples,
+    bit for bit; about 86 kB a sample at 128 x 96 (1.7 GB for 20,000). Off: each sample is
+    read from its shard every time it is drawn (about 5 ms a sample here)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainSection:

@@ -181,6 +181,11 @@ class RunSamples(Dataset):
     With ``augment``, each item is cropped (a side fraction in [crop_min, 1]) and, with
     probability 1/2 when ``flip``, mirrored, from :func:`augment_rng` (seed, epoch, index);
     call :meth:`set_epoch` before each epoch.
+
+    With ``cache``, a shard's image arrays are read whole the first time one of its
+    samples is asked for and kept in memory (per process), so later epochs read no Zarr
+    chunk: the same values as reading each sample (``[train] cache_in_memory``; about
+    86 kB a sample at 128 x 96).
     """
 
     def __init__(
@@ -192,8 +197,10 @@ class RunSamples(Dataset):
         crop_min: float = 0.9,
         flip: bool = True,
         seed: int = 0,
+        cache: bool = False,
     ) -> None:
         self.run = RunDir.at(run_dir)
+        self.cache = cache
         index = self.run.read_index()
         self._paths = [self.run.root / s["path"] for s in index["shards"]]
         self._offsets = _shard_offsets(index)
@@ -206,12 +213,14 @@ class RunSamples(Dataset):
         self.epoch = 0
         self._arrays: list[dict[str, zarr.Array]] | None = None
         self._small: dict[int, dict[str, np.ndarray]] = {}
+        self._images: dict[int, dict[str, np.ndarray]] = {}
         self._pid = -1
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)
         # each worker opens the shards itself: no open Zarr handle crosses a process
         state["_arrays"], state["_small"], state["_pid"] = None, {}, -1
+        state["_images"] = {}
         return state
 
     def set_epoch(self, epoch: int) -> None:
@@ -225,7 +234,7 @@ class RunSamples(Dataset):
         arrays (read whole, once)."""
         if self._arrays is None or self._pid != os.getpid():
             self._arrays = [{} for _ in self._paths]
-            self._small, self._pid = {}, os.getpid()
+            self._small, self._images, self._pid = {}, {}, os.getpid()
         arrays = self._arrays[shard]
         if not arrays:
             g = open_group(self._paths[shard])
@@ -247,7 +256,12 @@ class RunSamples(Dataset):
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         j = i - int(self._offsets[s])
         arrays, small = self._shard(s)
-        out = {name: np.asarray(arrays[name][j]) for name in IMAGE_ARRAYS}
+        if self.cache:
+            if s not in self._images:
+                self._images[s] = {name: np.asarray(arrays[name][:]) for name in IMAGE_ARRAYS}
+            out = {name: self._images[s][name][j].copy() for name in IMAGE_ARRAYS}
+        else:
+            out = {name: np.asarray(arrays[name][j]) for name in IMAGE_ARRAYS}
         out.update({name: small[name][j] for name in SMALL_ARRAYS})
         return out
 

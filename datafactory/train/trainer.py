@@ -65,7 +65,7 @@ from datafactory.train.transforms import from_unit
 
 ORDER_KEY = 3
 """Spawn-key prefix of the per-epoch sample-order generator."""
-RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device"})
+RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device", "cache_in_memory"})
 """[train] settings a resume may change (the rest must equal the checkpoint's)."""
 
 
@@ -548,10 +548,12 @@ def _train(
     say(baseline_line(baselines, cam_wh))
 
     wh = SIZES[cfg.size].input_wh
-    train_ds = RunSamples(run_dir, train_idx, wh, True, cfg.crop_min, cfg.flip, cfg.seed)
+    train_ds = RunSamples(
+        run_dir, train_idx, wh, True, cfg.crop_min, cfg.flip, cfg.seed, cache=cfg.cache_in_memory
+    )
     if cfg.crop_min >= 1.0 and not cfg.flip:
         train_ds.augment = False
-    val_ds = RunSamples(run_dir, val_idx, wh, augment=False)
+    val_ds = RunSamples(run_dir, val_idx, wh, augment=False, cache=cfg.cache_in_memory)
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
 
     for epoch in range(start_epoch, cfg.epochs + 1):

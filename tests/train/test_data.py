@@ -80,6 +80,23 @@ def test_augmented_items_are_the_same_in_worker_processes(fake_run):
     assert any(not torch.equal(ds[k]["target"], here[k]["target"]) for k in range(12))
 
 
+def test_a_cached_dataset_gives_the_same_items_and_keeps_shards_in_memory(fake_run):
+    """``cache``: every item equal to the uncached read, in any order, and the image
+    arrays (not the caller's copy) kept per shard."""
+    plain = RunSamples(fake_run, np.arange(12), (112, 112), augment=True, seed=5)
+    cached = RunSamples(fake_run, np.arange(12), (112, 112), augment=True, seed=5, cache=True)
+    for ds in (plain, cached):
+        ds.set_epoch(2)
+    for k in (7, 0, 11, 3, 7):
+        a, b = plain[k], cached[k]
+        for name in ("rgb", "depth", "target", "blocked", "candidates"):
+            assert torch.equal(a[name], b[name]), (k, name)
+    raw = cached.raw(3)
+    raw["rgb"][:] = 0  # a caller that writes into an item does not change the cache
+    np.testing.assert_array_equal(cached.raw(3)["rgb"], plain.raw(3)["rgb"])
+    assert cached._images and not plain._images
+
+
 def test_a_run_that_is_not_finished_is_one_clear_error(tmp_path):
     with pytest.raises(ShardError, match="no dataset.json"):
         RunSamples(tmp_path, [0], (64, 48))
