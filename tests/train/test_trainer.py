@@ -83,11 +83,13 @@ def test_an_out_with_a_run_needs_resume(trained, fake_run):
 
 def test_resume_continues_bit_identically(fake_run, tmp_path):
     """Two epochs straight, or one then a resume for the second: the same weights, the
-    same optimiser momentum, the same losses (augmentations and both stages on)."""
+    same optimiser momentum, the same losses (augmentations and both stages on). The
+    resumed half reads the shards through the memory cache (a resume may switch it)."""
     c = cfg(epochs=2, samples_per_epoch=6, val_samples=2)
     train(fake_run, tmp_path / "straight", c)
     train(fake_run, tmp_path / "split", cfg(epochs=1, samples_per_epoch=6, val_samples=2))
-    train(fake_run, tmp_path / "split", c, resume=True)
+    cached = cfg(epochs=2, samples_per_epoch=6, val_samples=2, cache_in_memory=True)
+    train(fake_run, tmp_path / "split", cached, resume=True)
     a = torch.load(tmp_path / "straight" / "checkpoints" / "last.pt", weights_only=True)
     b = torch.load(tmp_path / "split" / "checkpoints" / "last.pt", weights_only=True)
     assert a["epoch"] == b["epoch"] == 2
