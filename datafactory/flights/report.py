@@ -311,8 +311,7 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
         "the teacher "
         + ("tests its moves" if fs.get("teacher_checks_moves") else "does not test its moves")
     ]
-    pilots = {p for rec in modes.values() for p in rec["policies"] if p.startswith("model")}
-    if pilots:
+    if any(p.startswith("model") for rec in modes.values() for p in rec["policies"]):
         if fs.get("model_checks_moves"):
             how = (
                 f"checks each move against its own depth (swept radius "

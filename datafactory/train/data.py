@@ -231,7 +231,7 @@ class RunSamples(Dataset):
 
     def _shard(self, shard: int) -> tuple[dict[str, zarr.Array], dict[str, np.ndarray]]:
         """The shard's image arrays (opened once per process) and its small per-sample
-        arrays (read whole, once)."""
+        arrays (read whole, once); with ``cache``, its images read whole too, once."""
         if self._arrays is None or self._pid != os.getpid():
             self._arrays = [{} for _ in self._paths]
             self._small, self._images, self._pid = {}, {}, os.getpid()
@@ -247,6 +247,8 @@ class RunSamples(Dataset):
             small["blocked"] = read_blocked(g)
             small["candidates"] = candidate_targets(g)
             self._small[shard] = small
+            if self.cache:  # the whole shard's images, once
+                self._images[shard] = {name: np.asarray(arrays[name][:]) for name in IMAGE_ARRAYS}
         return arrays, self._small[shard]
 
     def raw(self, k: int) -> dict[str, np.ndarray]:
@@ -256,9 +258,7 @@ class RunSamples(Dataset):
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         j = i - int(self._offsets[s])
         arrays, small = self._shard(s)
-        if self.cache:
-            if s not in self._images:
-                self._images[s] = {name: np.asarray(arrays[name][:]) for name in IMAGE_ARRAYS}
+        if self.cache:  # a copy: a caller that writes into an item leaves the cache alone
             out = {name: self._images[s][name][j].copy() for name in IMAGE_ARRAYS}
         else:
             out = {name: np.asarray(arrays[name][j]) for name in IMAGE_ARRAYS}
