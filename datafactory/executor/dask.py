@@ -383,6 +383,9 @@ def _map_shards(
                     # Unexpected: the remote traceback, once (Dask keeps only the last try's).
                     log.error("shard %d failed: %s\n%s", sid, cause(exc), tb.rstrip())
                     continue
+                if fut.status == "lost":  # its worker died holding the result: the
+                    ac.add(fut)  # scheduler computes it again; wait for that
+                    continue
                 if fut.status != "finished":  # cancelled: the scheduler restarted or went away
                     failures.append((sid, f"task {fut.status} on the Dask cluster"))
                     continue
