@@ -38,7 +38,7 @@ def train(
     ] = None,
     epochs: Annotated[int | None, typer.Option(help="Override \\[train] epochs.")] = None,
     size: Annotated[
-        Literal["paper", "lite"] | None, typer.Option(help="Override \\[train] size.")
+        Literal["paper", "lite", "lite-half"] | None, typer.Option(help="Override \\[train] size.")
     ] = None,
     stages: Annotated[
         Literal["depth", "pixel", "both", "end-to-end"] | None,

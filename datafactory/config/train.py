@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-SizeName = Literal["paper", "lite"]
+SizeName = Literal["paper", "lite", "lite-half"]
 Stages = Literal["depth", "pixel", "both", "end-to-end"]
 DepthSource = Literal["gt", "predicted"]
 
@@ -25,7 +25,9 @@ class TrainSection(BaseModel):
 
     size: SizeName = "paper"
     """``paper``: 224 x 224 input, VGG16 widths, a DenseNet-161 encoder. ``lite``: the same
-    code at 112 x 112 with narrow layers (``datafactory/train/nets.py`` lists both)."""
+    code at 112 x 112 with narrow layers. ``lite-half``: ``lite`` with its pixel net on the
+    56 x 56 predicted depth itself, about 4x cheaper (``datafactory/train/nets.py`` lists
+    all three)."""
     stages: Stages = "both"
     """Which networks to train: the RGB-to-depth net, the gradients-to-pixels net, or both
     (each from its own loss, the pixel net's input detached: the two-stage training).

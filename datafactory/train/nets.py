@@ -48,6 +48,11 @@ class NetSize:
         second narrower: the head's fan-in g x g x n2 sets how large an SGD step it takes).
     head_grid : the last map is average-pooled to head_grid x head_grid before the head.
     densenet : (initial features, growth rate, layers per dense block).
+    pixel_wh : (W, H) of the gradient maps the pixel net reads; None = ``input_wh``. At
+        the depth net's own output size (half the input) the pixel net runs on a quarter
+        of the pixels, and leaves out its last pooling so that its last map keeps the
+        same size: the predicted depth has no more detail than that, and resampling it up
+        first only multiplies the convolutions (measured in BENCHMARKS.md).
     """
 
     name: str
@@ -59,6 +64,26 @@ class NetSize:
     dense_growth: int
     dense_blocks: tuple[int, int, int, int]
     decoder_width: float = 0.5
+    pixel_wh: tuple[int, int] | None = None
+
+    @property
+    def gradients_wh(self) -> tuple[int, int]:
+        """(W, H) of the pixel net's input gradient maps."""
+        return self.pixel_wh or self.input_wh
+
+    def net_shape(self, net: str) -> tuple:
+        """What fixes ``net``'s (``"depth_net"`` or ``"pixel_net"``) tensors: sizes that agree
+        here can exchange that net's weights (``lite`` and ``lite-half`` share a depth net)."""
+        if net == "depth_net":
+            return (self.dense_init, self.dense_growth, self.dense_blocks, self.decoder_width)
+        return (self.vgg_widths, self.new_widths, self.head_grid, self.pixel_pools)
+
+    @property
+    def pixel_pools(self) -> int:
+        """Pooling layers of the pixel net: 4 at the input size, one fewer per halving."""
+        w = self.gradients_wh[0]
+        halvings = round(np.log2(self.input_wh[0] / w))
+        return 4 - halvings
 
 
 SIZES: dict[str, NetSize] = {
@@ -68,6 +93,17 @@ SIZES: dict[str, NetSize] = {
     "lite": NetSize(
         "lite", (112, 112), (32, 32, 64, 64, 128), (128, 32), 7, 48, 16, (2, 4, 6, 4)
     ),  # half VGG16's widths at half the resolution; a small DenseNet
+    "lite-half": NetSize(
+        "lite-half",
+        (112, 112),
+        (32, 32, 64, 64, 128),
+        (128, 32),
+        7,
+        48,
+        16,
+        (2, 4, 6, 4),
+        pixel_wh=(56, 56),
+    ),  # lite, its pixel net on the depth net's own 56 x 56 output: about 4x cheaper
 }
 
 
@@ -348,6 +384,9 @@ class PixelNet(nn.Module):
         w1, w1b, w2, w2b, w3 = size.vgg_widths
         (n1, n2), g = size.new_widths, size.head_grid
         pool = nn.MaxPool2d(2)
+        last_pool = [pool] if size.pixel_pools == 4 else []  # lite-half: 3 pools
+        if size.pixel_pools not in (3, 4):
+            raise ValueError(f"size {size.name!r}: pixel_wh must be input_wh or half of it")
         self.features = nn.Sequential(
             cbr(2, w1),
             cbr(w1, w1b),
@@ -358,7 +397,7 @@ class PixelNet(nn.Module):
             cbr(w2b, w3),
             pool,
             cbr(w3, n1),
-            pool,
+            *last_pool,
             cbr(n1, n2),
             nn.AdaptiveAvgPool2d(g),
         )
@@ -426,7 +465,7 @@ class GoToNet(nn.Module):
         return norm_to_depth(self.depth_net(rgb), self.depth_min_m, self.depth_max_m)
 
     def pixels_from_depth(self, depth_m: Tensor) -> PixelOut:
-        w, h = self.size.input_wh
+        w, h = self.size.gradients_wh
         grads = sobel_gradients(depth_m, self.depth_min_m, self.depth_max_m, out_hw=(h, w))
         return self.pixel_net(grads)
 

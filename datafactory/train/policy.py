@@ -103,6 +103,7 @@ class ModelPolicy:
         if depth not in ("predicted", "gt"):
             raise ShardError(f"ModelPolicy depth = {depth!r}: accepted: predicted, gt")
         self.device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        torch.set_flush_denormal(True)  # a trained net's denormal weights: as in training
         self.model, info = load_model(path, self.device)
         if not info["has"]["pixel_net"]:
             raise ShardError(f"{path}: has no trained pixel net (trained with stages = depth)")

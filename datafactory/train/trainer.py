@@ -94,8 +94,15 @@ def pick_device(cfg: TrainSection) -> torch.device:
 
 
 def set_threads(cfg: TrainSection) -> int:
+    """Threads for torch (``[train] threads``, 0 = every core); also flushes denormal
+    floats to zero on the CPU. Under weight decay the weights of a dead channel, and
+    Adam's first moment of them, shrink geometrically into the denormal range, where x86
+    arithmetic is tens of times slower: a 36-epoch run's epochs went from 90 s to 359 s
+    with 50,000 such numbers in its weights and optimiser (BENCHMARKS.md). Values below
+    1.2e-38 change no prediction."""
     n = cfg.threads or (os.cpu_count() or 1)
     torch.set_num_threads(n)
+    torch.set_flush_denormal(True)
     return n
 
 
@@ -171,11 +178,15 @@ def build_model(cfg: TrainSection, loaded: dict[str, str] | None = None) -> GoTo
         src = check_record(obj, where)
         size = src.get("size", (src.get("train") or {}).get("size"))
         state = net_state(src, key)
-        if size != cfg.size or state is None:
+        fits = size in SIZES and SIZES[size].net_shape(key) == SIZES[cfg.size].net_shape(key)
+        if not fits or state is None:
+            same = [
+                n for n, z in SIZES.items() if z.net_shape(key) == SIZES[cfg.size].net_shape(key)
+            ]
             raise ManifestError(
                 f"{setting}: holds "
                 f"{'no ' + key if state is None else 'size ' + str(size)}; "
-                f"need a {key} of size {cfg.size!r}"
+                f"need a {key} of size {' or '.join(repr(n) for n in same)}"
             )
         if key == "depth_net":
             model.depth_net.load_state_dict(state)

@@ -24,7 +24,7 @@ from datafactory.train.nets import (  # noqa: E402
 )
 
 
-@pytest.mark.parametrize("name", ["lite", "paper"])
+@pytest.mark.parametrize("name", ["lite", "lite-half", "paper"])
 def test_shapes_and_dtypes_through_both_networks(name):
     """``lite`` at its own 112 x 112 input; ``paper`` (VGG16 widths, DenseNet-161) at a
     reduced 64 x 64 input to keep the test fast: the code is the same, only the maps are
@@ -47,6 +47,32 @@ def test_shapes_and_dtypes_through_both_networks(name):
         # both heads start at zero: the image centre, p(blocked) = 1/2
         assert torch.equal(gt.pixels, torch.zeros(2, 4))
         assert torch.equal(gt.blocked_logit, torch.zeros(2))
+
+
+def test_lite_half_reads_the_depth_nets_own_resolution_and_keeps_the_last_map_size():
+    """``lite-half``'s pixel net takes the 56 x 56 gradients of the 56 x 56 predicted depth
+    (no resampling up to 112) and drops one pooling, so its last map is 7 x 7 like
+    ``lite``'s at 112 x 112; the two sizes share a depth net, not a pixel net."""
+    lite, half = SIZES["lite"], SIZES["lite-half"]
+    assert half.gradients_wh == (56, 56) and lite.gradients_wh == lite.input_wh == (112, 112)
+    assert (lite.pixel_pools, half.pixel_pools) == (4, 3)
+    assert lite.net_shape("depth_net") == half.net_shape("depth_net")
+    assert lite.net_shape("pixel_net") != half.net_shape("pixel_net")
+    torch.manual_seed(0)
+    for size, (w, h) in ((lite, (112, 112)), (half, (56, 56))):
+        net = PixelNet(size).eval()
+        with torch.no_grad():
+            f = net.features[:-1](torch.rand(1, 2, h, w))  # before the average pool
+        assert f.shape[-2:] == (7, 7), size.name
+    model = GoToNet(half).eval()
+    seen: list[tuple[int, ...]] = []
+    model.pixel_net.register_forward_pre_hook(lambda _m, a: seen.append(tuple(a[0].shape)))
+    with torch.no_grad():
+        model(torch.rand(2, 3, 112, 112))  # the predicted depth is 56 x 56
+        model(torch.rand(2, 3, 112, 112), torch.rand(2, 1, 112, 112) * 5)  # true depth, resampled
+    assert seen == [(2, 2, 56, 56), (2, 2, 56, 56)]
+    with pytest.raises(ValueError, match="half"):
+        PixelNet(dataclasses.replace(lite, pixel_wh=(28, 28)))
 
 
 def test_paper_pixel_net_has_vgg16s_first_five_conv_layers_and_two_new_ones():

@@ -186,6 +186,35 @@ def test_fine_tune_the_pixel_net_on_predicted_depth_from_local_weights(trained, 
         train(fake_run, tmp_path / "y", c.model_copy(update={"size": "paper"}))
 
 
+def test_lite_half_trains_its_pixel_net_on_lites_depth_net_and_refuses_lites_pixel_net(
+    trained, fake_run, tmp_path
+):
+    """``lite`` and ``lite-half`` share a depth net: a ``lite`` model's depth net serves a
+    ``lite-half`` pixel stage unchanged, while a ``lite`` pixel net (other shapes) is
+    refused in one line that names the sizes that fit."""
+    out, _ = trained
+    c = cfg(
+        size="lite-half",
+        epochs=1,
+        stages="pixel",
+        pixel_input="predicted",
+        depth_weights=str(out / "model.pt"),
+        samples_per_epoch=6,
+        val_samples=2,
+    )
+    m = train(fake_run, tmp_path / "h", c)
+    assert math.isfinite(m["final"]["rmse_px_pred_depth"])
+    src = torch.load(out / "model.pt", weights_only=True)
+    half = torch.load(tmp_path / "h" / "model.pt", weights_only=True)
+    assert half["size"] == "lite-half"
+    for k, v in src["depth_net"].items():
+        assert torch.equal(v, half["depth_net"][k]), k
+    assert ModelPolicy(tmp_path / "h" / "model.pt").depth == "predicted"
+    bad = c.model_copy(update={"pixel_weights": str(out / "model.pt")})
+    with pytest.raises(DatafactoryError, match="need a pixel_net of size 'lite-half'$"):
+        train(fake_run, tmp_path / "z", bad)
+
+
 def test_metrics_report_the_blocked_heads_precision_and_recall(trained, fake_run):
     """Precision and recall against the held-out scenes' blocked flags (every 4th fake
     sample is a wall with no opening and no valid candidate), recomputed here from the
@@ -458,3 +487,15 @@ def test_a_run_with_the_candidate_head_reports_it_and_flies_its_best_move(
     assert not ModelPolicy(out / "model.pt").has_candidate_head
     with pytest.raises(DatafactoryError, match="candidate head"):
         ModelPolicy(out / "model.pt").best_candidate(obs)
+
+
+def test_training_flushes_denormal_floats_to_zero():
+    """Under weight decay a dead channel's weights sink into the denormal range, where the
+    CPU's arithmetic is many times slower; the trainer (and a flying model) flush them."""
+    from datafactory.train.trainer import set_threads
+
+    torch.set_flush_denormal(False)
+    tiny = torch.tensor([1e-39], dtype=torch.float32)
+    assert (tiny * 1.0).item() != 0.0  # a denormal, computed as one
+    set_threads(cfg())
+    assert (tiny * 1.0).item() == 0.0
