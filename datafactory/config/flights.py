@@ -15,12 +15,13 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
-from datafactory.config.registry import POLICIES
+from datafactory.config.registry import NAMED_ONLY_POLICIES, POLICIES
 
 Mode = Literal["3d", "2d"]
 
-BUILTIN_POLICIES: tuple[str, ...] = POLICIES.names
-"""The built-in policies (:data:`datafactory.config.registry.POLICIES`), flown by default."""
+BUILTIN_POLICIES: tuple[str, ...] = tuple(p for p in POLICIES.names if p not in NAMED_ONLY_POLICIES)
+"""The built-in policies (:data:`datafactory.config.registry.POLICIES`) flown by default:
+all but :data:`~datafactory.config.registry.NAMED_ONLY_POLICIES`."""
 
 
 class FlightsSection(BaseModel):

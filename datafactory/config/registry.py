@@ -91,8 +91,13 @@ POLICIES: Registry[Any] = Registry(
         "teacher": "datafactory.flights.policies:_teacher",  # our labeller
         "nbv": "datafactory.flights.policies:_nbv",  # the paper's baseline, a voxel oracle
         "nbv-moves": "datafactory.flights.policies:_nbv_moves",  # nbv without turns in place
+        "teacher-map": "datafactory.flights.policies:_teacher_map",  # teacher + nbv's turns
         "random": "datafactory.flights.policies:_random",
         "forward": "datafactory.flights.policies:_forward",
     }
 )
 """Built-in flight policy name -> ``factory(man, renderer, rng, mode) -> Pilot``."""
+
+NAMED_ONLY_POLICIES: tuple[str, ...] = ("teacher-map",)
+"""Built-in policies flown only when named (``--policy``, ``[flights] policies``): a
+reference that costs an oracle's step and is not part of the paper's comparison."""

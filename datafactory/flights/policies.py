@@ -259,6 +259,33 @@ class Teacher:
         return Command(lab.goto, lab.lookat, blocked=True)
 
 
+class MapTurns:
+    """``teacher-map``: the teacher's labels, and turns in place chosen with a map of the
+    flight. Each step its own :class:`NextBestView` (the flight's voxel map, from the
+    same captures) scores the oracle's actions; when a turn in place (+-``nbv_yaw_deg``,
+    ``nbv_turn_deg``) would show more new surface voxels than every safe move, it turns,
+    and otherwise it flies the teacher's command.
+
+    A reference, not a one-image policy: the labels GoToNet imitates do not remember the
+    flight, and this pilot does. It tells how much of ``nbv``'s lead over the teacher is
+    turns chosen with a memory (BENCHMARKS.md "Flights: the blocked case")."""
+
+    def __init__(self, teacher: Pilot, oracle: NextBestView) -> None:
+        if all(a.goto_px is not None for a in oracle.actions):
+            raise ValueError("teacher-map needs an oracle that can turn in place")
+        self.teacher, self.oracle = teacher, oracle
+        self.moves = np.array([a.goto_px is not None for a in oracle.actions])
+
+    def command(self, obs: Observation) -> Command:
+        oracle = self.oracle
+        scores = oracle.scores(oracle.observe(obs))
+        turns = np.flatnonzero(~self.moves)
+        best_turn = turns[int(np.argmax(scores[turns]))]
+        if scores[best_turn] > max(int(scores[self.moves].max()), 0):
+            return oracle.actions[best_turn]
+        return self.teacher.command(obs)
+
+
 class RandomPixels:
     """A uniformly random Goto and Lookat pixel each step."""
 
@@ -394,9 +421,11 @@ class NextBestView:
                 contact[i] = bool(hits.t_m[k] <= length)
         return [i in bbox and c.ends_flight(bbox[i], contact[i]) for i in range(len(self.actions))]
 
-    def command(self, obs: Observation) -> Command:
+    def observe(self, obs: Observation) -> Pose:
+        """Take in a capture: the collision test at the flight's start (its enclosures are
+        known then), the capture into the map. Returns its pose."""
         pose = Pose(obs.pose)
-        if self.collider is None:  # the flight's start: its enclosures are known now
+        if self.collider is None:
             self.collider = Collider.for_start(
                 self.renderer,
                 scene_boxes(self.renderer.scene),
@@ -405,6 +434,10 @@ class NextBestView:
                 self.fc.collision_margin_m,
             )
         self.map.integrate(obs.depth_m, obs.intr, pose)
+        return pose
+
+    def command(self, obs: Observation) -> Command:
+        pose = self.observe(obs)
         scores = self.scores(pose)
         best = int(np.argmax(scores))
         if scores[best] < 0:  # every action is a move and none is safe (``nbv-moves``)
@@ -442,6 +475,10 @@ def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str)
 
 def _nbv_moves(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
     return _oracle(man, renderer, mode, turns=False)
+
+
+def _teacher_map(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+    return MapTurns(_teacher(man, renderer, rng, mode), _oracle(man, renderer, mode, turns=True))
 
 
 def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:

@@ -101,3 +101,70 @@ def test_nbv_moves_has_only_the_teachers_moves_and_is_blocked_facing_a_wall(tmp_
     cmd = moves.command(Observation(r.render(intr, wall).rgb, d, wall.T_world_cam, intr, 1))
     assert cmd.blocked and cmd.goto_px is not None
     assert (moves.scores(wall) < 0).all()
+
+
+class _Stub:
+    """An oracle with fixed scores (2 moves, 2 turns) and a teacher that says what it did."""
+
+    def __init__(self, scores: list[int]) -> None:
+        from datafactory.flights.motion import Command
+
+        px = np.zeros(2, np.float32)
+        self.actions = [Command(px, None, 0.0), Command(px, None, 0.0)]
+        self.actions += [Command(None, None, 0.4), Command(None, None, 3.1)]
+        self.s = np.array(scores, np.int64)
+        self.observed = 0
+
+    def observe(self, obs):
+        self.observed += 1
+        return Pose(np.eye(4))
+
+    def scores(self, pose):
+        return self.s
+
+    def command(self, obs):  # the teacher's role
+        from datafactory.flights.motion import Command
+
+        return Command(np.ones(2, np.float32), np.ones(2, np.float32))
+
+
+def test_teacher_map_turns_only_where_a_turn_beats_every_move():
+    """``teacher-map`` takes the oracle's best turn in place when it shows more new surface
+    than every move, and the teacher's own command otherwise (a tie, or nothing new)."""
+    from datafactory.flights.policies import MapTurns
+
+    obs = None
+    for scores, turn in (
+        ([5, 7, 9, 8], 0.4),  # the first turn shows most
+        ([5, 7, 3, 8], 3.1),
+        ([5, 8, 3, 8], None),  # a tie goes to the labels
+        ([-1, -1, 0, 0], None),  # no safe move and nothing new: the teacher (blocked rule)
+        ([-1, -1, 2, 0], 0.4),
+    ):
+        stub = _Stub(scores)
+        cmd = MapTurns(stub, stub).command(obs)  # type: ignore[arg-type]
+        assert stub.observed == 1  # each capture goes into the map once
+        if turn is None:
+            assert cmd.goto_px is not None and cmd.goto_px[0] == 1.0
+        else:
+            assert cmd.goto_px is None and cmd.yaw_rad == turn and not cmd.blocked
+    moves_only = _Stub([1, 2, 3, 4])
+    moves_only.actions = moves_only.actions[:2]
+    with pytest.raises(ValueError, match="turn in place"):
+        MapTurns(moves_only, moves_only)  # type: ignore[arg-type]
+
+
+def test_teacher_map_flies_the_labels_and_the_maps_turns(tmp_path):
+    """Flown, ``teacher-map`` turns in place (no Goto, not blocked) and flies label moves,
+    never collides, and gives the same flight twice."""
+    from datafactory.flights.fly import fly_one
+
+    m = _manifest("raster", "bbox")
+    m["flights"] = {**m["flights"], "max_steps": 12}
+    man = parse_manifest(m)
+    plan = make_plan(man, tmp_path, prepare_scenes(man, tmp_path), render_threads=1)
+    a, b = (fly_one(plan, "3d", "teacher-map", 0) for _ in range(2))
+    np.testing.assert_array_equal(a.poses, b.poses)
+    turned = np.isnan(a.goto[:, 0]) & ~a.blocked
+    assert turned.any() and (~np.isnan(a.goto[:, 0])).any(), a.goto
+    assert not a.summary["collision"]
