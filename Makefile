@@ -55,7 +55,8 @@ fly: setup
 .PHONY: train-explorer
 train-explorer: setup
 	$(BIN)/datafactory run manifests/train-explorer-20k.toml --out out/train-explorer-20k --workers 2
-	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k.toml --resume
+	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-depth --config manifests/train-explorer-20k.toml --resume
+	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k-pixel.toml --resume
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer-20k --policy random --policy forward --policy model:out/train-explorer-20k-model/model.pt
 
 clean:
