@@ -311,6 +311,11 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
         "the teacher "
         + ("tests its moves" if fs.get("teacher_checks_moves") else "does not test its moves")
     ]
+    if any(p == "teacher-map" for rec in modes.values() for p in rec["policies"]):
+        parts.append(
+            "teacher-map flies the teacher's labels, and turns in place where its own map of "
+            "the flight scores a turn above every safe move (nbv's scores)"
+        )
     if any(p.startswith("model") for rec in modes.values() for p in rec["policies"]):
         if fs.get("model_checks_moves"):
             how = (

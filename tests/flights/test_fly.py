@@ -309,3 +309,6 @@ def test_report_says_how_pilots_checked_their_moves():
     assert "a model pilot does not check its moves" in off
     # no model pilot flown: nothing said about one
     assert "model pilot" not in checks_paragraph(fs, {"3d": {"policies": {"teacher": {}}}})
+    assert "teacher-map" not in line  # said only where it flew
+    tm = checks_paragraph(fs, {"2d": {"policies": {"teacher": {}, "teacher-map": {}}}})
+    assert "teacher-map flies the teacher's labels, and turns in place" in tm
