@@ -275,12 +275,12 @@ class MapTurns:
             raise ValueError("teacher-map needs an oracle that can turn in place")
         self.teacher, self.oracle = teacher, oracle
         self.moves = np.array([a.goto_px is not None for a in oracle.actions])
+        self.turns = np.flatnonzero(~self.moves)
 
     def command(self, obs: Observation) -> Command:
         oracle = self.oracle
         scores = oracle.scores(oracle.observe(obs))
-        turns = np.flatnonzero(~self.moves)
-        best_turn = turns[int(np.argmax(scores[turns]))]
+        best_turn = self.turns[int(np.argmax(scores[self.turns]))]
         if scores[best_turn] > max(int(scores[self.moves].max()), 0):
             return oracle.actions[best_turn]
         return self.teacher.command(obs)

@@ -178,11 +178,8 @@ def build_model(cfg: TrainSection, loaded: dict[str, str] | None = None) -> GoTo
         src = check_record(obj, where)
         size = src.get("size", (src.get("train") or {}).get("size"))
         state = net_state(src, key)
-        fits = size in SIZES and SIZES[size].net_shape(key) == SIZES[cfg.size].net_shape(key)
-        if not fits or state is None:
-            same = [
-                n for n, z in SIZES.items() if z.net_shape(key) == SIZES[cfg.size].net_shape(key)
-            ]
+        same = [n for n, z in SIZES.items() if z.net_shape(key) == SIZES[cfg.size].net_shape(key)]
+        if size not in same or state is None:
             raise ManifestError(
                 f"{setting}: holds "
                 f"{'no ' + key if state is None else 'size ' + str(size)}; "
