@@ -121,11 +121,25 @@ class TrainSection(BaseModel):
     holds its own), so the epochs after the first read no Zarr chunk. The same samples,
     bit for bit; about 86 kB a sample at 128 x 96 (1.7 GB for 20,000). Off: each sample is
     read from its shard every time it is drawn (about 5 ms a sample here)."""
+    predict_depth_once: bool = False
+    """``stages = "pixel"`` with ``pixel_input = "predicted"`` only: the frozen depth net
+    predicts each training image once, whole, and each epoch's crop and flip are applied
+    to that prediction (bilinearly, in inverse depth) instead of running the depth net on
+    every cropped image (:mod:`datafactory.train.predicted`). About 40% less time a pixel
+    epoch; an approximation, since a net shown a crop does not answer exactly the crop
+    of its whole-image answer. Validation and flights run the depth net on each image.
+    4 bytes a pixel of the prediction (213 MB for 17,000 samples at 56 x 56)."""
 
     @model_validator(mode="after")
     def _consistent(self) -> TrainSection:
         if self.depth_min_m >= self.depth_max_m:
             raise ValueError(
                 f"depth_min_m = {self.depth_min_m} must be below depth_max_m = {self.depth_max_m}"
+            )
+        if self.predict_depth_once and (self.stages != "pixel" or self.pixel_input != "predicted"):
+            raise ValueError(
+                "predict_depth_once = true needs stages = \"pixel\" and pixel_input = "
+                f"\"predicted\" (a frozen depth net), not stages = {self.stages!r} with "
+                f"pixel_input = {self.pixel_input!r}"
             )
         return self

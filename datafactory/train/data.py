@@ -176,7 +176,9 @@ class RunSamples(Dataset):
     (1, H', W') float32 metres along the ray, 0 = no hit; ``target`` (4,) float32
     (goto, lookat) in [-1, 1] of the input (:func:`~datafactory.train.transforms.to_unit`);
     ``blocked`` float32 () 1 where no candidate move is valid (:func:`read_blocked`);
-    ``index`` int64, the sample's index in the run. (W', H') = ``input_wh``.
+    ``index`` int64, the sample's index in the run; ``crop`` (4,) int64, the crop this
+    epoch draws (x0, y0, width, height in source pixels; the whole image without
+    ``augment``) and ``flip`` bool, whether it is mirrored. (W', H') = ``input_wh``.
 
     With ``augment``, each item is cropped (a side fraction in [crop_min, 1]) and, with
     probability 1/2 when ``flip``, mirrored, from :func:`augment_rng` (seed, epoch, index);
@@ -299,6 +301,9 @@ class RunSamples(Dataset):
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         s = self.net_sample(k)
+        h, w = self.raw_shape(k)
+        box, flip = self._draw(k, w, h)
+        box = box or CropBox.whole(w, h)
         return {
             "rgb": torch.from_numpy(s.rgb).permute(2, 0, 1).float().div_(255.0),
             "depth": torch.from_numpy(s.depth_m)[None],
@@ -306,4 +311,13 @@ class RunSamples(Dataset):
             "blocked": torch.tensor(float(self.raw_blocked(k)), dtype=torch.float32),
             "candidates": torch.from_numpy(np.ascontiguousarray(self.candidate_target(k))),
             "index": torch.tensor(int(self.indices[k]), dtype=torch.int64),
+            "crop": torch.tensor([box.x0, box.y0, box.w, box.h], dtype=torch.int64),
+            "flip": torch.tensor(flip),
         }
+
+    def raw_shape(self, k: int) -> tuple[int, int]:
+        """(H, W) of item ``k``'s source images."""
+        i = int(self.indices[k])
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        shape = self._shard(s)[0]["depth"].shape
+        return int(shape[1]), int(shape[2])

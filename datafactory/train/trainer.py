@@ -54,6 +54,7 @@ from datafactory.train.nets import (
     load_pixel_state,
     norm_to_depth,
 )
+from datafactory.train.predicted import PredictedOnce, predict_whole
 from datafactory.train.pretrained import (
     WeightsError,
     is_state_dict,
@@ -563,6 +564,17 @@ def _train(
         train_ds.augment = False
     val_ds = RunSamples(run_dir, val_idx, wh, augment=False, cache=cfg.cache_in_memory)
     val_loader = DataLoader(val_ds, batch_size=cfg.batch_size, num_workers=cfg.num_workers)
+    once: PredictedOnce | None = None
+    if cfg.predict_depth_once:
+        t0 = time.perf_counter()
+        augment, train_ds.augment = train_ds.augment, False
+        pred, rows = predict_whole(model, train_ds, cfg.batch_size, device)
+        train_ds.augment = augment
+        once = PredictedOnce(pred, rows, cam_wh)
+        say(
+            f"depth predicted once for {len(rows)} training images "
+            f"({time.perf_counter() - t0:.0f} s, {pred.numel() * 4 / 1e6:.0f} MB)"
+        )
 
     for epoch in range(start_epoch, cfg.epochs + 1):
         train_ds.set_epoch(epoch)
@@ -575,7 +587,7 @@ def _train(
             drop_last=False,
         )
         t0 = time.perf_counter()
-        losses = _train_epoch(model, loader, cfg, opts, device, epoch, progress)
+        losses = _train_epoch(model, loader, cfg, opts, device, epoch, progress, once)
         train_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         val = evaluate(model, val_loader, cfg, cam_wh, device)
@@ -649,6 +661,7 @@ def train_step(
     cfg: TrainSection,
     opts: Mapping[str, torch.optim.Optimizer],
     cands: Tensor | None = None,
+    depth_in: Tensor | None = None,
 ) -> dict[str, float]:
     """One batch; returns its losses (``depth``, ``pixel`` (MSE), ``blocked`` (BCE)).
 
@@ -666,6 +679,9 @@ def train_step(
     blocked : (B,) float32, 1 where no candidate move is valid;
     cands : (B, 9) float32 the labels' candidate weights (the candidate head's target,
     used when ``candidate_weight`` > 0; its cross-entropy is added to ``pixel``).
+    depth_in : (B, 1, h, w) metres, the frozen depth net's prediction for this batch made
+    beforehand (``predict_depth_once``); the pixel step reads it instead of running the
+    depth net on ``rgb``.
     """
     res: dict[str, float] = {}
     if "all" in opts:
@@ -693,7 +709,7 @@ def train_step(
     if "pixel" in opts:
         if cfg.pixel_input == "gt":
             depth_in = depth
-        else:
+        elif depth_in is None:
             if norm is None:
                 with torch.no_grad():
                     norm = model.depth_net(rgb)
@@ -715,8 +731,10 @@ def _train_epoch(
     device: torch.device,
     epoch: int,
     progress: Progress | None,
+    once: PredictedOnce | None = None,
 ) -> dict[str, list[float]]:
-    """One pass over ``loader`` (:func:`train_step` per batch); each loss per batch."""
+    """One pass over ``loader`` (:func:`train_step` per batch); each loss per batch. With
+    ``once``, the pixel net reads its crops of the predictions made before the run."""
     model.train()
     if not ({"depth", "all"} & set(opts)):
         model.depth_net.eval()  # a loaded depth net that only feeds the pixel net
@@ -731,6 +749,10 @@ def _train_epoch(
             for group in opt.param_groups:
                 group["lr"] = rate
         rgb, depth = as_input(batch["rgb"], device), as_input(batch["depth"], device)
+        depth_in = None
+        if once is not None:
+            norm = once.batch(batch["index"], batch["crop"], batch["flip"])
+            depth_in = as_input(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m), device)
         got = train_step(
             model,
             rgb,
@@ -740,6 +762,7 @@ def _train_epoch(
             cfg,
             opts,
             batch["candidates"].to(device),
+            depth_in,
         )
         for k, v in got.items():
             losses[k].append(v)
