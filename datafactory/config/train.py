@@ -138,8 +138,8 @@ class TrainSection(BaseModel):
             )
         if self.predict_depth_once and (self.stages != "pixel" or self.pixel_input != "predicted"):
             raise ValueError(
-                "predict_depth_once = true needs stages = \"pixel\" and pixel_input = "
-                f"\"predicted\" (a frozen depth net), not stages = {self.stages!r} with "
+                'predict_depth_once = true needs stages = "pixel" and pixel_input = '
+                f'"predicted" (a frozen depth net), not stages = {self.stages!r} with '
                 f"pixel_input = {self.pixel_input!r}"
             )
         return self
