@@ -272,52 +272,54 @@ class RunSamples(Dataset):
         s = int(np.searchsorted(self._offsets, i, side="right") - 1)
         return bool(self._shard(s)[1]["blocked"][i - int(self._offsets[s])])
 
-    def _draw(self, k: int, w: int, h: int) -> tuple[CropBox | None, bool]:
-        """Item ``k``'s crop and flip this epoch (None, False without ``augment``)."""
+    def _draw(self, k: int, w: int, h: int) -> tuple[CropBox, bool]:
+        """Item ``k``'s crop and flip this epoch (the whole image, False without
+        ``augment``)."""
         if not self.augment:
-            return None, False
+            return CropBox.whole(w, h), False
         rng = augment_rng(self.seed, self.epoch, int(self.indices[k]))
         box = random_crop_box(w, h, self.crop_min, rng)
         return box, bool(self.flip and rng.random() < 0.5)
+
+    def _sample(self, a: dict[str, np.ndarray], box: CropBox, flip: bool) -> NetSample:
+        return make_net_sample(
+            a["rgb"], a["depth"], a["goto"], a["lookat"], self.input_wh, box=box, flip=flip
+        )
 
     def net_sample(self, k: int) -> NetSample:
         """Item ``k`` cropped, rescaled and mirrored as this epoch draws it (numpy)."""
         a = self.raw(k)
         h, w = a["depth"].shape
-        box, flip = self._draw(k, w, h)
-        return make_net_sample(
-            a["rgb"], a["depth"], a["goto"], a["lookat"], self.input_wh, box=box, flip=flip
-        )
+        return self._sample(a, *self._draw(k, w, h))
+
+    def _candidates(self, k: int) -> tuple[np.ndarray, tuple[int, int]]:
+        """Item ``k``'s stored (9,) candidate weights, and (W, H) of its images."""
+        i = int(self.indices[k])
+        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
+        arrays, small = self._shard(s)
+        shape = arrays["depth"].shape
+        return small["candidates"][i - int(self._offsets[s])], (int(shape[2]), int(shape[1]))
 
     def candidate_target(self, k: int) -> np.ndarray:
         """Item ``k``'s (9,) float32 candidate weights (:func:`candidate_targets`), its grid
         mirrored when this epoch flips it (a crop keeps each candidate's ray)."""
-        i = int(self.indices[k])
-        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
-        arrays, small = self._shard(s)
-        t = small["candidates"][i - int(self._offsets[s])]
-        _, flip = self._draw(k, int(arrays["depth"].shape[2]), int(arrays["depth"].shape[1]))
+        t, wh = self._candidates(k)
+        _, flip = self._draw(k, *wh)
         return t[MIRROR] if flip else t
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
-        s = self.net_sample(k)
-        h, w = self.raw_shape(k)
-        box, flip = self._draw(k, w, h)
-        box = box or CropBox.whole(w, h)
+        a = self.raw(k)
+        h, w = a["depth"].shape
+        box, flip = self._draw(k, w, h)  # drawn once for the images, the grid and the record
+        s = self._sample(a, box, flip)
+        t = self._candidates(k)[0]
         return {
             "rgb": torch.from_numpy(s.rgb).permute(2, 0, 1).float().div_(255.0),
             "depth": torch.from_numpy(s.depth_m)[None],
             "target": torch.from_numpy(s.target),
             "blocked": torch.tensor(float(self.raw_blocked(k)), dtype=torch.float32),
-            "candidates": torch.from_numpy(np.ascontiguousarray(self.candidate_target(k))),
+            "candidates": torch.from_numpy(np.ascontiguousarray(t[MIRROR] if flip else t)),
             "index": torch.tensor(int(self.indices[k]), dtype=torch.int64),
             "crop": torch.tensor([box.x0, box.y0, box.w, box.h], dtype=torch.int64),
             "flip": torch.tensor(flip),
         }
-
-    def raw_shape(self, k: int) -> tuple[int, int]:
-        """(H, W) of item ``k``'s source images."""
-        i = int(self.indices[k])
-        s = int(np.searchsorted(self._offsets, i, side="right") - 1)
-        shape = self._shard(s)[0]["depth"].shape
-        return int(shape[1]), int(shape[2])
