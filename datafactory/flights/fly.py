@@ -127,13 +127,15 @@ def blocked_rule(
     cmd: Command, obs: Observation, fc: FlightsSection, turning: float | None = None
 ) -> Command:
     """What is flown for ``cmd``: under ``[flights] blocked = "turn"`` a blocked pilot turns
-    in place (:func:`~datafactory.flights.motion.turn_toward_deeper_half`); otherwise the
+    in place (:func:`~datafactory.flights.motion.turn_toward_deeper_half`, on the depth the
+    pilot read: ``cmd.depth_m``, else the observation's); otherwise the
     command as given (a blocked pilot's fallback pixels). ``turning``: the yaw of the
     previous step when it was such a turn (:attr:`FlightSim.turning`); a pilot still
     blocked turns the same way again, so that its turns look all around instead of
     swinging back and forth between two headings."""
     if cmd.blocked and fc.blocked == "turn":
-        turn = turn_toward_deeper_half(obs.depth_m, obs.intr, fc.blocked_turn_deg)
+        depth = obs.depth_m if cmd.depth_m is None else cmd.depth_m
+        turn = turn_toward_deeper_half(depth, obs.intr, fc.blocked_turn_deg)
         if turning is not None and (turning > 0) != (turn.yaw_rad > 0):
             return Command(None, None, -turn.yaw_rad, blocked=True)
         return turn

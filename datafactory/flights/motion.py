@@ -45,6 +45,10 @@ class Command:
         ``yaw_rad`` (radians, positive = to the left, counter-clockwise seen from above)
         is turned as given (the baseline's discrete rotations).
     blocked : the pilot saw no valid move (its pixels are then its fallback).
+    depth_m : (H, W) float32, the depth the pilot read, when that is not the depth camera's
+        (a ``model:`` pilot's prediction from the RGB): a blocked turn picks its side on it
+        (:func:`~datafactory.flights.fly.blocked_rule`), so an RGB pilot's turns read the
+        RGB alone. None: the observation's depth.
     """
 
     goto_px: F32 | None
@@ -52,6 +56,7 @@ class Command:
     yaw_rad: float = 0.0
     blocked: bool = False
     """The pilot found no valid move here (what a flight does then: ``[flights] blocked``)."""
+    depth_m: F32 | None = None
 
     @staticmethod
     def pixels(goto: F32, lookat: F32) -> Command:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import importlib
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
@@ -156,7 +156,9 @@ def deepest(depth_m: F32, intr: Intrinsics, level: bool) -> Command:
 
 class ModelPilot:
     """A trained model as a pilot: its Goto and Lookat pixels, blocked when its blocked
-    head fires (then ``[flights] blocked`` turns it in place, as it turns the teacher).
+    head fires (then ``[flights] blocked`` turns it in place, as it turns the teacher,
+    toward the side its own depth (:meth:`ModelPolicy.depth_m`) puts deeper: a ``model:``
+    pilot reads nothing but the RGB).
 
     With ``check`` (``[flights] model_checks_moves``) the model tests its Goto on the
     depth it reads itself (:meth:`ModelPolicy.depth_m`: for ``model:``, its depth net's
@@ -175,13 +177,16 @@ class ModelPilot:
             goto = self.policy.best_candidate(obs)
         goto = np.asarray(goto, np.float32)
         cmd = Command(goto, np.asarray(lookat, np.float32), blocked=self.policy.blocked(obs))
-        if self.check is None or cmd.blocked:
+        if self.check is None and not cmd.blocked:
             return cmd
         depth = np.asarray(self.policy.depth_m(obs), np.float32)
+        if cmd.blocked:  # the turn picks its side on the depth the model reads
+            return replace(cmd, depth_m=depth)
+        assert self.check is not None
         pose = Pose(obs.pose)
         if self.check.clear(depth, goto, obs.intr, pose):
             return cmd
-        return self.check.fallback(depth, obs.intr, pose)
+        return replace(self.check.fallback(depth, obs.intr, pose), depth_m=depth)
 
 
 # -- built-in policies ------------------------------------------------------------------

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from datafactory.camera import Intrinsics
+from datafactory.flights.motion import Command
 from datafactory.flights.policies import DepthCheck, ModelPilot, Observation
 
 INTR = Intrinsics.from_fov(16, 12, 90.0)
@@ -147,3 +148,30 @@ def _pose():
     from datafactory.camera import Pose
 
     return Pose(np.eye(4))
+
+
+def test_a_blocked_model_turns_toward_the_side_its_own_depth_puts_deeper():
+    from datafactory.flights.config import FlightsSection
+    from datafactory.flights.fly import blocked_rule
+
+    # the depth camera: the right half deeper; the model's own depth: the left half
+    camera = np.full(INTR.shape, 1.0, np.float32)
+    camera[:, 8:] = 5.0
+    own = np.full(INTR.shape, 1.0, np.float32)
+    own[:, :8] = 5.0
+    obs = Observation(np.zeros((*INTR.shape, 3), np.uint8), camera, np.eye(4), INTR, 0)
+    fc = FlightsSection()  # blocked = "turn", 90 degrees
+    for check in (None, CHECK):
+        cmd = ModelPilot(Model((3.0, 4.0), own, True), check).command(obs)
+        assert cmd.blocked
+        turn = blocked_rule(cmd, obs, fc)
+        assert turn.goto_px is None and turn.yaw_rad == pytest.approx(np.pi / 2)  # left
+    # a pilot that reads the depth camera (no depth of its own) turns toward its right
+    plain = blocked_rule(Command(None, None, 0.0, blocked=True), obs, fc)
+    assert plain.yaw_rad == pytest.approx(-np.pi / 2)
+    # a predicted wall everywhere but the left edge: the check's fallback is blocked, and
+    # it turns on the model's depth too
+    wall = np.full(INTR.shape, 0.5, np.float32)
+    wall[:, :2] = 0.9
+    cmd = ModelPilot(Model((3.0, 4.0), wall), CHECK).command(obs)
+    assert cmd.blocked and blocked_rule(cmd, obs, fc).yaw_rad > 0
