@@ -116,6 +116,12 @@ def train(
                 f"({f[f'rmse_224px_{src}_depth']:.2f} in pixels of 224 x 224; "
                 "paper: 29.23 px on 224 x 224)"
             )
+            if f"rmse_px_{src}_depth_single" in f:
+                typer.echo(
+                    f"  averaged with the mirrored image's answer ([train] test_flip); a "
+                    f"single pass: {f[f'rmse_px_{src}_depth_single']:.2f} px "
+                    f"({f[f'rmse_224px_{src}_depth_single']:.2f} in pixels of 224 x 224)"
+                )
             typer.echo(
                 f"  blind baselines: image centre {b['centre_rmse_px']:.2f} px, mean label "
                 f"{b['mean_label_rmse_px']:.2f} px: "

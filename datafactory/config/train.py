@@ -130,6 +130,13 @@ class TrainSection(BaseModel):
     of its whole-image answer. Validation and flights run the depth net on each image.
     4 bytes a pixel of the prediction (213 MB for 17,000 samples at 56 x 56)."""
 
+    test_flip: bool = False
+    """Validation and ``model:`` flights average each answer with the mirrored answer
+    for the mirrored image (DenseDepth's test-time flip: the depth net and the pixel net
+    run on both; :meth:`~datafactory.train.nets.GoToNet.predict_flip`). Twice the cost of
+    a prediction; training is unchanged, and a resume may change it. ``metrics.json``
+    keeps the single-pass RMSE beside it (``*_single``)."""
+
     @model_validator(mode="after")
     def _consistent(self) -> TrainSection:
         if self.depth_min_m >= self.depth_max_m:

@@ -25,7 +25,13 @@ from datafactory.io.location import Location
 from datafactory.io.rundir import INDEX, RunDir
 from datafactory.io.shard import open_group, read_array
 from datafactory.labels.weighting import weights
-from datafactory.train.transforms import CropBox, NetSample, make_net_sample, random_crop_box
+from datafactory.train.transforms import (
+    MIRROR,
+    CropBox,
+    NetSample,
+    make_net_sample,
+    random_crop_box,
+)
 
 SPLIT_KEY = 1
 """Spawn-key prefixes of this module's generators (apart from everything else's)."""
@@ -35,10 +41,6 @@ IMAGE_ARRAYS = ("rgb", "depth")
 """Read one sample at a time (one chunk of the shard's file)."""
 SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
 """Read whole, once per shard and process (``blocked`` by :func:`read_blocked`)."""
-
-
-MIRROR = np.arange(9).reshape(3, 3)[:, ::-1].ravel()  # [2, 1, 0, 5, 4, 3, 8, 7, 6]
-"""A horizontal flip's permutation of the 3 x 3 candidates (row-major from the top left)."""
 
 
 def candidate_targets(g: zarr.Group) -> np.ndarray:

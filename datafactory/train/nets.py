@@ -36,6 +36,7 @@ from torch import Tensor, nn
 
 from datafactory.camera import Intrinsics
 from datafactory.stages.candidates import candidate_pixels
+from datafactory.train.transforms import MIRROR
 
 
 @dataclass(frozen=True)
@@ -367,6 +368,27 @@ class PixelOut(NamedTuple):
     candidate_logits: Tensor | None = None
 
 
+def mirrored(out: PixelOut) -> PixelOut:
+    """The heads' answer for an image from their answer for its mirror image (left-right):
+    each u negated (:func:`~datafactory.train.transforms.to_unit` is symmetric about the
+    centre), the candidates permuted (:data:`~datafactory.train.transforms.MIRROR`), the
+    blocked logit as it is."""
+    px = out.pixels.clone()
+    px[:, 0::2] = -px[:, 0::2]
+    cand = out.candidate_logits
+    if cand is not None:
+        cand = cand[:, torch.from_numpy(MIRROR).to(cand.device)]
+    return PixelOut(px, out.blocked_logit, cand)
+
+
+def averaged(a: PixelOut, b: PixelOut) -> PixelOut:
+    """The mean of two answers, head by head (logits averaged as logits)."""
+    cand = None
+    if a.candidate_logits is not None and b.candidate_logits is not None:
+        cand = (a.candidate_logits + b.candidate_logits) / 2
+    return PixelOut((a.pixels + b.pixels) / 2, (a.blocked_logit + b.blocked_logit) / 2, cand)
+
+
 class PixelNet(nn.Module):
     """Gradient maps (B, 2, H, W) -> :class:`PixelOut`: (goto_u, goto_v, lookat_u,
     lookat_v) in [-1, 1] of the input (:func:`datafactory.train.transforms.to_unit`) and
@@ -468,6 +490,21 @@ class GoToNet(nn.Module):
         w, h = self.size.gradients_wh
         grads = sobel_gradients(depth_m, self.depth_min_m, self.depth_max_m, out_hw=(h, w))
         return self.pixel_net(grads)
+
+    def pixels_from_depth_flip(self, depth_m: Tensor) -> PixelOut:
+        """:meth:`pixels_from_depth` averaged with the mirrored answer for the mirrored
+        depth (``[train] test_flip``, DenseDepth's test-time flip)."""
+        out = self.pixels_from_depth(depth_m)
+        return averaged(out, mirrored(self.pixels_from_depth(depth_m.flip(-1))))
+
+    def predict_flip(self, rgb: Tensor) -> tuple[PixelOut, Tensor]:
+        """RGB -> (:class:`PixelOut`, depth metres), each averaged over the image and its
+        mirror (``[train] test_flip``): the depth net and the pixel net run on both, the
+        mirror's answers mirrored back. Twice the cost of :meth:`forward`."""
+        d = self.predict_depth_m(rgb)
+        d_m = self.predict_depth_m(rgb.flip(-1))
+        out = averaged(self.pixels_from_depth(d), mirrored(self.pixels_from_depth(d_m)))
+        return out, (d + d_m.flip(-1)) / 2
 
     def forward(self, rgb: Tensor, depth_m: Tensor | None = None) -> PixelOut:
         if depth_m is None:

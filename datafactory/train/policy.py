@@ -85,7 +85,8 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Go
         has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
         has["candidate_head"] = has["pixel_net"] and bool(rec.get("candidate_head", False))
     model.to(device).channels_last().eval()
-    return model, {"size": size, "has": has, "epoch": rec.get("epoch")}
+    flip = bool(train.get("test_flip", False))
+    return model, {"size": size, "has": has, "epoch": rec.get("epoch"), "test_flip": flip}
 
 
 class ModelPolicy:
@@ -119,6 +120,9 @@ class ModelPolicy:
         never fires."""
         self.has_candidate_head = bool(info["has"]["candidate_head"])
         """Whether its candidate head was trained (``[train] candidate_weight`` > 0)."""
+        self.test_flip = bool(info["test_flip"])
+        """``[train] test_flip`` of its training: each answer (and the depth it reads) is
+        averaged with the mirrored image's, as its validation figures were."""
         self._last: tuple[_Obs, PixelOut, torch.Tensor | None] | None = None
 
     def _run(self, obs: _Obs) -> PixelOut:
@@ -131,15 +135,20 @@ class ModelPolicy:
         with torch.no_grad():
             if self.depth == "gt":
                 d = crop_resize(np.asarray(obs.depth_m, np.float32), box, self.input_wh, True)
-                out = self.model.pixels_from_depth(
-                    as_input(torch.from_numpy(np.ascontiguousarray(d))[None, None], self.device)
-                )
+                dt = as_input(torch.from_numpy(np.ascontiguousarray(d))[None, None], self.device)
+                flip = self.model.pixels_from_depth_flip
+                out = flip(dt) if self.test_flip else self.model.pixels_from_depth(dt)
                 pred = None
             else:
                 rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
-                x = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None]
-                pred = self.model.predict_depth_m(as_input(x, self.device))
-                out = self.model.pixels_from_depth(pred)
+                x = as_input(
+                    torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None], self.device
+                )
+                if self.test_flip:
+                    out, pred = self.model.predict_flip(x)
+                else:
+                    pred = self.model.predict_depth_m(x)
+                    out = self.model.pixels_from_depth(pred)
         cand = None if out.candidate_logits is None else out.candidate_logits.cpu()
         res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu(), cand)
         self._last = (obs, res, pred)

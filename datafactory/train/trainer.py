@@ -49,9 +49,11 @@ from datafactory.train.nets import (
     GoToNet,
     PixelOut,
     as_input,
+    averaged,
     candidate_grid_px,
     depth_loss,
     load_pixel_state,
+    mirrored,
     norm_to_depth,
 )
 from datafactory.train.predicted import PredictedOnce, predict_whole
@@ -66,7 +68,7 @@ from datafactory.train.transforms import from_unit
 
 ORDER_KEY = 3
 """Spawn-key prefix of the per-epoch sample-order generator."""
-RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device", "cache_in_memory"})
+RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device", "cache_in_memory", "test_flip"})
 """[train] settings a resume may change (the rest must equal the checkpoint's)."""
 
 
@@ -273,11 +275,18 @@ def evaluate(
     all four numbers (the paper's figure: 29.23 px on 224 x 224); ``rmse_224px`` the same
     error in pixels of a 224 x 224 image (the normalised error x 112), to set beside the
     paper's whatever the camera.
+
+    With ``[train] test_flip`` every figure of the pixel net is of the flip-averaged
+    answer (:meth:`GoToNet.predict_flip`; the depth figures stay the single pass), and
+    ``rmse_px_*_single`` / ``rmse_224px_*_single`` give the single pass beside it.
     """
     model.eval()
     has_depth, has_pixels = _needs_depth_net(cfg), _has_pixel_net(cfg)
     sq: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     sq_unit: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    # test_flip: the single pass's squared errors, in camera pixels and in unit coordinates
+    single: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
+    single_unit: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     probs: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     best: dict[str, list[np.ndarray]] = {"gt": [], "pred": []}
     cand_w: list[np.ndarray] = []
@@ -313,6 +322,13 @@ def evaluate(
                 sources.append(("pred", pred_m))
             for name, dm in sources if has_pixels else []:
                 res_out = model.pixels_from_depth(dm)
+                if cfg.test_flip:
+                    one = res_out.pixels.cpu().numpy()
+                    single_unit[name].append((one - target) ** 2)
+                    single[name].append((from_unit(one.reshape(-1, 2, 2), *cam_wh) - label) ** 2)
+                    # the mirrored image: its predicted depth, or the true depth mirrored
+                    dm_m = model.predict_depth_m(rgb.flip(-1)) if name == "pred" else dm.flip(-1)
+                    res_out = averaged(res_out, mirrored(model.pixels_from_depth(dm_m)))
                 out = res_out.pixels.cpu().numpy()
                 pred = from_unit(out.reshape(-1, 2, 2), *cam_wh)
                 sq[name].append((pred - label) ** 2)
@@ -332,6 +348,13 @@ def evaluate(
         res[f"rmse_224px_{name}_depth"] = float(
             112.0 * np.sqrt(np.concatenate(sq_unit[name]).mean())
         )
+        if single[name]:
+            res[f"rmse_px_{name}_depth_single"] = float(
+                np.sqrt(np.concatenate(single[name]).mean())
+            )
+            res[f"rmse_224px_{name}_depth_single"] = float(
+                112.0 * np.sqrt(np.concatenate(single_unit[name]).mean())
+            )
         if cfg.candidate_weight > 0 and best[name]:
             res.update(
                 _candidate_scores(np.concatenate(best[name]), cand_w, labels_px, cam_wh, name)

@@ -86,6 +86,10 @@ def crop_resize_pixels(xy: np.ndarray, box: CropBox, out_wh: tuple[int, int]) ->
     return np.stack([x, y], axis=-1).astype(np.float32)
 
 
+MIRROR = np.arange(9).reshape(3, 3)[:, ::-1].ravel()  # [2, 1, 0, 5, 4, 3, 8, 7, 6]
+"""A horizontal flip's permutation of the 3 x 3 candidates (row-major from the top left)."""
+
+
 def flip_image(img: np.ndarray) -> np.ndarray:
     """Mirror left-right: column j goes to column W - 1 - j."""
     return np.ascontiguousarray(img[:, ::-1])
