@@ -82,6 +82,17 @@ def loss_curves(metrics: dict) -> np.ndarray:
         return [r.get(key) for r in hist]
 
     epochs = [float(i + 1) for i in range(len(hist))]
+    # the RMSE in pixels of a 224 x 224 image, where the paper's 29.23 px is comparable
+    # (camera pixels for a metrics file written before the 224 figure)
+    u = (
+        "224px"
+        if hist
+        and hist[-1].get("val_rmse_224px_pred_depth", hist[-1].get("val_rmse_224px_gt_depth"))
+        is not None
+        else "px"
+    )
+    single = col(f"val_rmse_{u}_pred_depth_single")
+    has_single = any(v is not None for v in single)
     panels = [
         (
             {"train depth loss": col("train_depth_loss"), "val depth loss": col("val_depth_loss")},
@@ -100,15 +111,21 @@ def loss_curves(metrics: dict) -> np.ndarray:
         ),
         (
             {
-                "val RMSE, gt depth": col("val_rmse_px_gt_depth"),
-                "val RMSE, predicted depth": col("val_rmse_px_pred_depth"),
+                "val RMSE, gt depth": col(f"val_rmse_{u}_gt_depth"),
+                "val RMSE, predicted depth": col(f"val_rmse_{u}_pred_depth"),
+                # [train] test_flip: the figures above are flip-averaged; the single pass
+                **({"val RMSE, predicted depth, single pass": single} if has_single else {}),
             },
             "validation RMSE (Goto and Lookat)",
             {
-                "paper": float(metrics["paper_rmse_px"]),
-                "mean label": float(metrics["baselines"]["mean_label_rmse_px"]),
+                **({"paper": float(metrics["paper_rmse_px"])} if u == "224px" else {}),
+                **(
+                    {"mean label": float(metrics["baselines"][f"mean_label_rmse_{u}"])}
+                    if f"mean_label_rmse_{u}" in metrics["baselines"]
+                    else {}
+                ),
             },
-            "RMSE (camera px)",
+            "RMSE (px of 224 x 224)" if u == "224px" else "RMSE (camera px)",
         ),
     ]
     with charts.style():
