@@ -104,3 +104,8 @@ def test_validation_reports_the_flip_and_the_single_pass_and_the_model_flies_it(
         assert f"rmse_px_{src}_depth_single" not in p
     pol = ModelPolicy(tmp_path / "b" / "model.pt")
     assert pol.test_flip and not ModelPolicy(tmp_path / "a" / "model.pt").test_flip
+    # it only changes what is read, so a resume may switch it on
+    more = TrainSection.model_validate({**base, "epochs": 2, "test_flip": True})
+    resumed = train(run, tmp_path / "a", more, resume=True)
+    assert resumed["epochs_done"] == 2 and "rmse_px_pred_depth_single" in resumed["final"]
+    assert ModelPolicy(tmp_path / "a" / "model.pt").test_flip
