@@ -1,8 +1,10 @@
 """``OUT/qa/``: the training run's QA page (loss curves and validation samples).
 
 ``qa/loss_curves.png`` (also embedded in ``qa/index.html``): per epoch, the depth loss
-(train and validation), the pixel loss (train MSE in [-1, 1] units) and the validation
-RMSE in camera pixels beside the paper's 29.23 px and the image-blind baselines. Drawn
+(train and validation; in a pixel stage on a frozen depth net, whose loss is one flat line,
+the blocked head's held-out precision and recall instead), the pixel loss (train MSE in
+[-1, 1] units) and the validation RMSE beside the paper's 29.23 px and the image-blind
+baselines. Drawn
 with matplotlib (:mod:`datafactory.reporting.charts`), as the run report is.
 """
 
@@ -74,14 +76,19 @@ def line_chart(
         return charts.bgr(fig)
 
 
-def loss_curves(metrics: dict) -> np.ndarray:
-    """The three charts side by side, one matplotlib figure (BGR uint8)."""
+Panel = tuple[dict[str, list[float | None]], str, dict[str, float] | None, str]
+"""One chart of :func:`loss_curves`: (series by name, title, reference lines, y label)."""
+
+
+def loss_panels(metrics: dict) -> list[Panel]:
+    """The three charts of :func:`loss_curves`, from ``metrics.json``'s history: the depth
+    loss (in a pixel stage on a frozen depth net, the blocked head's held-out precision
+    and recall instead), the pixel losses, and the validation RMSE."""
     hist = metrics["history"]
 
     def col(key: str) -> list[float | None]:
         return [r.get(key) for r in hist]
 
-    epochs = [float(i + 1) for i in range(len(hist))]
     # the RMSE in pixels of a 224 x 224 image, where the paper's 29.23 px is comparable
     # (camera pixels for a metrics file written before the 224 figure)
     u = (
@@ -93,13 +100,28 @@ def loss_curves(metrics: dict) -> np.ndarray:
     )
     single = col(f"val_rmse_{u}_pred_depth_single")
     has_single = any(v is not None for v in single)
-    panels = [
-        (
+    if any(v is not None for v in col("train_depth_loss")):
+        first: Panel = (
             {"train depth loss": col("train_depth_loss"), "val depth loss": col("val_depth_loss")},
             "depth net: SSIM + edges + 0.1 L1 on 1000/depth",
             None,
             "loss",
-        ),
+        )
+    else:
+        # a pixel stage (a frozen or no depth net): a depth loss would be one flat line,
+        # so the panel shows what this stage learns beside the pixels, the blocked head
+        src = "pred" if any(v is not None for v in col("val_blocked_recall_pred_depth")) else "gt"
+        first = (
+            {
+                "precision": col(f"val_blocked_precision_{src}_depth"),
+                "recall": col(f"val_blocked_recall_{src}_depth"),
+            },
+            f"blocked head, held out, {'predicted' if src == 'pred' else 'true'} depth (p > 1/2)",
+            None,
+            "",
+        )
+    panels: list[Panel] = [
+        first,
         (
             {
                 "train pixel MSE": col("train_pixel_loss"),
@@ -128,6 +150,14 @@ def loss_curves(metrics: dict) -> np.ndarray:
             "RMSE (px of 224 x 224)" if u == "224px" else "RMSE (camera px)",
         ),
     ]
+    return panels
+
+
+def loss_curves(metrics: dict) -> np.ndarray:
+    """The three charts of :func:`loss_panels` side by side, one matplotlib figure (BGR
+    uint8)."""
+    epochs = [float(i + 1) for i in range(len(metrics["history"]))]
+    panels = loss_panels(metrics)
     with charts.style():
         fig, axes = charts.new_figure(12.6, 4.0, ncols=3)
         for ax, (series, title, hlines, ylabel) in zip(axes[0], panels, strict=True):
