@@ -1,11 +1,11 @@
 """``OUT/qa/``: the training run's QA page (loss curves and validation samples).
 
 ``qa/loss_curves.png`` (also embedded in ``qa/index.html``): per epoch, the depth loss
-(train and validation; in a pixel stage on a frozen depth net, whose loss is one flat line,
-the blocked head's held-out precision and recall instead), the pixel loss (train MSE in
-[-1, 1] units) and the validation RMSE beside the paper's 29.23 px and the image-blind
-baselines. Drawn
-with matplotlib (:mod:`datafactory.reporting.charts`), as the run report is.
+(train and validation; in a stage that trains no depth net, whose depth loss would be one
+flat line, the blocked head's held-out precision and recall instead), the pixel loss (train
+MSE in [-1, 1] units) and the validation RMSE beside the paper's 29.23 px and the
+image-blind baselines. Drawn with matplotlib (:mod:`datafactory.reporting.charts`), as the
+run report is.
 """
 
 from __future__ import annotations
@@ -82,8 +82,8 @@ Panel = tuple[dict[str, list[float | None]], str, dict[str, float] | None, str]
 
 def loss_panels(metrics: dict) -> list[Panel]:
     """The three charts of :func:`loss_curves`, from ``metrics.json``'s history: the depth
-    loss (in a pixel stage on a frozen depth net, the blocked head's held-out precision
-    and recall instead), the pixel losses, and the validation RMSE."""
+    loss (in a stage that trains no depth net, the blocked head's held-out precision and
+    recall instead), the pixel losses, and the validation RMSE."""
     hist = metrics["history"]
 
     def col(key: str) -> list[float | None]:
@@ -120,7 +120,7 @@ def loss_panels(metrics: dict) -> list[Panel]:
             None,
             "",
         )
-    panels: list[Panel] = [
+    return [
         first,
         (
             {
@@ -150,7 +150,6 @@ def loss_panels(metrics: dict) -> list[Panel]:
             "RMSE (px of 224 x 224)" if u == "224px" else "RMSE (camera px)",
         ),
     ]
-    return panels
 
 
 def loss_curves(metrics: dict) -> np.ndarray:
