@@ -216,6 +216,15 @@ class PosesSection(_Strict):
     around it is free (:func:`datafactory.stages.poses.body_clear`, the check a pybullet
     flight's start passes with ``[flights] drone_radius_m``). 0 = a point camera; a value up
     to ``clearance_m`` changes no pose."""
+    file: Str | None = None
+    """A poses file (:mod:`datafactory.posefile`, relative to the manifest; written by
+    ``datafactory poses`` from flights): every shard takes its poses from it instead of
+    drawing them, and no clearance, pitch or roll bound applies. Its scenes must be this
+    manifest's (``[run] seed`` and ``[scenes]``)."""
+    file_sha256: Str | None = None
+    """The sha256 of ``file``: filled in when the manifest is read (a value written here must
+    match, so a manifest can pin the file it was made from). It enters the hash, so a
+    changed file is a different dataset."""
 
     @property
     def free_m(self) -> float:
@@ -330,6 +339,8 @@ ADDED_AFTER_FIRST_RELEASE: tuple[tuple[str, str], ...] = (
     ("scenes.procedural", "furniture_set"),
     ("scenes.procedural", "photo_texture_probability"),
     ("labels", "move_rule"),
+    ("poses", "file"),
+    ("poses", "file_sha256"),
 )
 """Settings added after the first release: they enter the manifest hash only when set
 away from the value that makes the first release's data (:data:`HASH_OMITTED_AT_DEFAULT`),
@@ -617,4 +628,33 @@ def load_manifest(path: Path | str, check_files: bool = True) -> Manifest:
                     )
                 resolved.append(str(p))
         man = derive(man, scenes={"files": resolved})
+    if man.poses.file is not None:
+        man = _with_pose_file(man, path, check_files)
     return man
+
+
+def _with_pose_file(man: Manifest, path: Path, check_files: bool) -> Manifest:
+    """``man`` with ``[poses] file`` made absolute and its sha256 filled in, after checking
+    that the file is a poses file of this manifest's scenes."""
+    from datafactory.posefile import check_against, file_sha256, read_pose_file
+
+    assert man.poses.file is not None
+    p = Path(man.poses.file).expanduser()
+    p = (p if p.is_absolute() else path.parent / p).resolve()
+    where = f"{path}: [poses].file = {json.dumps(man.poses.file)}"
+    if not p.is_file():
+        if not check_files:
+            return derive(man, poses={"file": str(p)})
+        raise ManifestError(
+            f"{where}: no such file (looked for {p}); paths are relative to the manifest"
+        )
+    sha = file_sha256(p)
+    if man.poses.file_sha256 is not None and man.poses.file_sha256 != sha:
+        raise ManifestError(
+            f"{where}: its sha256 is {sha[:12]}..., not the {man.poses.file_sha256[:12]}... "
+            "[poses].file_sha256 pins; the file changed"
+        )
+    pf = read_pose_file(p)
+    sc = man.scenes.model_dump(mode="json")
+    check_against(pf, man.run.seed, sc, man.scenes.n_scenes, where)
+    return derive(man, poses={"file": str(p), "file_sha256": sha})

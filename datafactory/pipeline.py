@@ -34,10 +34,11 @@ from datafactory.io.shard import checksum_problems, read_manifest, write_shard
 from datafactory.labels import LabelConfig
 from datafactory.labels.capture import label_capture
 from datafactory.manifest import Manifest
+from datafactory.posefile import PoseFile
 from datafactory.render import Renderer, estimate_bytes, make_renderer
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.seeding import Stage, rng_for, seed_tuple
-from datafactory.types import F32
+from datafactory.types import F32, F64
 from datafactory.version import code_version
 
 Progress = Callable[[int], None]
@@ -344,7 +345,9 @@ def shard_is_complete(plan: RunPlan, shard_id: int, check: bool = True) -> bool:
 def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[int]]:
     """The ``SeedSequence(run_seed, spawn_key=...)`` keys of every generator a shard's data
     came from: its poses, and its procedural scene (imported scenes draw nothing)."""
-    keys = {"poses": list(seed_tuple(man.run.seed, Stage.POSES, shard_id, 0)[1:])}
+    keys: dict[str, list[int]] = {}
+    if man.poses.file is None:  # poses read from a file draw nothing
+        keys["poses"] = list(seed_tuple(man.run.seed, Stage.POSES, shard_id, 0)[1:])
     if not man.scenes.files:
         keys["scene"] = list(seed_tuple(man.run.seed, Stage.SCENE, scene_id, 0)[1:])
     if man.scenes.draw == "random":
@@ -352,12 +355,65 @@ def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[in
     return keys
 
 
+_POSE_FILES: dict[tuple[str, str], PoseFile] = {}
+
+
+def file_poses(plan: RunPlan, shard_id: int, scene_id: int, n: int) -> F64:
+    """(n, 4, 4) shard ``shard_id``'s poses from ``[poses] file`` (read once per process):
+    its scene's poses after those the earlier shards of that scene took
+    (:func:`datafactory.posefile.shard_poses`)."""
+    from datafactory.posefile import file_sha256, read_pose_file, shard_poses
+
+    man = plan.manifest
+    path, sha = man.poses.file, man.poses.file_sha256
+    assert path is not None
+    pf = _POSE_FILES.get((path, sha or ""))
+    if pf is None:
+        if sha is not None and file_sha256(Path(path)) != sha:
+            raise SceneError(f"{path}: the poses file changed since the manifest was read")
+        pf = _POSE_FILES[(path, sha or "")] = read_pose_file(Path(path))
+    earlier = sum(
+        man.run.samples_in_shard(j) for j in range(shard_id) if plan.scene_for_shard(j) == scene_id
+    )
+    return shard_poses(pf, shard_id, scene_id, n, earlier)
+
+
+def check_pose_file(man: Manifest) -> str | None:
+    """How the shards use ``[poses] file`` (one line; None without a file). Raises
+    :class:`ManifestError` when a shard's scene has no pose in it (before any shard is
+    made, rather than as many shard failures)."""
+    from datafactory.errors import ManifestError
+    from datafactory.posefile import read_pose_file
+
+    if man.poses.file is None:
+        return None
+    n = man.scenes.n_scenes
+    counts = read_pose_file(Path(man.poses.file)).counts(n)
+    need = np.zeros(n, np.int64)
+    for i in range(man.run.shards):
+        need[scene_for_shard(man, i, n)] += man.run.samples_in_shard(i)
+    empty = [int(s) for s in np.flatnonzero((need > 0) & (counts == 0))]
+    if empty:
+        more = f" (and {len(empty) - 8} more)" if len(empty) > 8 else ""
+        raise ManifestError(
+            f"[poses].file = {man.poses.file}: no pose in scene(s) "
+            f"{', '.join(map(str, empty[:8]))}{more}, which shards show; give every scene "
+            "poses, or fewer scenes"
+        )
+    repeat = int(((need > counts) & (need > 0)).sum())
+    return (
+        f"[poses] file: {int(counts.sum())} poses in {int((counts > 0).sum())} scenes; the "
+        f"shards take {int(need.sum())}"
+        + (f", repeating the poses of {repeat} scene(s)" if repeat else ", none twice")
+    )
+
+
 def compute_shard(
     plan: RunPlan, shard_id: int, progress: Progress | None = None
 ) -> tuple[dict, dict]:
     """The arrays and metadata of one shard, in memory (no I/O but reading the scene)."""
     from datafactory.stages.capture import capture
-    from datafactory.stages.poses import sample_poses
+    from datafactory.stages.poses import PoseDraws, sample_poses
 
     man = plan.manifest
     n = man.run.samples_in_shard(shard_id)
@@ -371,9 +427,16 @@ def compute_shard(
         raise SceneError(f"shard {shard_id}: scene {scene_id} is empty")
 
     t0 = time.perf_counter()
-    draws = sample_poses(
-        renderer, renderer.scene.bounds, man.poses, n, rng_for(man.run.seed, Stage.POSES, shard_id)
-    )
+    if man.poses.file is not None:
+        draws = PoseDraws(file_poses(plan, shard_id, scene_id, n), 0, 0)
+    else:
+        draws = sample_poses(
+            renderer,
+            renderer.scene.bounds,
+            man.poses,
+            n,
+            rng_for(man.run.seed, Stage.POSES, shard_id),
+        )
     timings["poses_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

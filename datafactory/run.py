@@ -18,6 +18,7 @@ from datafactory.manifest import Manifest
 from datafactory.pipeline import (
     FinishedRun,
     RunPlan,
+    check_pose_file,
     check_scene_files,
     make_plan,
     make_shard,
@@ -111,6 +112,7 @@ def plan_run(
     and return the plan. Caller holds the lock and has called :func:`check_out` before
     taking it."""
     man_hash = man.hash()
+    check_pose_file(man)
     check_out_dir(man, out, force, man_hash)
     return _prepare(man, man_hash, RunDir.at(out), force, render_threads, scene_progress)
 
@@ -179,6 +181,7 @@ def run_dataset(
 
     out = RunDir.at(out)
     check_out(out.root, force)  # before the lock, which would create OUT
+    check_pose_file(man)
     # a bad scene file: refused before any write (and not built again below)
     built = check_scene_files(man, None if force else out)
     if scheduler is None:  # a cluster's workers are on other machines

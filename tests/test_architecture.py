@@ -158,6 +158,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
         "camera",
         "config",
         "tomlpos",
+        "posefile",
         "manifest",
         "progress",
     ),

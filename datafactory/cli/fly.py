@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -48,8 +49,6 @@ def fly(
     """Test flights: every policy from the same random starts toward the same random
     targets, in the \\[flights] modes (3D, 2D); writes OUT/flights.json, one .npz per
     flight and the QA page OUT/report/index.html. Resumes after a kill."""
-    from pathlib import Path
-
     from rich import progress as rp
 
     from datafactory.errors import OutDirError
@@ -107,5 +106,45 @@ def _f(x: float | None, fmt: str) -> str:
     return "n/a" if x is None else format(x, fmt)
 
 
+@domain_errors
+def poses(
+    flights_out: Annotated[
+        Path, typer.Argument(help="A `datafactory fly` output folder.", show_default=False)
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="The poses file to write (.npz).")],
+    policy: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--policy",
+            help="Only this policy's flights (repeat for several; as given to fly).",
+            show_default=False,
+        ),
+    ] = None,
+    mode: Annotated[
+        list[str] | None,
+        typer.Option("--mode", help="Only this mode's flights (3d, 2d).", show_default=False),
+    ] = None,
+) -> None:
+    """The poses flown in FLIGHTS_OUT, as a poses file for a manifest's \\[poses] file: a
+    run of the flights' scenes labels the states the pilot flew into (DAgger)."""
+    from datafactory.errors import ManifestError
+    from datafactory.flights.flown import flown_poses
+    from datafactory.io.atomic import write_npz
+
+    if out.suffix != ".npz":
+        raise ManifestError(f"--out {out}: a poses file is an .npz")
+    pf, per = flown_poses(flights_out, policy or (), mode or ())
+    write_npz(out, pf.arrays())
+    for name, rec in per.items():
+        ends = ", ".join(f"{k} {v}" for k, v in sorted(rec["ends"].items()))
+        typer.echo(f"{name}: {rec['flights']} flights, {rec['poses']} poses; ends: {ends}")
+    counts = pf.counts(int(pf.scene_id.max()) + 1)
+    typer.echo(
+        f"{len(pf.pose)} poses in {int((counts > 0).sum())} scenes "
+        f"({int(counts[counts > 0].min())}-{int(counts.max())} a scene) -> {out}"
+    )
+
+
 def register(app: typer.Typer) -> None:
     app.command()(fly)
+    app.command()(poses)

@@ -25,7 +25,7 @@ def validate(manifest: ManifestArg) -> None:
     """Check a manifest and load every scene file it names; print its hash and size.
     Writes nothing."""
     from datafactory.errors import ManifestError
-    from datafactory.pipeline import check_scene_files
+    from datafactory.pipeline import check_pose_file, check_scene_files
     from datafactory.run import estimate_memory
 
     try:
@@ -33,12 +33,15 @@ def validate(manifest: ManifestArg) -> None:
     except ManifestError as exc:
         fail_each(exc)
     files = check_scene_files(man)
+    poses = check_pose_file(man)
     checked = f", {len(files)} scene files load and fit a camera" if files else ""
     typer.echo(
         f"{manifest}: ok (hash {man.hash()[:12]}, {man.run.shards} shards x "
         f"{man.run.samples_per_shard} samples{checked}; about "
         f"{estimate_memory(man) / 2**30:.2f} GiB of memory per worker)"
     )
+    if poses:
+        typer.echo(poses)
 
 
 @domain_errors

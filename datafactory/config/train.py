@@ -110,6 +110,11 @@ class TrainSection(BaseModel):
     """A local model file whose pixel net initialises this run's (relative likewise): a
     train OUT's model.pt, or a torchvision VGG16 (or VGG16-BN) state dict, whose first
     five convolutions it loads at ``paper`` size."""
+    extra_runs: Annotated[list[str], Field(max_length=64)] = Field(default_factory=list)
+    """Finished runs (relative likewise) whose every sample joins the training set and none
+    the validation set, which stays the held-out scenes of the run trained on: data
+    aggregated as DAgger does, e.g. a run of ``[poses] file`` labelling the poses a model
+    flew (``datafactory poses``). Their camera must be the run's."""
     device: Literal["auto", "cpu", "cuda"] = "auto"
     """``auto``: CUDA when available, else the CPU."""
     threads: Annotated[int, Field(ge=0, le=1024)] = 0

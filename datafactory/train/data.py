@@ -325,3 +325,51 @@ class RunSamples(Dataset):
             "crop": torch.tensor([box.x0, box.y0, box.w, box.h], dtype=torch.int64),
             "flip": torch.tensor(flip),
         }
+
+
+class JoinedSamples(Dataset):
+    """Several :class:`RunSamples` as one training set (``[train] extra_runs``): part ``p``'s
+    item ``k`` is item ``k - start_p`` of that part, its ``index`` made unique across the
+    parts by adding ``offsets[p]`` (the sizes of the earlier parts' whole runs), so the
+    first part's indices are its own run's and :func:`predict_whole`'s rows stay distinct."""
+
+    def __init__(self, parts: list[RunSamples]) -> None:
+        if not parts:
+            raise ValueError("JoinedSamples needs at least one part")
+        self.parts = parts
+        sizes = [int(p._offsets[-1]) for p in parts]
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+        self._starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+        self.indices = np.concatenate(
+            [p.indices + off for p, off in zip(parts, self.offsets, strict=True)]
+        )
+
+    @property
+    def augment(self) -> bool:
+        return self.parts[0].augment
+
+    @augment.setter
+    def augment(self, value: bool) -> None:
+        for p in self.parts:
+            p.augment = value
+
+    def set_epoch(self, epoch: int) -> None:
+        for p in self.parts:
+            p.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _part(self, k: int) -> tuple[int, int]:
+        p = int(np.searchsorted(self._starts, k, side="right") - 1)
+        return p, k - int(self._starts[p])
+
+    def raw_blocked(self, k: int) -> bool:
+        p, j = self._part(k)
+        return self.parts[p].raw_blocked(j)
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        p, j = self._part(int(k))
+        item = self.parts[p][j]
+        item["index"] = item["index"] + int(self.offsets[p])
+        return item

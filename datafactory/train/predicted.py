@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader
 
-from datafactory.train.data import RunSamples
+from datafactory.train.data import JoinedSamples, RunSamples
 from datafactory.train.nets import GoToNet, as_input
 
 
@@ -59,7 +59,10 @@ def crop_prediction(pred: Tensor, boxes: Tensor, flips: Tensor, src_wh: tuple[in
 
 
 def predict_whole(
-    model: GoToNet, dataset: RunSamples, batch_size: int, device: torch.device
+    model: GoToNet,
+    dataset: RunSamples | JoinedSamples,
+    batch_size: int,
+    device: torch.device,
 ) -> tuple[Tensor, dict[int, int]]:
     """The depth net's output (its normalised inverse depth, 10 / metres:
     :func:`~datafactory.train.nets.norm_to_depth` makes it metres) for every image of

@@ -26,6 +26,12 @@ def train_config(
         for key in ("depth_weights", "pixel_weights"):  # relative to the manifest, as files are
             if section[key] is not None and not Path(section[key]).expanduser().is_absolute():
                 section[key] = str((config.parent / section[key]).resolve())
+        section["extra_runs"] = [
+            r
+            if Path(r).expanduser().is_absolute() or "://" in r
+            else str((config.parent / r).resolve())
+            for r in section.get("extra_runs", [])
+        ]
     else:
         rd = RunDir.at(run_dir)
         section = rd.read_index()["manifest"].get("train", {})

@@ -37,6 +37,7 @@ from datafactory.io.lock import RunLock
 from datafactory.train.checkpoint import MODEL_FORMAT, check_record, net_state, save_atomic
 from datafactory.train.config import TrainSection
 from datafactory.train.data import (
+    JoinedSamples,
     RunSamples,
     blocked_flags,
     read_index,
@@ -428,6 +429,31 @@ def model_file(
     }
 
 
+def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int]) -> list[dict]:
+    """``[train] extra_runs``, each read and checked: its run dir, dataset hash, sample
+    count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``)."""
+    out = []
+    for r in cfg.extra_runs:
+        index = read_index(r)
+        cam = index["manifest"]["camera"]
+        wh = (int(cam["width"]), int(cam["height"]))
+        if wh != tuple(cam_wh):
+            raise ShardError(
+                f"[train] extra_runs: {r} has a {wh[0]} x {wh[1]} camera, the run trained "
+                f"on {cam_wh[0]} x {cam_wh[1]}"
+            )
+        flags = blocked_flags(r)
+        out.append(
+            {
+                "run_dir": r,
+                "dataset_hash": index["manifest_hash"],
+                "samples": int(flags.size),
+                "blocked_rate": float(flags.mean()) if flags.size else None,
+            }
+        )
+    return out
+
+
 def _prepare_out(out: Path, resume: bool) -> Path | None:
     """The checkpoint to resume from (None: start afresh); refuse an OUT that is not ours
     or that holds a training run we were not asked to resume."""
@@ -554,6 +580,7 @@ def _train(
         say(f"resuming {out} after epoch {ck['epoch']}")
     out.mkdir(parents=True, exist_ok=True)
     blocked = blocked_flags(run_dir)
+    extra = extra_runs(cfg, cam_wh)
     info = {
         "run_dir": str(run_dir.resolve()),
         "dataset_hash": index["manifest_hash"],
@@ -565,6 +592,9 @@ def _train(
         "train_samples": int(train_idx.size),
         "val_samples": int(val_idx.size),
         "train_blocked_rate": float(blocked[train_idx].mean()) if train_idx.size else None,
+        "extra_runs": [
+            {k: r[k] for k in ("run_dir", "dataset_hash", "samples", "blocked_rate")} for r in extra
+        ],
         "val_blocked_rate": float(blocked[val_idx].mean()) if val_idx.size else None,
         "weights_loaded": loaded,
         "train": cfg.model_dump(mode="json"),
@@ -580,9 +610,31 @@ def _train(
     say(baseline_line(baselines, cam_wh))
 
     wh = SIZES[cfg.size].input_wh
-    train_ds = RunSamples(
+    main_ds = RunSamples(
         run_dir, train_idx, wh, True, cfg.crop_min, cfg.flip, cfg.seed, cache=cfg.cache_in_memory
     )
+    train_ds: RunSamples | JoinedSamples = main_ds
+    if extra:
+        train_ds = JoinedSamples(
+            [main_ds]
+            + [
+                RunSamples(
+                    r["run_dir"],
+                    np.arange(r["samples"], dtype=np.int64),
+                    wh,
+                    True,
+                    cfg.crop_min,
+                    cfg.flip,
+                    cfg.seed + 1 + p,  # its own crops: its indices repeat the run's
+                    cache=cfg.cache_in_memory,
+                )
+                for p, r in enumerate(extra)
+            ]
+        )
+        say(
+            f"training on {len(train_ds)} samples: {train_idx.size} of {run_dir} and "
+            + ", ".join(f"{r['samples']} of {r['run_dir']}" for r in extra)
+        )
     if cfg.crop_min >= 1.0 and not cfg.flip:
         train_ds.augment = False
     val_ds = RunSamples(run_dir, val_idx, wh, augment=False, cache=cfg.cache_in_memory)
