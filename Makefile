@@ -52,12 +52,22 @@ fly: setup
 # drawn like the flights' rooms, the two-stage training within the manifest's budget
 # (120,000 samples seen on both cores, about 87 minutes here), then flown from RGB beside
 # random and forward. Re-running resumes or keeps what is done.
-.PHONY: train-explorer
+.PHONY: train-explorer dagger
 train-explorer: setup
 	$(BIN)/datafactory run manifests/train-explorer-20k.toml --out out/train-explorer-20k --workers 2
 	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-depth --config manifests/train-explorer-20k.toml --resume
 	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k-pixel.toml --resume
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer-20k --policy random --policy forward --policy model:out/train-explorer-20k-model/model.pt
+
+# DAgger (issue 20): fly the train-explorer model in new scenes, label the states it flew
+# into with the teacher, train both nets further on them and the original data, fly it.
+dagger: setup
+	$(BIN)/datafactory fly manifests/dagger-fly.toml --out out/dagger-fly --workers 2 --policy model:out/train-explorer-20k-model/model.pt
+	$(BIN)/datafactory poses out/dagger-fly --out out/dagger-poses.npz
+	$(BIN)/datafactory run manifests/dagger-data.toml --out out/dagger-data --workers 2
+	$(BIN)/datafactory train out/train-explorer-20k --out out/dagger-depth --config manifests/dagger-depth.toml --resume
+	$(BIN)/datafactory train out/train-explorer-20k --out out/dagger-model --config manifests/dagger-pixel.toml --resume
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-dagger --policy random --policy forward --policy model:out/dagger-model/model.pt
 
 clean:
 	rm -rf out .pytest_cache

@@ -169,3 +169,20 @@ def test_a_missing_file_and_a_scene_without_poses(tmp_path):
     man = load_manifest(_manifest(tmp_path))
     with pytest.raises(ManifestError, match=r"no pose in scene\(s\) 1, which shards show"):
         run_dataset(man, tmp_path / "out", workers=0, progress_factory=QuietProgress)
+
+
+def test_the_dagger_manifests_name_the_flights_scenes():
+    """manifests/dagger-data.toml labels the poses manifests/dagger-fly.toml flies: the same
+    scenes key, every scene shown, and the training configs read both runs."""
+    root = Path(__file__).resolve().parents[1] / "manifests"
+    fly = load_manifest(root / "dagger-fly.toml")
+    data = load_manifest(root / "dagger-data.toml", check_files=False)
+    key = scenes_key
+    assert key(fly.run.seed, fly.scenes.model_dump(mode="json")) == key(
+        data.run.seed, data.scenes.model_dump(mode="json")
+    )
+    assert data.poses.file == str((root.parent / "out" / "dagger-poses.npz").resolve())
+    assert {i % data.scenes.count for i in range(data.run.shards)} == set(range(50))
+    for name in ("dagger-depth", "dagger-pixel"):
+        t = load_manifest(root / f"{name}.toml", check_files=False).train
+        assert t.extra_runs == ["../out/dagger-data"]
