@@ -231,6 +231,22 @@ def preview_samples(out: Location, index: dict) -> list[dict[str, np.ndarray]]:
 # -- the card ------------------------------------------------------------------------------
 
 
+def _poses_text(poses: dict) -> str:
+    """Where the poses came from: drawn (the sampler's bounds) or a poses file."""
+    if poses.get("file"):
+        sha = str(poses.get("file_sha256") or "?")[:12]
+        return (
+            f"read from the poses file `{Path(str(poses['file'])).name}` (sha256 {sha}...; "
+            "e.g. the states a pilot flew, `datafactory poses`), not drawn"
+        )
+    free = max(float(poses.get("clearance_m", 0.3)), float(poses.get("body_radius_m", 0.0)))
+    return (
+        f"drawn uniformly in free space at least {free} m from every "
+        f"surface, pitch {poses.get('pitch_deg', '?')} and roll {poses.get('roll_deg', '?')} "
+        "degrees"
+    )
+
+
 def _labels_text(lab: dict) -> str:
     if not lab.get("enabled", True):
         return "none (captures only)"
@@ -325,6 +341,7 @@ def card_text(
         f"the whole manifest is in `{INDEX}` under `manifest`)",
         f"- run seed: {run.get('seed')}; every sample's seed tuple is in its shard's manifest "
         "(`shards/shard-NNNNN.manifest.json`)",
+        f"- poses: {_poses_text(man.get('poses', {}))}",
         f"- labels: {_labels_text(lab)}",
         f"- render backend: {man.get('render', {}).get('backend', '?')}",
         "",

@@ -94,8 +94,10 @@ density_samples = 0
     g = zarr.open_group(str(tmp / "data" / "shards" / "shard-00000.zarr"), mode="r")
     np.testing.assert_array_equal(np.asarray(g["pose"][:]), pf.pose)
     assert "blocked" in g and g["goto"].shape == (n, 2)
-    card = json.loads((tmp / "data" / "dataset.json").read_text())
-    assert card["manifest"]["poses"]["file_sha256"] == man.poses.file_sha256
+    index = json.loads((tmp / "data" / "dataset.json").read_text())
+    assert index["manifest"]["poses"]["file_sha256"] == man.poses.file_sha256
+    card = (tmp / "data" / "README.md").read_text()
+    assert f"read from the poses file `p.npz` (sha256 {man.poses.file_sha256[:12]}" in card
 
 
 def test_a_run_of_other_scenes_refuses_the_file(flown, tmp_path):
