@@ -358,13 +358,12 @@ def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[in
 _POSE_FILES: dict[tuple[str, str], PoseFile] = {}
 
 
-def file_poses(plan: RunPlan, shard_id: int, scene_id: int, n: int) -> F64:
+def file_poses(man: Manifest, shard_id: int, scene_id: int, n: int) -> F64:
     """(n, 4, 4) shard ``shard_id``'s poses from ``[poses] file`` (read once per process):
     its scene's poses after those the earlier shards of that scene took
     (:func:`datafactory.posefile.shard_poses`)."""
     from datafactory.posefile import file_sha256, read_pose_file, shard_poses
 
-    man = plan.manifest
     path, sha = man.poses.file, man.poses.file_sha256
     assert path is not None
     pf = _POSE_FILES.get((path, sha or ""))
@@ -372,8 +371,11 @@ def file_poses(plan: RunPlan, shard_id: int, scene_id: int, n: int) -> F64:
         if sha is not None and file_sha256(Path(path)) != sha:
             raise SceneError(f"{path}: the poses file changed since the manifest was read")
         pf = _POSE_FILES[(path, sha or "")] = read_pose_file(Path(path))
+    n_scenes = man.scenes.n_scenes
     earlier = sum(
-        man.run.samples_in_shard(j) for j in range(shard_id) if plan.scene_for_shard(j) == scene_id
+        man.run.samples_in_shard(j)
+        for j in range(shard_id)
+        if scene_for_shard(man, j, n_scenes) == scene_id
     )
     return shard_poses(pf, shard_id, scene_id, n, earlier)
 
@@ -428,7 +430,7 @@ def compute_shard(
 
     t0 = time.perf_counter()
     if man.poses.file is not None:
-        draws = PoseDraws(file_poses(plan, shard_id, scene_id, n), 0, 0)
+        draws = PoseDraws(file_poses(man, shard_id, scene_id, n), 0, 0)
     else:
         draws = sample_poses(
             renderer,

@@ -186,3 +186,17 @@ def test_the_dagger_manifests_name_the_flights_scenes():
     for name in ("dagger-depth", "dagger-pixel"):
         t = load_manifest(root / f"{name}.toml", check_files=False).train
         assert t.extra_runs == ["../out/dagger-data"]
+
+
+def test_sample_shows_the_poses_a_shard_takes_from_the_file(tmp_path):
+    from typer.testing import CliRunner
+
+    from datafactory.cli import app
+
+    _, pf = _file(tmp_path)
+    res = CliRunner().invoke(app, ["sample", str(_manifest(tmp_path)), "--shard", "2"])
+    assert res.exit_code == 0, res.output
+    rec = json.loads(res.output)
+    a = pf.pose[pf.scene_id == 0]
+    np.testing.assert_array_equal(np.array(rec["T_world_cam"]), a[[3, 4, 0]])
+    assert rec["rejected"] == {"clearance": 0, "outside_or_inside_solid": 0}

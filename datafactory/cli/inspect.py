@@ -41,23 +41,24 @@ def sample(
         Path | None, typer.Option(help="Write the poses as JSON here (else print).")
     ] = None,
 ) -> None:
-    """Stage 1b: draw one shard's collision-free poses (no images); prints rejections."""
-    from datafactory.pipeline import build_scene, scene_for_shard
+    """Stage 1b: draw one shard's collision-free poses (no images); prints rejections.
+    With \\[poses] file, the poses the shard takes from it (nothing drawn or rejected)."""
+    from datafactory.pipeline import build_scene, file_poses, scene_for_shard
     from datafactory.render import make_renderer
     from datafactory.seeding import Stage, rng_for
-    from datafactory.stages.poses import sample_poses
+    from datafactory.stages.poses import PoseDraws, sample_poses
 
     man = load(manifest)
     scene_id = scene_for_shard(man, shard, man.scenes.n_scenes)
     scene = build_scene(man, scene_id)
     r = make_renderer(man.render.backend, scene)
-    draws = sample_poses(
-        r,
-        scene.bounds,
-        man.poses,
-        man.run.samples_in_shard(shard),
-        rng_for(man.run.seed, Stage.POSES, shard),
-    )
+    n = man.run.samples_in_shard(shard)
+    if man.poses.file is not None:
+        draws = PoseDraws(file_poses(man, shard, scene_id, n), 0, 0)
+    else:
+        draws = sample_poses(
+            r, scene.bounds, man.poses, n, rng_for(man.run.seed, Stage.POSES, shard)
+        )
     rec = {
         "shard": shard,
         "scene_id": scene_id,
