@@ -393,8 +393,15 @@ def write_report(root: Location | str) -> Location:
         f"<code>{html.escape(man.render.backend)}</code>; manifest "
         f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
         f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
-        arrays_table(ctx),
     ]
+    if man.poses.file is not None:
+        body.append(
+            f"<p>Poses read from the poses file <code>{html.escape(man.poses.file)}</code> "
+            f"(sha256 <code>{html.escape(str(man.poses.file_sha256 or '?')[:12])}</code>), "
+            "not drawn: each shard labels the states its file gives (e.g. where a pilot "
+            "flew, <code>datafactory poses</code>).</p>"
+        )
+    body.append(arrays_table(ctx))
     scene_ids = ctx.ds.array("scene_id")
     poses = ctx.ds.array("pose")
     if has_labels:

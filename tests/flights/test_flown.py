@@ -96,6 +96,8 @@ density_samples = 0
     assert "blocked" in g and g["goto"].shape == (n, 2)
     index = json.loads((tmp / "data" / "dataset.json").read_text())
     assert index["manifest"]["poses"]["file_sha256"] == man.poses.file_sha256
+    page = (tmp / "data" / "report" / "index.html").read_text()
+    assert "Poses read from the poses file <code>" in page and str(tmp / "p.npz") in page
     card = (tmp / "data" / "README.md").read_text()
     assert f"read from the poses file `p.npz` (sha256 {man.poses.file_sha256[:12]}" in card
 
