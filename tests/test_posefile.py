@@ -4,6 +4,7 @@ documented order, refuses a file of other scenes, and its hash follows the file.
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +96,7 @@ def test_a_run_takes_each_scenes_poses_in_file_order_and_wraps(tmp_path):
 
 def test_the_hash_follows_the_file_and_a_pin_must_match(tmp_path):
     _file(tmp_path)
-    plain = parse_manifest(RUN_DICT)
+    plain = parse_manifest(tomllib.loads(RUN))
     man = load_manifest(_manifest(tmp_path))
     assert man.hash() != plain.hash()
     _, pf = _file(tmp_path)
@@ -106,15 +107,6 @@ def test_the_hash_follows_the_file_and_a_pin_must_match(tmp_path):
     with pytest.raises(ManifestError, match="the file changed"):
         load_manifest(pinned)
     assert set(spawn_keys(man, 0, 0)) == {"scene"}
-
-
-RUN_DICT = {
-    "run": {"name": "posefile", "seed": 21, "shards": 4, "samples_per_shard": 3},
-    "scenes": {"count": 2, "procedural": {"rooms_x": 1, "rooms_y": 2}},
-    "camera": {"width": 32, "height": 24},
-    "labels": {"enabled": False},
-    "audit": {"density_samples": 0},
-}
 
 
 def test_a_file_of_other_scenes_is_refused(tmp_path):
@@ -158,7 +150,7 @@ def test_a_bad_poses_file_gets_one_line(tmp_path, arrays, match):
 def test_a_missing_file_and_a_scene_without_poses(tmp_path):
     with pytest.raises(ManifestError, match="no such file"):
         load_manifest(_manifest(tmp_path))
-    man0 = parse_manifest(RUN_DICT)
+    man0 = parse_manifest(tomllib.loads(RUN))
     pf = PoseFile(
         _poses(2, 1.0),
         np.zeros(2, np.int64),

@@ -133,9 +133,9 @@ def poses(
 
     if out.suffix != ".npz":
         raise ManifestError(f"--out {out}: a poses file is an .npz")
-    pf, per = flown_poses(flights_out, policy or (), mode or ())
+    pf = flown_poses(flights_out, policy or (), mode or ())
     write_npz(out, pf.arrays())
-    for name, rec in per.items():
+    for name, rec in pf.source["read"].items():
         ends = ", ".join(f"{k} {v}" for k, v in sorted(rec["ends"].items()))
         typer.echo(f"{name}: {rec['flights']} flights, {rec['poses']} poses; ends: {ends}")
     counts = pf.counts(int(pf.scene_id.max()) + 1)

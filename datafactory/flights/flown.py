@@ -24,12 +24,11 @@ from datafactory.posefile import PoseFile, scenes_key
 FLIGHT_NAME = re.compile(r"flight-(\d{5,})\.npz")
 
 
-def flown_poses(
-    out: Path, policies: Sequence[str] = (), modes: Sequence[str] = ()
-) -> tuple[PoseFile, dict]:
+def flown_poses(out: Path, policies: Sequence[str] = (), modes: Sequence[str] = ()) -> PoseFile:
     """The poses of the flights in a ``datafactory fly`` output ``out`` (only those of
-    ``policies`` and ``modes`` when given), ordered by mode, policy folder, flight and step;
-    and a summary (flights and poses read, per policy folder, and the flights' ends)."""
+    ``policies`` and ``modes`` when given), ordered by mode, policy folder, flight and step.
+    Its ``source["read"]``: per ``mode/policy folder``, the flights and poses read and how
+    the flights ended."""
     out = Path(out)
     man = RunDir(out).state_manifest("is it a `datafactory fly` output?")
     root = out / "flights"
@@ -70,10 +69,9 @@ def flown_poses(
         "manifest_hash": man.hash(),
         "read": per,
     }
-    pf = PoseFile(
+    return PoseFile(
         np.concatenate(poses),
         np.concatenate(scenes),
         scenes_key(man.run.seed, man.scenes.model_dump(mode="json")),
         source,
     )
-    return pf, per

@@ -33,7 +33,8 @@ def flown(tmp_path_factory):
 
 def test_the_file_holds_every_flown_pose_in_order(flown):
     tmp, man, _ = flown
-    pf, per = flown_poses(tmp / "fly", policies=["forward"])
+    pf = flown_poses(tmp / "fly", policies=["forward"])
+    per = pf.source["read"]
     want = []
     for i in range(2):
         with np.load(flight_path(tmp / "fly", "3d", "forward", i)) as z:
@@ -41,7 +42,7 @@ def test_the_file_holds_every_flown_pose_in_order(flown):
     np.testing.assert_array_equal(pf.pose, np.concatenate(want))
     assert (pf.scene_id == 0).all()  # one scene
     assert per["3d/forward"]["flights"] == 2 and per["3d/forward"]["poses"] == len(pf.pose)
-    both, _ = flown_poses(tmp / "fly")
+    both = flown_poses(tmp / "fly")
     assert len(both.pose) > len(pf.pose)
     with pytest.raises(OutDirError, match="no finished flight of nbv"):
         flown_poses(tmp / "fly", policies=["nbv"])
