@@ -292,6 +292,21 @@ class LabelsSection(_Strict):
     (often a ceiling corner; the first release's 2D data). In the manifest hash only for
     2D labels away from ``"image"``."""
 
+    count: Literal["pixels", "voxels"] = "pixels"
+    """What a candidate's N (its unseen count) counts. ``pixels`` (the paper's, and the
+    first release's): its unseen pixels. ``voxels``: the distinct cells of a world grid of
+    ``count_voxel_m`` that its unseen pixels' surface points fall in, the surface a move
+    exposes as the flights measure exposure (surface voxels seen): a near wall fills many
+    pixels but few voxels, a far room few pixels but many voxels. The unseen set is the
+    same; the centroid (the Lookat's input) is then the mean over voxels. The
+    non-exposing test still reads N / (H W). One image either way: nothing is
+    remembered between captures (``labels/voxelcount.py``; BENCHMARKS.md "Flights: the
+    blocked case" measures it in flight). In the manifest hash only when ``voxels``."""
+    count_voxel_m: Annotated[float, Strict(), Field(ge=0.01, le=10.0)] = 0.2
+    """``count = "voxels"`` only: the grid's cell, metres (the flights' ``voxel_m``
+    default). Cells are centred on multiples of it, so a wall on a multiple of it lies
+    inside one layer of cells, not on a boundary that float error splits."""
+
     @property
     def grid(self) -> tuple[int, int]:
         """(kx, ky) actually used: the 2D mode forces one row."""
@@ -339,6 +354,8 @@ ADDED_AFTER_FIRST_RELEASE: tuple[tuple[str, str], ...] = (
     ("scenes.procedural", "furniture_set"),
     ("scenes.procedural", "photo_texture_probability"),
     ("labels", "move_rule"),
+    ("labels", "count"),
+    ("labels", "count_voxel_m"),
     ("poses", "file"),
     ("poses", "file_sha256"),
 )
@@ -388,6 +405,8 @@ class Manifest(_Strict):
         labels = data["labels"]
         if labels.get("mode") != "2d" or labels.get("fallback_2d") == "image":
             labels.pop("fallback_2d", None)  # no effect in 3D; "image" is the first release's
+        if labels.get("count", "pixels") == "pixels":
+            labels.pop("count_voxel_m", None)  # no effect when counting pixels
         scenes = data["scenes"]
         if not scenes.get("files"):
             if scenes.get("up_axis") == "auto":

@@ -251,9 +251,14 @@ def _labels_text(lab: dict) -> str:
     if not lab.get("enabled", True):
         return "none (captures only)"
     ky = 1 if lab.get("mode") == "2d" else lab.get("ky")
+    count = (
+        f"unseen surface voxels of {lab.get('count_voxel_m')} m"
+        if lab.get("count") == "voxels"
+        else "unseen pixels"
+    )
     return (
         f"method {lab.get('method')!r}, mode {lab.get('mode')!r}, a {lab.get('kx')}x{ky} "
-        f"candidate grid, step {lab.get('step_m')} m, non-exposing below "
+        f"candidate grid, step {lab.get('step_m')} m, N counts {count}, non-exposing below "
         f"{lab.get('non_exposing_fraction')} of the image"
     )
 

@@ -163,9 +163,10 @@ ARRAYS: tuple[ArraySpec, ...] = (
         ("sample", "candidate"),
         "int32",
         "label",
-        "unseen pixels per candidate",
+        "unseen count per candidate",
         "pixels of candidate k's view that show surface not seen from the capture (not "
-        "painted); 0 for an invalid candidate",
+        "painted), or under [labels] count = \"voxels\" the distinct surface voxels those "
+        "pixels show (the group's labels.count says which); 0 for an invalid candidate",
         units="1",
     ),
     ArraySpec(
@@ -287,5 +288,10 @@ def group_attrs(man: Manifest) -> dict:
             "non_exposing_fraction": float(lab.non_exposing_fraction),
             "delta_e_threshold": float(lab.delta_e_threshold),
             "weights": "w = N^2 / sum N^2 over the candidates' unseen counts N",
+            "count": (
+                f"N = distinct {lab.count_voxel_m} m surface voxels of a candidate's unseen pixels"
+                if lab.count == "voxels"
+                else "N = a candidate's unseen pixels"
+            ),
         }
     return out

@@ -3,7 +3,7 @@
 A labeller answers one question: for each valid candidate of a capture, which of its
 pixels are *unseen* (flat pixel indices, ascending). :func:`label_sample` does the rest
 the same way for all of them: plan the K candidates, ask the labeller, count the unseen
-pixels and take their centroids, then N^2-weighting and the non-exposing fallback
+pixels (or the surface voxels they show, ``[labels] count``) and take their centroids, then N^2-weighting and the non-exposing fallback
 (:mod:`datafactory.labels.weighting`).
 """
 
@@ -16,6 +16,7 @@ import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
 from datafactory.config import derive
+from datafactory.labels.voxelcount import unseen_voxels
 from datafactory.labels.weighting import goto_lookat
 from datafactory.manifest import LabelsSection, Manifest
 from datafactory.render.base import Renderer
@@ -111,7 +112,8 @@ class SampleLabels:
     goto, lookat : (2,) float32 pixels (x right, y down).
     non_exposing : no candidate exposed enough; goto = lookat = deepest pixel (of the
         centre row for 2D labels, ``[labels] fallback_2d``).
-    unseen_count : (K,) int32, 0 for invalid candidates.
+    unseen_count : (K,) int32 unseen pixels (surface voxels under ``[labels] count =
+        "voxels"``), 0 for invalid candidates.
     unseen_centroid : (K, 2) float32 (x, y), NaN where the count is 0.
     candidate_valid : (K,) bool.
     blocked : no candidate is valid: every move of the grid would collide (the whole view
@@ -207,8 +209,13 @@ def label_sample(
     u = labeller.unseen(renderer, intr, depth_m, pose, cands, cfg)
     todo = cands.todo
     assert len(u.pixels) == todo.size, "one pixel set per valid candidate"
-    for i, pix in zip(todo, u.pixels, strict=True):
-        counts[i], centroids[i] = count_and_centroid(pix, intr.width)
+    if cfg.labels.count == "voxels":
+        counts[todo], centroids[todo] = unseen_voxels(
+            renderer, intr, pose, cands.poses[todo, :3, 3], u.pixels, cfg.labels.count_voxel_m
+        )
+    else:
+        for i, pix in zip(todo, u.pixels, strict=True):
+            counts[i], centroids[i] = count_and_centroid(pix, intr.width)
     weighted = goto_lookat(
         counts,
         centroids,
