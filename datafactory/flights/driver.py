@@ -170,6 +170,7 @@ def summary(man: Manifest, names: Sequence[str], n: int, done: dict[Task, dict])
         "flights_per_policy": n,
         "settings": man.flights.model_dump(mode="json"),
         "labels_method": man.labels.method,
+        "labels_count": man.labels.count,
         "camera": man.camera.model_dump(mode="json"),
         "cores": os.cpu_count(),
         "modes": modes,

@@ -344,7 +344,8 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
         f"{fs['ray_stride']} px); steps of {fs['step_m']:g} m, at most {fs['max_steps']}; stall: "
         f"&lt; {fs['stall_voxels']} new voxels for {fs['stall_steps']} steps; collision rule: "
         f"<b>{html.escape(fs['collision'])}</b>; teacher labels: "
-        f"<b>{html.escape(result['labels_method'])}</b>. Manifest "
+        f"<b>{html.escape(result['labels_method'])}</b>, counting unseen "
+        f"<b>{html.escape(result.get('labels_count', 'pixels'))}</b>. Manifest "
         f"<code>{result['manifest_hash'][:12]}</code>, code "
         f"<code>{html.escape(str(result['code_version']))}</code>, {result['cores']} cores.</p>",
         "<p>Mean ± std over flights. New voxels per pose: the voxels first seen at each pose "

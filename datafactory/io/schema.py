@@ -165,7 +165,7 @@ ARRAYS: tuple[ArraySpec, ...] = (
         "label",
         "unseen count per candidate",
         "pixels of candidate k's view that show surface not seen from the capture (not "
-        "painted), or under [labels] count = \"voxels\" the distinct surface voxels those "
+        'painted), or under [labels] count = "voxels" the distinct surface voxels those '
         "pixels show (the group's labels.count says which); 0 for an invalid candidate",
         units="1",
     ),
