@@ -9,8 +9,8 @@ every step of its wall seconds: the whole step, the policy's part (``policy_s``)
 the simulation's (``sim_s``: the move, the collision test, the capture, the voxel map
 and the paint metric); and the process's CPU seconds per step over those flights (their
 start included; the scenes' renderers, voxels and probes are loaded by an untimed
-one-step flight first). The teacher is flown twice, with ``[labels] method = "paint"`` and
-``"geometric"``. Run it with ``NUMBA_NUM_THREADS=1`` for one core.
+one-step flight first). The teacher is flown four times, with ``[labels] method = "paint"`` and
+``"geometric"``, each counting unseen pixels and unseen voxels (``[labels] count``). Run it with ``NUMBA_NUM_THREADS=1`` for one core.
 
 ``--reference`` flies on the ``*_reference`` versions of the voxel map, the oracle's
 scoring and the paint metric instead (:func:`use_references`). Each flight's poses are
@@ -32,14 +32,16 @@ import sys
 import time
 from pathlib import Path
 
-VARIANTS: dict[str, tuple[str, str | None]] = {
-    "teacher-paint": ("teacher", "paint"),
-    "teacher-geometric": ("teacher", "geometric"),
+VARIANTS: dict[str, tuple[str, dict | None]] = {
+    "teacher-paint": ("teacher", {"method": "paint"}),
+    "teacher-paint-voxels": ("teacher", {"method": "paint", "count": "voxels"}),
+    "teacher-geometric": ("teacher", {"method": "geometric"}),
+    "teacher-geometric-voxels": ("teacher", {"method": "geometric", "count": "voxels"}),
     "nbv": ("nbv", None),
     "random": ("random", None),
     "forward": ("forward", None),
 }
-"""Row name -> (policy, ``[labels] method`` override)."""
+"""Row name -> (policy, ``[labels]`` overrides: the labeller, and what its N counts)."""
 
 
 def use_references() -> None:
@@ -76,10 +78,10 @@ def measure(
     rows = []
     for mode in modes:
         for name in variants:
-            policy, method = VARIANTS[name]
+            policy, labels = VARIANTS[name]
             man = base
-            if method is not None:
-                man = derive(base, labels={"method": method})
+            if labels is not None:
+                man = derive(base, labels=labels)
             plan = make_plan(man, work, scenes, render_threads=1)
             short = derive(man, flights={"max_steps": 1})
             for i in range(flights):  # the scenes' renderers, voxels and probes, untimed
