@@ -430,8 +430,9 @@ def write_report(root: Location | str) -> Location:
             "<h2>Labels</h2>",
             f"<p>Non-exposing rate: <b>{100 * ne_rate:.1f}%</b> "
             f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
-            f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction median "
-            f"{_f(float(np.median(frac)) if frac.size else None)}.</p>",
+            f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction N / (H W) "
+            f"median {_f(float(np.median(frac)) if frac.size else None)}, N counting unseen "
+            f"{'surface voxels' if man.labels.count == 'voxels' else 'pixels'}.</p>",
             '<div class="charts">'
             + "".join(img(c, "label chart") for c in label_charts(ctx, arrays, frac, de))
             + "</div>",

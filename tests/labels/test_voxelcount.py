@@ -55,19 +55,20 @@ def test_the_same_pixels_show_four_times_the_voxels_at_twice_the_distance(backen
     assert counts == [21 * 21, 41 * 41]
 
 
-def _cfg(**labels) -> LabelConfig:
-    return LabelConfig.of(Manifest.model_validate({"labels": {"method": "geometric", **labels}}))
+def _cfg(method: str, **labels) -> LabelConfig:
+    return LabelConfig.of(Manifest.model_validate({"labels": {"method": method, **labels}}))
 
 
-def test_voxel_labels_count_the_same_unseen_sets_and_stay_consistent(room):
+@pytest.mark.parametrize("method", ["geometric", "paint"])
+def test_voxel_labels_count_the_same_unseen_sets_and_stay_consistent(room, method):
     """A view down the room past a corner: every candidate that exposes pixels exposes
     voxels, no more voxels than pixels at this size, and the Goto and Lookat are
     goto_lookat of the stored counts and centroids (what `verify` checks)."""
     r = make_renderer("raycast", room, threads=1)
     pose = cam_pose([0.8, 0.8, 1.5], yaw=0.5)
     depth = r.render(INTR, pose).depth_m
-    px = label_sample(r, INTR, depth, pose, _cfg())
-    vx = label_sample(r, INTR, depth, pose, _cfg(count="voxels"))
+    px = label_sample(r, INTR, depth, pose, _cfg(method))
+    vx = label_sample(r, INTR, depth, pose, _cfg(method, count="voxels"))
     np.testing.assert_array_equal(vx.candidate_valid, px.candidate_valid)
     np.testing.assert_array_equal(vx.unseen_count > 0, px.unseen_count > 0)
     assert (vx.unseen_count <= px.unseen_count).all() and vx.unseen_count.sum() > 0
