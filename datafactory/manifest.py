@@ -299,7 +299,9 @@ class LabelsSection(_Strict):
     exposes as the flights measure exposure (surface voxels seen): a near wall fills many
     pixels but few voxels, a far room few pixels but many voxels. The unseen set is the
     same; the centroid (the Lookat's input) is then the mean over voxels. The
-    non-exposing test still reads N / (H W). One image either way: nothing is
+    non-exposing test still reads the unseen *pixels* over H W (the paper's test; in
+    voxels it would depend on the resolution), which a shard then stores as
+    ``unseen_pixels``. One image either way: nothing is
     remembered between captures (``labels/voxelcount.py``; BENCHMARKS.md "Flights: the
     blocked case" measures it in flight). In the manifest hash only when ``voxels``."""
     count_voxel_m: Annotated[float, Strict(), Field(ge=0.01, le=10.0)] = 0.2

@@ -171,6 +171,7 @@ def check_consistency(
                 (h, w),
                 non_exposing_fraction,
                 fallback_row,
+                a["unseen_pixels"][i] if "unseen_pixels" in a else None,
             )
             dg = float(np.hypot(*(a["goto"][i].astype(np.float64) - g)))
             dm = float(np.hypot(*(a["lookat"][i].astype(np.float64) - m)))

@@ -170,6 +170,18 @@ ARRAYS: tuple[ArraySpec, ...] = (
         units="1",
     ),
     ArraySpec(
+        "unseen_pixels",
+        ("N", "K"),
+        ("sample", "candidate"),
+        "int32",
+        "optional",  # under [labels] count = "voxels" only
+        "unseen pixels per candidate",
+        "pixels of candidate k's view that show surface not seen from the capture, stored "
+        'when unseen_count counts voxels ([labels] count = "voxels"): the non-exposing '
+        "test reads these, the paper's fraction of the image; 0 for an invalid candidate",
+        units="1",
+    ),
+    ArraySpec(
         "unseen_centroid",
         ("N", "K", 2),
         ("sample", "candidate", "xy"),
@@ -197,7 +209,7 @@ ARRAYS: tuple[ArraySpec, ...] = (
         "bool",
         "label",
         "no candidate exposes enough",
-        "true when no candidate's unseen count reaches non_exposing_fraction of the image; "
+        "true when no candidate's unseen pixels reach non_exposing_fraction of the image; "
         "goto and lookat are then the deepest pixel",
     ),
     ArraySpec(

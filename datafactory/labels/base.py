@@ -120,6 +120,8 @@ class SampleLabels:
         is closer than ``step_m + clearance_m`` there); then also non-exposing.
     candidate_rgb : (K, H, W, 3) uint8 candidate renders (black where invalid), or None.
     kept_triangles, culled_triangles, splat_points : from the painter.
+    unseen_pixels : (K,) int32 unseen pixels when ``unseen_count`` counts voxels (the
+        non-exposing test reads them), else None.
     """
 
     goto: F32
@@ -132,6 +134,7 @@ class SampleLabels:
     kept_triangles: int
     culled_triangles: int
     splat_points: int
+    unseen_pixels: I32 | None = None
 
     @property
     def blocked(self) -> bool:
@@ -209,7 +212,10 @@ def label_sample(
     u = labeller.unseen(renderer, intr, depth_m, pose, cands, cfg)
     todo = cands.todo
     assert len(u.pixels) == todo.size, "one pixel set per valid candidate"
+    pixel_counts: I32 | None = None
     if cfg.labels.count == "voxels":
+        pixel_counts = np.zeros(k, np.int32)
+        pixel_counts[todo] = [p.size for p in u.pixels]
         counts[todo], centroids[todo] = unseen_voxels(
             renderer, intr, pose, cands.poses[todo, :3, 3], u.pixels, cfg.labels.count_voxel_m
         )
@@ -224,6 +230,7 @@ def label_sample(
         intr.shape,
         cfg.labels.non_exposing_fraction,
         cfg.labels.fallback_row(intr.height),
+        pixel_counts,
     )
     goto, lookat, non_exp = safe_goto(renderer, intr, pose, cfg, weighted, counts, centroids, cands)
     return SampleLabels(
@@ -237,4 +244,5 @@ def label_sample(
         u.kept_triangles,
         u.culled_triangles,
         u.splat_points,
+        pixel_counts,
     )

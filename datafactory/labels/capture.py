@@ -33,6 +33,7 @@ def label_capture(
         ``unseen_centroid`` (N, K, 2) f32 (NaN where 0), ``candidate_valid`` (N, K) bool,
         ``non_exposing`` (N,) bool, ``blocked`` (N,) bool (no candidate valid: every
         move of the grid would collide), ``candidate_pixels`` (K, 2) f32, and
+        ``unseen_pixels`` (N, K) i32 when ``[labels] count = "voxels"``, and
         ``candidate_rgb`` (N, K, H, W, 3) u8 when ``[labels].store_candidate_rgb``.
     stats : means of the painter's counts, the non-exposing rate and the Goto spread.
     """
@@ -56,6 +57,10 @@ def label_capture(
         "blocked": np.array([s.blocked for s in labels], bool).reshape(n),
         "candidate_pixels": pixels,
     }
+    if cfg.labels.count == "voxels":
+        arrays["unseen_pixels"] = np.array([s.unseen_pixels for s in labels], np.int32).reshape(
+            n, k
+        )
     if cfg.labels.store_candidate_rgb:
         arrays["candidate_rgb"] = np.array([s.candidate_rgb for s in labels], np.uint8).reshape(
             n, k, *intr.shape, 3

@@ -61,6 +61,7 @@ def goto_lookat(
     hw: tuple[int, int],
     non_exposing_fraction: float,
     fallback_row: float | None = None,
+    exposure: np.ndarray | None = None,
 ) -> tuple[F32, F32, bool]:
     """Goto and Lookat pixels from the candidates' unseen counts.
 
@@ -73,13 +74,16 @@ def goto_lookat(
     hw : (H, W) of the candidate images.
     non_exposing_fraction : a candidate exposes when N / (H W) reaches this.
     fallback_row : the fallback's row (y, pixels), or None for the whole image.
+    exposure : (K,) unseen *pixels* per candidate, for the non-exposing test, when
+        ``counts`` counts something else (``[labels] count = "voxels"``); None: ``counts``.
 
     Returns
     -------
     goto : (2,) float32; lookat : (2,) float32; non_exposing : bool.
     """
     n = np.asarray(counts, dtype=np.float64)
-    exposing = n / float(hw[0] * hw[1]) >= non_exposing_fraction
+    e = n if exposure is None else np.asarray(exposure, dtype=np.float64)
+    exposing = e / float(hw[0] * hw[1]) >= non_exposing_fraction
     if not exposing.any() or n.sum() == 0:
         p = fallback_pixel(depth_m, fallback_row)
         return p, p.copy(), True

@@ -62,8 +62,9 @@ def _cfg(method: str, **labels) -> LabelConfig:
 @pytest.mark.parametrize("method", ["geometric", "paint"])
 def test_voxel_labels_count_the_same_unseen_sets_and_stay_consistent(room, method):
     """A view down the room past a corner: every candidate that exposes pixels exposes
-    voxels, no more voxels than pixels at this size, and the Goto and Lookat are
-    goto_lookat of the stored counts and centroids (what `verify` checks)."""
+    voxels, no more voxels than pixels at this size, the non-exposing test reads the
+    unseen pixels, and the Goto and Lookat are goto_lookat of the stored counts,
+    centroids and pixels (what `verify` checks)."""
     r = make_renderer("raycast", room, threads=1)
     pose = cam_pose([0.8, 0.8, 1.5], yaw=0.5)
     depth = r.render(INTR, pose).depth_m
@@ -72,6 +73,10 @@ def test_voxel_labels_count_the_same_unseen_sets_and_stay_consistent(room, metho
     np.testing.assert_array_equal(vx.candidate_valid, px.candidate_valid)
     np.testing.assert_array_equal(vx.unseen_count > 0, px.unseen_count > 0)
     assert (vx.unseen_count <= px.unseen_count).all() and vx.unseen_count.sum() > 0
+    # the non-exposing test reads the pixels, as the paper's does: the same decision
+    assert px.unseen_pixels is None
+    np.testing.assert_array_equal(vx.unseen_pixels, px.unseen_count)
+    assert vx.non_exposing == px.non_exposing
     g, m, ne = goto_lookat(
         vx.unseen_count,
         vx.unseen_centroid,
@@ -79,6 +84,7 @@ def test_voxel_labels_count_the_same_unseen_sets_and_stay_consistent(room, metho
         depth,
         INTR.shape,
         0.015,
+        exposure=vx.unseen_pixels,
     )
     np.testing.assert_allclose(vx.goto, g, atol=1e-4)
     np.testing.assert_allclose(vx.lookat, m, atol=1e-4)
@@ -100,3 +106,18 @@ def test_count_enters_the_hash_only_as_voxels_and_the_cell_only_with_it():
     assert (
         Manifest.model_validate({"labels": {"count": "voxels", "count_voxel_m": 0.4}}).hash() != vox
     )
+
+
+def test_a_non_exposing_view_counting_voxels_is_non_exposing_counting_pixels():
+    """The 1.5% test is the paper's fraction of the image's *pixels*: in voxel units it
+    would depend on the resolution (at 224 x 224, 1.5% of the pixels is 753 voxels, 30 m^2
+    of new surface) and call most views non-exposing."""
+    counts = np.array([40, 0, 0])  # voxels
+    pixels = np.array([400, 0, 0])  # 400 / (64 x 48) = 13% of the image
+    cents = np.array([[10.0, 10.0], [np.nan, np.nan], [np.nan, np.nan]], np.float32)
+    cand = np.array([[10.0, 10.0], [30.0, 20.0], [50.0, 30.0]], np.float32)
+    depth = np.ones((48, 64), np.float32)
+    assert goto_lookat(counts, cents, cand, depth, (48, 64), 0.015)[2]  # in voxels: 1.3%
+    g, m, ne = goto_lookat(counts, cents, cand, depth, (48, 64), 0.015, exposure=pixels)
+    assert not ne
+    np.testing.assert_allclose(g, [10.0, 10.0])
