@@ -27,6 +27,7 @@ from matplotlib.patheffects import withStroke
 from datafactory.camera import Pose
 from datafactory.io.location import Location, as_location, write_bytes_atomic
 from datafactory.io.schema import ARRAYS, CAMERA_FRAME, IMAGE_FRAME, WORLD_FRAME, ArraySpec
+from datafactory.manifest import Manifest
 from datafactory.pipeline import FinishedRun
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.reporting import charts
@@ -134,6 +135,11 @@ def _mark(ax: Axes, p: np.ndarray, colour: str, label: str, size: float = 16) ->
         )
 
 
+def _counted(man: Manifest) -> str:
+    """What the labels' N counts, for titles: ``pixels`` or ``surface voxels``."""
+    return "surface voxels" if man.labels.count == "voxels" else "pixels"
+
+
 def mosaic(
     i: int,
     where: str,
@@ -141,6 +147,7 @@ def mosaic(
     painted_rgb: np.ndarray,
     best: int | None,
     pixels: np.ndarray,
+    counted: str = "pixels",
 ) -> bytes:
     """Sample ``i`` as four panels (RGB with Goto and Lookat, depth, the painted view from
     candidate ``best`` (None: from the capture pose), the candidates' unseen counts) with
@@ -195,8 +202,8 @@ def mosaic(
             )
         a3.set_xlim(-0.5, rgb.shape[1] - 0.5)
         a3.set_ylim(rgb.shape[0] - 0.5, -0.5)
-        charts.image_axes(a3, "candidates: unseen pixels")
-        fig.colorbar(sc, ax=a3, shrink=0.85, label="unseen pixels")
+        charts.image_axes(a3, f"candidates: unseen {counted}")
+        fig.colorbar(sc, ax=a3, shrink=0.85, label=f"unseen {counted}")
         handles = [
             Line2D(
                 [],
@@ -226,7 +233,7 @@ def mosaic(
                 color="#f0f921",
                 markeredgecolor="white",
                 linestyle="none",
-                label="valid candidate (size, colour: unseen pixels)",
+                label=f"valid candidate (size, colour: unseen {counted})",
             ),
             Line2D([], [], marker="x", color="#bbbbbb", linestyle="none", label="invalid move"),
         ]
@@ -260,7 +267,7 @@ def _samples(ctx: FinishedRun, picks: list[int], pixels: np.ndarray) -> tuple[st
         shard = int(np.searchsorted(offsets, i, side="right"))
         where = f"scene {sid}, shard {shard}"
         parts.append(
-            f"<div>{img(mosaic(i, where, s, painted.rgb, shown, pixels), f'sample {i}, {where}')}</div>"
+            f"<div>{img(mosaic(i, where, s, painted.rgb, shown, pixels, _counted(man)), f'sample {i}, {where}')}</div>"
         )
     return "".join(parts), cand_frames
 
@@ -389,7 +396,7 @@ def write_report(root: Location | str) -> Location:
         f"<h1>{html.escape(name)}</h1>",
         f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards of "
         f"{len(ctx.ds.index['scenes'])} scenes, {intr.width}x{intr.height} px, "
-        f"labels: {html.escape(man.labels.method) if has_labels else 'none'}, rendered by "
+        f"labels: {html.escape(man.labels.method) + ', counting unseen ' + _counted(man) if has_labels else 'none'}, rendered by "
         f"<code>{html.escape(man.render.backend)}</code>; manifest "
         f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
         f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
@@ -409,6 +416,8 @@ def write_report(root: Location | str) -> Location:
             k: ctx.ds.array(k)
             for k in ("goto", "lookat", "unseen_count", "candidate_valid", "non_exposing")
         }
+        # the non-exposing test's own count: the unseen pixels, stored apart when N counts voxels
+        exposure = ctx.ds.array("unseen_pixels") if "unseen_pixels" in names else None
         pixels = ctx.ds.shard_array("candidate_pixels")
         picks = pick_samples(scene_ids)
         mosaics, frames = _samples(ctx, picks, pixels)
@@ -420,7 +429,8 @@ def write_report(root: Location | str) -> Location:
             mosaics,
         ]
         ne_rate = float(arrays["non_exposing"].mean())
-        frac = arrays["unseen_count"][arrays["candidate_valid"]] / float(intr.width * intr.height)
+        unseen = arrays["unseen_count"] if exposure is None else exposure
+        frac = unseen[arrays["candidate_valid"]] / float(intr.width * intr.height)
         de = (
             delta_e(np.concatenate(frames).reshape(-1, 1, 3), PAINT_RGB).ravel()
             if frames
@@ -431,8 +441,8 @@ def write_report(root: Location | str) -> Location:
             f"<p>Non-exposing rate: <b>{100 * ne_rate:.1f}%</b> "
             f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
             f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction N / (H W) "
-            f"median {_f(float(np.median(frac)) if frac.size else None)}, N counting unseen "
-            f"{'surface voxels' if man.labels.count == 'voxels' else 'pixels'}.</p>",
+            f"median {_f(float(np.median(frac)) if frac.size else None)} (unseen pixels; the "
+            f"Goto weights count unseen {_counted(man)}).</p>",
             '<div class="charts">'
             + "".join(img(c, "label chart") for c in label_charts(ctx, arrays, frac, de))
             + "</div>",
