@@ -314,6 +314,11 @@ class LabelsSection(_Strict):
         """(kx, ky) actually used: the 2D mode forces one row."""
         return (self.kx, 1) if self.mode == "2d" else (self.kx, self.ky)
 
+    @property
+    def counted(self) -> str:
+        """What N counts, in words: ``"pixels"`` or ``"surface voxels"``."""
+        return "surface voxels" if self.count == "voxels" else "pixels"
+
     def fallback_row(self, height: int) -> float | None:
         """The row (y, pixels) of the non-exposing fallback in an image ``height`` tall:
         the centre row ``(H - 1) / 2`` (the 2D candidates' row) for 2D labels with

@@ -27,7 +27,6 @@ from matplotlib.patheffects import withStroke
 from datafactory.camera import Pose
 from datafactory.io.location import Location, as_location, write_bytes_atomic
 from datafactory.io.schema import ARRAYS, CAMERA_FRAME, IMAGE_FRAME, WORLD_FRAME, ArraySpec
-from datafactory.manifest import Manifest
 from datafactory.pipeline import FinishedRun
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.reporting import charts
@@ -133,11 +132,6 @@ def _mark(ax: Axes, p: np.ndarray, colour: str, label: str, size: float = 16) ->
             path_effects=[CROSS],
             label=label,
         )
-
-
-def _counted(man: Manifest) -> str:
-    """What the labels' N counts, for titles: ``pixels`` or ``surface voxels``."""
-    return "surface voxels" if man.labels.count == "voxels" else "pixels"
 
 
 def mosaic(
@@ -267,7 +261,7 @@ def _samples(ctx: FinishedRun, picks: list[int], pixels: np.ndarray) -> tuple[st
         shard = int(np.searchsorted(offsets, i, side="right"))
         where = f"scene {sid}, shard {shard}"
         parts.append(
-            f"<div>{img(mosaic(i, where, s, painted.rgb, shown, pixels, _counted(man)), f'sample {i}, {where}')}</div>"
+            f"<div>{img(mosaic(i, where, s, painted.rgb, shown, pixels, man.labels.counted), f'sample {i}, {where}')}</div>"
         )
     return "".join(parts), cand_frames
 
@@ -391,12 +385,17 @@ def write_report(root: Location | str) -> Location:
     intr, man = ctx.intr, ctx.man
     names = set(ctx.ds.shards[0].array_keys())
     has_labels = "goto" in names
+    labels_text = (
+        f"{html.escape(man.labels.method)}, counting unseen {man.labels.counted}"
+        if has_labels
+        else "none"
+    )
     name = ctx.ds.index.get("name", root.name)
     body = [
         f"<h1>{html.escape(name)}</h1>",
         f"<p>{len(ctx.ds)} samples in {len(ctx.ds.index['shards'])} shards of "
         f"{len(ctx.ds.index['scenes'])} scenes, {intr.width}x{intr.height} px, "
-        f"labels: {html.escape(man.labels.method) + ', counting unseen ' + _counted(man) if has_labels else 'none'}, rendered by "
+        f"labels: {labels_text}, rendered by "
         f"<code>{html.escape(man.render.backend)}</code>; manifest "
         f"<code>{ctx.ds.index.get('manifest_hash', '')[:12]}</code>, code "
         f"<code>{html.escape(str(ctx.ds.index.get('code_version', '')))}</code>.</p>",
@@ -442,7 +441,7 @@ def write_report(root: Location | str) -> Location:
             f"({int(arrays['non_exposing'].sum())} of {len(arrays['non_exposing'])}); valid candidates "
             f"{100 * float(arrays['candidate_valid'].mean()):.1f}%; unseen fraction N / (H W) "
             f"median {_f(float(np.median(frac)) if frac.size else None)} (unseen pixels; the "
-            f"Goto weights count unseen {_counted(man)}).</p>",
+            f"Goto weights count unseen {man.labels.counted}).</p>",
             '<div class="charts">'
             + "".join(img(c, "label chart") for c in label_charts(ctx, arrays, frac, de))
             + "</div>",

@@ -9,8 +9,9 @@ every step of its wall seconds: the whole step, the policy's part (``policy_s``)
 the simulation's (``sim_s``: the move, the collision test, the capture, the voxel map
 and the paint metric); and the process's CPU seconds per step over those flights (their
 start included; the scenes' renderers, voxels and probes are loaded by an untimed
-one-step flight first). The teacher is flown four times, with ``[labels] method = "paint"`` and
-``"geometric"``, each counting unseen pixels and unseen voxels (``[labels] count``). Run it with ``NUMBA_NUM_THREADS=1`` for one core.
+one-step flight first). The teacher is flown four times, with ``[labels] method =
+"paint"`` and ``"geometric"``, each counting unseen pixels and unseen voxels (``[labels]
+count``). Run it with ``NUMBA_NUM_THREADS=1`` for one core.
 
 ``--reference`` flies on the ``*_reference`` versions of the voxel map, the oracle's
 scoring and the paint metric instead (:func:`use_references`). Each flight's poses are

@@ -223,8 +223,8 @@ class MoveCheck:
 class Teacher:
     """The factory's own labels at the current pose (what GoToNet imitates): the labeller
     ``[labels] method`` names, counting what ``[labels] count`` says (unseen pixels, or
-    the unseen surface voxels the flights measure), its grid one row in the 2D mode, its non-exposing fallback
-    on the centre row there (``[labels] fallback_2d = "centre_row"``, the line the 2D
+    the unseen surface voxels the flights measure), its grid one row in the 2D mode, its
+    non-exposing fallback on the centre row there (``[labels] fallback_2d = "centre_row"``, the line the 2D
     labels lie on: the deepest pixel of the whole image is often a ceiling corner, whose
     ray flown horizontally runs into whatever is ahead). Blocked when no candidate move
     of the grid is valid (the dataset's ``blocked``).

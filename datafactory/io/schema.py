@@ -300,10 +300,7 @@ def group_attrs(man: Manifest) -> dict:
             "non_exposing_fraction": float(lab.non_exposing_fraction),
             "delta_e_threshold": float(lab.delta_e_threshold),
             "weights": "w = N^2 / sum N^2 over the candidates' unseen counts N",
-            "count": (
-                f"N = distinct {lab.count_voxel_m} m surface voxels of a candidate's unseen pixels"
-                if lab.count == "voxels"
-                else "N = a candidate's unseen pixels"
-            ),
+            "count": f"N = a candidate's unseen {lab.counted}"
+            + (f" (distinct cells of {lab.count_voxel_m} m)" if lab.count == "voxels" else ""),
         }
     return out

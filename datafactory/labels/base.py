@@ -3,8 +3,8 @@
 A labeller answers one question: for each valid candidate of a capture, which of its
 pixels are *unseen* (flat pixel indices, ascending). :func:`label_sample` does the rest
 the same way for all of them: plan the K candidates, ask the labeller, count the unseen
-pixels (or the surface voxels they show, ``[labels] count``) and take their centroids, then N^2-weighting and the non-exposing fallback
-(:mod:`datafactory.labels.weighting`).
+pixels (or the surface voxels they show, ``[labels] count``) and take their centroids,
+then N^2-weighting and the non-exposing fallback (:mod:`datafactory.labels.weighting`).
 """
 
 from __future__ import annotations
