@@ -34,6 +34,7 @@ from torch.utils.data import DataLoader
 from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import write_json
 from datafactory.io.lock import RunLock
+from datafactory.manifest import LabelsSection
 from datafactory.train.checkpoint import MODEL_FORMAT, check_record, net_state, save_atomic
 from datafactory.train.config import TrainSection
 from datafactory.train.data import (
@@ -429,9 +430,43 @@ def model_file(
     }
 
 
-def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int]) -> list[dict]:
+LABEL_MEANING = (
+    "enabled",
+    "mode",
+    "method",
+    "count",
+    "count_voxel_m",
+    "kx",
+    "ky",
+    "step_m",
+    "non_exposing_fraction",
+    "fallback_2d",
+    "move_rule",
+)
+"""The ``[labels]`` settings that change what a Goto or Lookat label means (what is
+counted, over which moves, with which fallback); the others tune how paint approximates
+the same labels."""
+
+
+def label_meaning(manifest: Mapping[str, Any]) -> dict[str, Any]:
+    """:data:`LABEL_MEANING` of a run's resolved manifest, a missing key (a run made before
+    the setting) at the default it was made with; ``count_voxel_m`` only when voxels are
+    counted."""
+    given = manifest.get("labels") or {}
+    base = LabelsSection().model_dump(mode="json")
+    got = {k: given.get(k, base[k]) for k in LABEL_MEANING}
+    if got["count"] != "voxels":
+        got.pop("count_voxel_m")
+    return got
+
+
+def extra_runs(
+    cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, Any] | None = None
+) -> list[dict]:
     """``[train] extra_runs``, each read and checked: its run dir, dataset hash, sample
-    count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``)."""
+    count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``, or,
+    given the run's :func:`label_meaning`, when its labels mean something else: pixel
+    counts joined to voxel counts would teach two answers for one image)."""
     out = []
     for r in cfg.extra_runs:
         index = read_index(r)
@@ -442,6 +477,14 @@ def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int]) -> list[dict]:
                 f"[train] extra_runs: {r} has a {wh[0]} x {wh[1]} camera, the run trained "
                 f"on {cam_wh[0]} x {cam_wh[1]}"
             )
+        theirs = label_meaning(index["manifest"])
+        if labels is not None and theirs != dict(labels):
+            diff = ", ".join(
+                f"{k} = {theirs.get(k)!r} (the run's {labels.get(k)!r})"
+                for k in LABEL_MEANING
+                if theirs.get(k) != labels.get(k)
+            )
+            raise ShardError(f"[train] extra_runs: {r} has other labels: [labels] {diff}")
         flags = blocked_flags(r)
         out.append(
             {
@@ -580,7 +623,7 @@ def _train(
         say(f"resuming {out} after epoch {ck['epoch']}")
     out.mkdir(parents=True, exist_ok=True)
     blocked = blocked_flags(run_dir)
-    extra = extra_runs(cfg, cam_wh)
+    extra = extra_runs(cfg, cam_wh, label_meaning(man))
     info = {
         "run_dir": str(run_dir.resolve()),
         "dataset_hash": index["manifest_hash"],

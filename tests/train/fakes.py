@@ -60,16 +60,18 @@ def make_fake_run(
     wh: tuple[int, int] = CAM_WH,
     with_blocked: bool = True,
     split: dict[str, list[int]] | None = None,
+    labels: dict | None = None,
 ) -> Path:
     """``out`` as a finished run: one shard per scene, ``per_scene`` samples each, every
     4th one blocked. ``with_blocked``: the shards hold the ``blocked`` array (else only
-    ``candidate_valid``, as shards made before it); ``split``: dataset.json's scene split."""
+    ``candidate_valid``, as shards made before it); ``split``: dataset.json's scene split; ``labels``: its manifest's ``[labels]``."""
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     man = parse_manifest(
         {
             "run": {"name": "fake", "seed": seed, "shards": scenes, "samples_per_shard": per_scene},
             "scenes": {"count": scenes},
             "camera": {"width": wh[0], "height": wh[1]},
+            **({"labels": labels} if labels else {}),
         }
     )
     records = []

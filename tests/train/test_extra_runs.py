@@ -87,3 +87,33 @@ def test_extra_runs_are_relative_to_the_config(tmp_path: Path):
     cfg.write_text('[train]\nextra_runs = ["../dagger", "/abs/run"]\n')
     got = train_config(tmp_path, cfg)
     assert got.extra_runs == [str((tmp_path / "dagger").resolve()), "/abs/run"]
+
+
+def test_an_extra_run_of_other_labels_gets_one_line(tmp_path: Path):
+    """Pixel-counted labels joined to voxel-counted ones would teach two answers for one
+    image: refused, naming the setting; a setting that only tunes paint is not."""
+    run = make_fake_run(tmp_path / "run", scenes=4, per_scene=2, labels={"count": "voxels"})
+    other = make_fake_run(tmp_path / "other", scenes=1, per_scene=2)
+    c = TrainSection.model_validate({**BASE, "epochs": 1, "extra_runs": [str(other)]})
+    with pytest.raises(
+        ShardError, match=r"other labels: \[labels\] count = 'pixels' \(the run's 'voxels'\)"
+    ):
+        train(run, tmp_path / "out", c)
+    same = make_fake_run(
+        tmp_path / "same",
+        scenes=1,
+        per_scene=2,
+        labels={"count": "voxels", "delta_e_threshold": 40.0},
+    )
+    ok = TrainSection.model_validate({**BASE, "epochs": 1, "extra_runs": [str(same)]})
+    assert train(run, tmp_path / "ok", ok)["history"][0]["train_samples"] > 0
+
+
+def test_label_meaning_reads_a_run_made_before_a_setting_at_its_default():
+    from datafactory.train.trainer import label_meaning
+
+    old = label_meaning({"labels": {"method": "geometric"}})
+    assert old["count"] == "pixels" and "count_voxel_m" not in old
+    assert old["method"] == "geometric" and old["move_rule"] == "depth"
+    vox = label_meaning({"labels": {"count": "voxels"}})
+    assert vox["count_voxel_m"] == 0.2
