@@ -213,6 +213,16 @@ def _fmt(v: object) -> str:
     return f"{v:.4g}" if isinstance(v, float) else html.escape(str(v))
 
 
+def _labels_words(info: dict) -> str:
+    """`` Labels: geometric, N counting unseen surface voxels.`` from ``train.json``'s
+    ``labels`` (empty for a record written before it)."""
+    lab = info.get("labels")
+    if not lab:
+        return ""
+    what = "surface voxels" if lab.get("count") == "voxels" else "pixels"
+    return f" Labels: {html.escape(str(lab.get('method')))}, N counting unseen {what}."
+
+
 def write_qa(
     out: Path,
     metrics: dict,
@@ -242,7 +252,8 @@ def write_qa(
 <h1>Training GoToNet ({html.escape(cfg.size)}, stages {html.escape(cfg.stages)})</h1>
 <p>{metrics["epochs_done"]} epochs on {metrics["info"]["train_samples"]} samples of scenes
 {metrics["info"]["train_scenes"]}; validation: {metrics["info"]["val_samples"]} samples of
-held-out scenes {metrics["info"]["val_scenes"]}. The paper: 29.23 px RMSE on 224 x 224.</p>
+held-out scenes {metrics["info"]["val_scenes"]}.{_labels_words(metrics["info"])} The paper:
+29.23 px RMSE on 224 x 224.</p>
 <h2>Loss curves</h2><img src="{png_uri(curves)}" alt="loss curves">
 <h2>Validation (last epoch)</h2><table>{rows}</table>
 <h2>Validation samples</h2>{_samples(model, val_ds, cfg, cam_wh, device)}

@@ -639,6 +639,7 @@ def _train(
             {k: r[k] for k in ("run_dir", "dataset_hash", "samples", "blocked_rate")} for r in extra
         ],
         "val_blocked_rate": float(blocked[val_idx].mean()) if val_idx.size else None,
+        "labels": label_meaning(man),
         "weights_loaded": loaded,
         "train": cfg.model_dump(mode="json"),
         "device": str(device),

@@ -69,7 +69,9 @@ def test_the_run_writes_metrics_checkpoints_model_and_qa(trained, fake_run):
     assert (out / "checkpoints" / "last.pt").is_file() and (out / "model.pt").is_file()
     png = (out / "qa" / "loss_curves.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "loss curves" in (out / "qa" / "index.html").read_text()
+    page = (out / "qa" / "index.html").read_text()
+    assert "loss curves" in page
+    assert info["labels"]["count"] == "pixels" and "N counting unseen pixels" in page
     assert not list(out.rglob(".*.tmp*"))  # atomic writes leave no temporaries
 
 
