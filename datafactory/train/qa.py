@@ -19,6 +19,7 @@ import torch
 from matplotlib.axes import Axes
 from matplotlib.ticker import MaxNLocator
 
+from datafactory.manifest import LabelsSection
 from datafactory.reporting import charts
 from datafactory.reporting.html import png_uri
 from datafactory.reporting.images import crosshairs, depth_bgr
@@ -219,8 +220,8 @@ def _labels_words(info: dict) -> str:
     lab = info.get("labels")
     if not lab:
         return ""
-    what = "surface voxels" if lab.get("count") == "voxels" else "pixels"
-    return f" Labels: {html.escape(str(lab.get('method')))}, N counting unseen {what}."
+    what = LabelsSection.model_validate({"count": lab["count"]}).counted
+    return f" Labels: {html.escape(str(lab['method']))}, N counting unseen {what}."
 
 
 def write_qa(

@@ -460,13 +460,11 @@ def label_meaning(manifest: Mapping[str, Any]) -> dict[str, Any]:
     return got
 
 
-def extra_runs(
-    cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, Any] | None = None
-) -> list[dict]:
+def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, Any]) -> list[dict]:
     """``[train] extra_runs``, each read and checked: its run dir, dataset hash, sample
-    count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``, or,
-    given the run's :func:`label_meaning`, when its labels mean something else: pixel
-    counts joined to voxel counts would teach two answers for one image)."""
+    count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``, or
+    when its labels mean something else than ``labels``, the run's :func:`label_meaning`:
+    pixel counts joined to voxel counts would teach two answers for one image)."""
     out = []
     for r in cfg.extra_runs:
         index = read_index(r)
@@ -478,7 +476,7 @@ def extra_runs(
                 f"on {cam_wh[0]} x {cam_wh[1]}"
             )
         theirs = label_meaning(index["manifest"])
-        if labels is not None and theirs != dict(labels):
+        if theirs != dict(labels):
             diff = ", ".join(
                 f"{k} = {theirs.get(k)!r} (the run's {labels.get(k)!r})"
                 for k in LABEL_MEANING
@@ -623,7 +621,8 @@ def _train(
         say(f"resuming {out} after epoch {ck['epoch']}")
     out.mkdir(parents=True, exist_ok=True)
     blocked = blocked_flags(run_dir)
-    extra = extra_runs(cfg, cam_wh, label_meaning(man))
+    labels = label_meaning(man)
+    extra = extra_runs(cfg, cam_wh, labels)
     info = {
         "run_dir": str(run_dir.resolve()),
         "dataset_hash": index["manifest_hash"],
@@ -639,7 +638,7 @@ def _train(
             {k: r[k] for k in ("run_dir", "dataset_hash", "samples", "blocked_rate")} for r in extra
         ],
         "val_blocked_rate": float(blocked[val_idx].mean()) if val_idx.size else None,
-        "labels": label_meaning(man),
+        "labels": labels,
         "weights_loaded": loaded,
         "train": cfg.model_dump(mode="json"),
         "device": str(device),

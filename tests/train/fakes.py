@@ -64,7 +64,8 @@ def make_fake_run(
 ) -> Path:
     """``out`` as a finished run: one shard per scene, ``per_scene`` samples each, every
     4th one blocked. ``with_blocked``: the shards hold the ``blocked`` array (else only
-    ``candidate_valid``, as shards made before it); ``split``: dataset.json's scene split; ``labels``: its manifest's ``[labels]``."""
+    ``candidate_valid``, as shards made before it); ``split``: dataset.json's scene split;
+    ``labels``: its manifest's ``[labels]``."""
     rng = np.random.default_rng(np.random.SeedSequence(seed))
     man = parse_manifest(
         {
