@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -54,6 +54,9 @@ class Move:
     path_m : (K + 1, 3) float64 the positions flown through, the start first.
     arrived : within the tolerances of the commanded pose (always, under ``kinematic``).
     physics_steps : physics steps taken (0 under ``kinematic``).
+    velocity_mps : (3,) float64 the body's world velocity at the move's end (zeros under
+        ``kinematic``, whose camera does not move while it captures).
+    yaw_rate_rps : the body's yaw rate at the move's end (radians per second, + = left).
     """
 
     pose: Pose
@@ -62,6 +65,8 @@ class Move:
     path_m: F64
     arrived: bool
     physics_steps: int
+    velocity_mps: F64 = field(default_factory=lambda: np.zeros(3))
+    yaw_rate_rps: float = 0.0
 
 
 class Dynamics(Protocol):

@@ -239,6 +239,10 @@ class FlightSim:
         self.sim_s: list[float] = []
         self.sim0_s = 0.0
         self.physics_steps = 0
+        self.velocity_mps = np.zeros(3)
+        """The body's world velocity (m/s) when the current capture was taken (zeros under
+        ``kinematic``); ``yaw_rate_rps`` its yaw rate: what a capture's motion blur reads."""
+        self.yaw_rate_rps = 0.0
 
     def _capture(self) -> tuple[Observation, int, int, int]:
         frame = self.renderer.render(self.intr, self.pose)
@@ -284,6 +288,7 @@ class FlightSim:
             self.sim_s.append(time.perf_counter() - t0)
             return StepResult(self.obs, 0, 0, 0, reason, bbox, contact, nxt)
         self.pose = move.pose
+        self.velocity_mps, self.yaw_rate_rps = move.velocity_mps, move.yaw_rate_rps
         self.steps += 1
         obs, nv, ns, npaint = self._capture()
         self.obs = obs
