@@ -13,6 +13,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,6 +40,9 @@ from datafactory.render import Renderer, estimate_bytes, make_renderer
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.seeding import Stage, rng_for, seed_tuple
 from datafactory.types import F32, F64
+
+if TYPE_CHECKING:
+    from datafactory.stages.capture import Capture
 from datafactory.version import code_version
 
 Progress = Callable[[int], None]
@@ -352,7 +356,43 @@ def spawn_keys(man: Manifest, shard_id: int, scene_id: int) -> dict[str, list[in
         keys["scene"] = list(seed_tuple(man.run.seed, Stage.SCENE, scene_id, 0)[1:])
     if man.scenes.draw == "random":
         keys["scene_draw"] = list(seed_tuple(man.run.seed, Stage.SCENE, shard_id, SCENE_DRAW)[1:])
+    if man.camera.noise.on:  # a prefix: sample i's sensor noise is (CAPTURE, shard, i)
+        keys["sensor"] = [int(Stage.CAPTURE), int(shard_id)]
     return keys
+
+
+def sensor_capture(man: Manifest, cap: Capture, intr: Intrinsics, shard_id: int) -> Capture:
+    """``cap`` as the sensor reads it (``[camera.noise]``, :func:`datafactory.render.sensor.
+    observe`): sample i's noise from ``rng_for(seed, Stage.CAPTURE, shard, i)``, so a shard's
+    captures are the same whichever worker makes them. ``cap`` itself when every model is
+    off. The factory's camera is still during its exposure, so it is never blurred.
+
+    A shard stores this observation; its labels are computed from the exact capture
+    (the simulator's depth, as the paper's labels are), so noise never changes a label."""
+    cfg = man.camera.noise
+    if not cfg.on:
+        return cap
+    from datafactory.render.sensor import observe
+    from datafactory.stages.capture import Capture
+
+    rgb, depth = [], []
+    for i in range(len(cap.pose)):
+        rng = rng_for(man.run.seed, Stage.CAPTURE, shard_id, i)
+        c, d = observe(cap.rgb[i], cap.depth_m[i], intr, cap.pose[i, :3, :3], cfg, rng)
+        rgb.append(c)
+        depth.append(d)
+    return Capture(np.stack(rgb), np.stack(depth), cap.pose)
+
+
+def exact_capture(man: Manifest, renderer: Renderer, intr: Intrinsics, cap: Capture) -> Capture:
+    """The exact capture behind a stored one: the stored one itself, or, when the shard
+    stores a noisy observation (``[camera.noise]``), the views rendered again at its poses
+    (the same bytes as the capture its labels were computed from)."""
+    if not man.camera.noise.on:
+        return cap
+    from datafactory.stages.capture import capture
+
+    return capture(renderer, intr, cap.pose)
 
 
 _POSE_FILES: dict[tuple[str, str], PoseFile] = {}
@@ -443,10 +483,11 @@ def compute_shard(
 
     t0 = time.perf_counter()
     cap = capture(renderer, intr, draws.poses)
+    seen = sensor_capture(man, cap, intr, shard_id)
     timings["capture_s"] = time.perf_counter() - t0
     arrays: dict[str, np.ndarray] = {
-        "rgb": cap.rgb,
-        "depth": cap.depth_m,
+        "rgb": seen.rgb,
+        "depth": seen.depth_m,
         "pose": cap.pose,
         "scene_id": np.full(n, scene_id, np.int32),
         "intrinsics": intr.K,
@@ -510,16 +551,19 @@ def relabel_shard(plan: RunPlan, shard_id: int, progress: Progress | None = None
     """(Re)compute the labels of one complete shard from its stored captures and rewrite
     it (``datafactory label``); returns its manifest record.
 
-    The captures are the shard's own, so the labels equal those of a run that labelled
-    it from the start; the record keeps the shard's metadata, adding the label counts.
+    The captures are the shard's own (rendered again from its poses when it stores a
+    noisy observation: :func:`exact_capture`), so the labels equal those of a run that
+    labelled it from the start; the record keeps the shard's metadata, adding the label
+    counts.
     """
     from datafactory.io.shard import open_shard, read_array
     from datafactory.stages.capture import Capture
 
     group = open_shard(plan.shards_dir, shard_id)
     arrays = {k: read_array(group, k) for k in group.array_keys()}
-    cap = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
     renderer = renderer_for(plan, int(arrays["scene_id"][0]))
+    stored = Capture(arrays["rgb"], arrays["depth"], arrays["pose"])
+    cap = exact_capture(plan.manifest, renderer, plan.intrinsics, stored)
     lab, stats = label_capture(
         renderer, plan.intrinsics, cap, LabelConfig.of(plan.manifest), progress=progress
     )
@@ -584,9 +628,14 @@ class FinishedRun:
         return self.ds[i]
 
     def capture(self, i: int) -> tuple[int, F32, Pose]:
-        """(scene id, (H, W) float32 depth, capture pose) of sample ``i``."""
+        """(scene id, (H, W) float32 exact depth, capture pose) of sample ``i``: the depth
+        its labels were computed from (rendered again when the run stores a noisy
+        observation, ``[camera.noise] depth``)."""
         s = self.ds.get(i, ("scene_id", "depth", "pose"))
-        return int(s["scene_id"]), np.asarray(s["depth"], np.float32), Pose(np.asarray(s["pose"]))
+        scene_id, pose = int(s["scene_id"]), Pose(np.asarray(s["pose"]))
+        if self.man.camera.noise.depth:
+            return scene_id, self.renderer(scene_id).render_depth(self.intr, pose), pose
+        return scene_id, np.asarray(s["depth"], np.float32), pose
 
     def write_audit(self, name: str, arrays: dict[str, np.ndarray], summary: dict) -> None:
         self.run_dir.write_audit(name, arrays, summary)
