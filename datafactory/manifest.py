@@ -215,9 +215,10 @@ class CameraNoise(_Strict):
     depth_sigma_k_per_m: Annotated[float, Strict(), Field(ge=0, le=1.0)] = 0.0019
     depth_z0_m: Annotated[float, Strict(), Field(ge=0, le=100.0)] = 0.4
     edge_jump_rel: Annotated[float, Strict(), Field(gt=0, le=10.0)] = 0.05
-    """A pixel with a 4-neighbour nearer by more than this fraction of its own depth lies
-    on the far side of a discontinuity (the shadow a structured-light projector or the
-    occluded band a stereo pair cannot match)."""
+    """A pixel lies on the far side of a discontinuity (the shadow of a structured-light
+    projector, the band a stereo pair cannot match) when a 4-neighbour is nearer than the
+    surface through the pixel predicts by more than this fraction, in inverse depth
+    (:func:`datafactory.render.sensor.far_side_of_edge`)."""
     edge_dropout: Fraction = 1.0
     """The chance that such a pixel returns nothing."""
     grazing_start_deg: Annotated[float, Strict(), Field(ge=0, le=90.0)] = 70.0

@@ -263,6 +263,44 @@ def _labels_text(lab: dict) -> str:
     )
 
 
+def sensor_text(noise: dict) -> str | None:
+    """What the sensor models of ``[camera.noise]`` (resolved) did to the stored captures,
+    with their formulas and parameters (:mod:`datafactory.render.sensor`); None when every
+    model is off (the captures are the exact renders)."""
+    parts = []
+    if noise.get("depth"):
+        parts.append(
+            "depth: axial Gaussian noise of std sigma(z) = "
+            f"{noise.get('depth_sigma0_m')} m + {noise.get('depth_sigma_k_per_m')} /m x "
+            f"(z - {noise.get('depth_z0_m')} m)^2 (z along the optical axis; Nguyen et al. "
+            "2012's Kinect model at the defaults), and no return (0) on the far side of "
+            "depth edges (a 4-neighbour nearer than the surface predicts by more than "
+            f"{noise.get('edge_jump_rel')} in relative inverse depth, "
+            f"with probability {noise.get('edge_dropout')}) and at grazing incidence "
+            f"(probability rising linearly from 0 at {noise.get('grazing_start_deg')} to 1 "
+            "at 90 degrees)"
+        )
+    if noise.get("rgb"):
+        parts.append(
+            "RGB: shot noise (Poisson, "
+            f"{noise.get('rgb_full_well_e')} electrons at white) and Gaussian read noise "
+            f"({noise.get('rgb_read_noise_e')} electrons) in linear light, std(x) = sqrt(x FW "
+            "+ r^2) / FW, then sRGB encoded and rounded to 8 bits"
+        )
+    if float(noise.get("exposure_s", 0.0) or 0.0) > 0:
+        parts.append(
+            f"motion blur over a {noise.get('exposure_s')} s exposure (none here: the "
+            "factory's camera is still)"
+        )
+    if not parts:
+        return None
+    return (
+        "; ".join(parts)
+        + ". The labels were computed from the exact depth (rendered again by `datafactory "
+        "label`); the stored `rgb` and `depth` are the noisy observation"
+    )
+
+
 def card_text(
     index: dict,
     records: list[dict],
@@ -349,6 +387,11 @@ def card_text(
         f"- poses: {_poses_text(man.get('poses', {}))}",
         f"- labels: {_labels_text(lab)}",
         f"- render backend: {man.get('render', {}).get('backend', '?')}",
+    ]
+    sensor = sensor_text(cam.get("noise") or {})
+    if sensor is not None:  # a card of exact captures reads as before
+        lines.append(f"- sensor noise (`[camera.noise]`): {sensor}")
+    lines += [
         "",
         "## Counts and size",
         "",

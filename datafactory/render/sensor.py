@@ -38,10 +38,11 @@ focal length in pixels, B the baseline in metres; Keselman et al., "Intel RealSe
 Stereoscopic Depth Cameras", CVPR-W 2017: about 0.0025 /m for a D435).
 
 **Depth dropout** (``depth``): no return (depth 0) where a structured-light or stereo
-sensor gets none, decided on the exact depth: (a) on the far side of a discontinuity, a
-pixel with a 4-neighbour nearer by more than ``edge_jump_rel`` of its own z (the
-projector's shadow, the band one camera of a pair cannot see), with probability
-``edge_dropout``; (b) at grazing incidence, with probability ``clip((theta - theta0) / (90
+sensor gets none, decided on the exact depth: (a) on the far side of a discontinuity
+(the projector's shadow, the band one camera of a pair cannot see), with probability
+``edge_dropout``: a pixel with a 4-neighbour nearer than the surface through the pixel
+predicts by more than ``edge_jump_rel`` in relative inverse depth (:func:`far_side_of_edge`:
+inverse depth is affine on a plane, so a steep but smooth slope is no edge); (b) at grazing incidence, with probability ``clip((theta - theta0) / (90
 deg - theta0), 0, 1)`` (:func:`grazing_dropout_p`), theta the angle between the ray and the
 surface normal and ``theta0 = grazing_start_deg``. The normals come from the depth image
 itself (:func:`depth_normals`: the cross product of the back-projected points' differences
@@ -137,17 +138,37 @@ def cos_incidence(depth_m: F32, intr: Intrinsics) -> F64:
 
 
 def far_side_of_edge(z_m: F64, jump_rel: float) -> Bool:
-    """(H, W) bool: hits (z > 0) with a 4-neighbour hit nearer by more than ``jump_rel``
-    times their own z."""
+    """(H, W) bool: hits on the far side of a depth discontinuity. A hit p is, when a
+    4-neighbour q is nearer than the surface through p predicts by more than ``jump_rel``:
+    in inverse depth ``w = 1 / z``, which is affine in the pixel coordinates on any plane,
+    ``w_q - (2 w_p - w_q') > jump_rel w_p`` with q' the neighbour on p's other side (``w_p``
+    itself where q' is a miss or off the image). A slanted plane, whose neighbours differ a
+    lot but predictably, has no edge; an occluding contour's far side has."""
     z = np.asarray(z_m, np.float64)
-    near = np.where(z > 0, z, np.inf)
+    hit = z > 0
+    w = np.where(hit, 1.0 / np.where(hit, z, 1.0), np.nan)
     edge = np.zeros(z.shape, bool)
-    lim = jump_rel * z
-    edge[:, 1:] |= z[:, 1:] - near[:, :-1] > lim[:, 1:]
-    edge[:, :-1] |= z[:, :-1] - near[:, 1:] > lim[:, :-1]
-    edge[1:, :] |= z[1:, :] - near[:-1, :] > lim[1:, :]
-    edge[:-1, :] |= z[:-1, :] - near[1:, :] > lim[:-1, :]
-    return edge & (z > 0)
+    for axis in (0, 1):
+        for step in (1, -1):
+            q = _shifted(w, step, axis)  # the neighbour on one side
+            q2 = _shifted(w, -step, axis)  # the other side's
+            pred = np.where(np.isnan(q2), w, 2.0 * w - q2)
+            with np.errstate(invalid="ignore"):
+                edge |= (q > w) & (q - pred > jump_rel * w)
+    return edge & hit
+
+
+def _shifted(a: F64, step: int, axis: int) -> F64:
+    """``a`` at the neighbour ``step`` pixels along ``axis`` (NaN off the image)."""
+    out = np.full_like(a, np.nan)
+    n = a.shape[axis]
+    src, dst = [slice(None)] * 2, [slice(None)] * 2
+    if step > 0:
+        src[axis], dst[axis] = slice(step, n), slice(0, n - step)
+    else:
+        src[axis], dst[axis] = slice(0, n + step), slice(-step, n)
+    out[tuple(dst)] = a[tuple(src)]
+    return out
 
 
 def dropout_p(depth_m: F32, intr: Intrinsics, cfg: CameraNoise) -> F64:
