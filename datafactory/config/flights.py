@@ -70,6 +70,13 @@ class FlightsSection(BaseModel):
     """The teacher tests its move with the flight's collision rule (as ``nbv`` does) and
     takes its best safe candidate instead of a move that would end the flight
     (:class:`~datafactory.flights.policies.Teacher`); false: the plain labels."""
+    forward_checks_moves: Annotated[bool, Strict()] = True
+    """``forward`` also tests its move with the flight's collision rule (the swept body
+    against the mesh and the objects' boxes, as the teacher and ``nbv`` do) before it
+    flies it, and falls back to its deepest pixel, then blocked, where that fails
+    (:class:`~datafactory.flights.policies.Forward`); false: the depth camera alone (the
+    validity rule at its pixel, the body's sweep through the points the depth shows),
+    which crosses the boxes no depth shows."""
     model_goto: Literal["regressed", "best_candidate"] = "regressed"
     """Where a ``model:`` pilot flies. ``regressed``: the pixel net's Goto (the paper's;
     trained toward the labels' weighted mean of the candidates, so between two good moves
@@ -135,7 +142,16 @@ class FlightsSection(BaseModel):
     ``drone_radius_m`` from every surface (``[poses] body_radius_m``)."""
     drone_radius_m: Annotated[float, Strict(), Field(gt=0, le=5.0)] = 0.1
     """Radius of the drone's body under ``dynamics = "pybullet"`` (a Crazyflie's collision
-    cylinder is 0.06 m; 0.1 m leaves room for a prop guard)."""
+    cylinder is 0.06 m; 0.1 m leaves room for a prop guard). Every pilot's move check and
+    the flight's collision rule sweep a sphere of this radius plus the controller's
+    tracking bound along each move (:func:`datafactory.flights.dynamics.sweep_radius_m`)."""
+    max_speed_mps: Annotated[float, Strict(), Field(gt=0, le=50.0)] = 2.0
+    max_accel_mps2: Annotated[float, Strict(), Field(gt=0, le=50.0)] = 3.0
+    """Under ``dynamics = "pybullet"`` each command is flown as a minimum-jerk reference
+    trajectory along the straight segment to the commanded pose (AirSim's
+    ``moveToPositionAsync(..., velocity)`` in spirit), timed so that its peak speed and
+    peak acceleration stay within these; the controller tracks it
+    (:class:`datafactory.flights.dynamics.Quadrotor`)."""
 
     @model_validator(mode="after")
     def _unique(self) -> FlightsSection:

@@ -27,16 +27,17 @@ import numpy as np
 from datafactory.camera import Pose
 from datafactory.config import derive
 from datafactory.config.flights import FlightsSection
-from datafactory.flights.dynamics import make_dynamics
-from datafactory.flights.motion import Collider, Command, next_pose, turn_toward_deeper_half
+from datafactory.flights.dynamics import flight_collider, make_dynamics
+from datafactory.flights.motion import Command, next_pose, turn_toward_deeper_half
 from datafactory.flights.painted import PaintedSurface, surface_probes
 from datafactory.flights.policies import Observation, make_policy, model_spec
-from datafactory.flights.scene import per_scene, scene_boxes, scene_voxels
+from datafactory.flights.scene import per_scene, scene_voxels
 from datafactory.flights.starts import start_pose, target_point
 from datafactory.flights.voxels import VoxelMap
 from datafactory.io.atomic import write_npz
 from datafactory.manifest import Manifest
 from datafactory.pipeline import RunPlan, renderer_for
+from datafactory.render.sensor import observe
 from datafactory.seeding import Stage, rng_for
 from datafactory.types import F64
 
@@ -45,6 +46,9 @@ PROBE_SLOT = 2
 slot 2); slots 0 and 1 are the start and target (:mod:`datafactory.flights.starts`)."""
 POLICY_SLOT0 = 3
 """A policy's generator: slot ``3 + crc32(name)``."""
+SENSOR_SLOT0 = 2**33
+"""The sensor noise of a flight's capture k (the start is 0): slot ``2**33 + k``, above
+every policy's slot (``3 + crc32`` < 2**32 + 3)."""
 
 FLIGHT_FORMAT = 2
 """2: ``blocked`` per command and the end reasons ``bbox``, ``contact`` and ``blocked``
@@ -194,13 +198,7 @@ class FlightSim:
         self.target = target_point(self.renderer, man, mode, self.pose.t, index)
         self.vox = scene_voxels(self.renderer.scene, self.fc.voxel_m)
         self.vmap = VoxelMap(self.vox, self.fc.ray_stride)
-        self.collider = Collider.for_start(
-            self.renderer,
-            scene_boxes(self.renderer.scene),
-            self.pose.t,
-            self.fc.collision,
-            self.fc.collision_margin_m,
-        )
+        self.collider = flight_collider(self.renderer, self.fc, self.pose.t)
         self.dynamics.start(self.pose, self.collider)
         self.painter = None
         if self.fc.painted_samples:
@@ -245,10 +243,29 @@ class FlightSim:
         self.yaw_rate_rps = 0.0
 
     def _capture(self) -> tuple[Observation, int, int, int]:
+        """Render the current pose: the voxel map and the paint probes measure what the view
+        covers from the exact depth (the flight's metrics); the pilot's observation is what
+        the sensor reads (``[camera.noise]``, :func:`~datafactory.render.sensor.observe`,
+        blurred by the body's motion during the exposure), from capture ``steps``'s own
+        generator ``rng_for(seed, FLIGHTS, index, SENSOR_SLOT0 + steps)``."""
         frame = self.renderer.render(self.intr, self.pose)
         nv, ns = self.vmap.integrate(frame.depth_m, self.intr, self.pose)
         npaint = self.painter.add(frame.depth_m, self.pose) if self.painter is not None else 0
-        obs = Observation(frame.rgb, frame.depth_m, self.pose.T_world_cam, self.intr, self.steps)
+        rgb, depth = frame.rgb, frame.depth_m
+        noise = self.man.camera.noise
+        if noise.on:
+            rng = rng_for(self.man.run.seed, Stage.FLIGHTS, self.index, SENSOR_SLOT0 + self.steps)
+            rgb, depth = observe(
+                rgb,
+                depth,
+                self.intr,
+                self.pose.R,
+                noise,
+                rng,
+                self.velocity_mps,
+                self.yaw_rate_rps,
+            )
+        obs = Observation(rgb, depth, self.pose.T_world_cam, self.intr, self.steps)
         return obs, nv, ns, npaint
 
     def reset(self) -> tuple[Observation, int, int, int]:

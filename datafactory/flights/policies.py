@@ -33,15 +33,15 @@ from datafactory.config import derive
 from datafactory.config.registry import POLICIES
 from datafactory.errors import DatafactoryError
 from datafactory.flights.config import FlightsSection
+from datafactory.flights.dynamics import flight_collider, sweep_radius_m
 from datafactory.flights.motion import (
     Collider,
     Command,
     move_direction,
     next_pose,
-    segment_crosses_boxes,
     sweep_clear,
 )
-from datafactory.flights.scene import scene_boxes, scene_voxels
+from datafactory.flights.scene import scene_voxels
 from datafactory.flights.voxels import VoxelMap
 from datafactory.labels import LabelConfig, label_sample
 from datafactory.labels.weighting import fallback_pixel
@@ -209,13 +209,7 @@ class MoveCheck:
 
     def ends_flight(self, pose: Pose, cmd: Command) -> bool:
         if self.collider is None:
-            self.collider = Collider.for_start(
-                self.renderer,
-                scene_boxes(self.renderer.scene),
-                pose.t,
-                self.fc.collision,
-                self.fc.collision_margin_m,
-            )
+            self.collider = flight_collider(self.renderer, self.fc, pose.t)
         nxt = next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
         return self.collider.ends_flight(*self.collider.check(pose.t, nxt.t))
 
@@ -305,20 +299,42 @@ class RandomPixels:
 
 
 class Forward:
-    """The centre pixel; when that move would collide (its depth is under ``step_m`` plus
-    the clearance, the labeller's validity rule), Goto and Lookat go to the deepest pixel
-    (of the centre row in the 2D mode, where a level flight goes). Blocked when that move
-    would collide too (the whole view, or row, is that close)."""
+    """The centre pixel; when that move would collide, Goto and Lookat go to the deepest
+    pixel (of the centre row in the 2D mode, where a level flight goes). Blocked when that
+    move would collide too (the whole view, or row, is that close).
 
-    def __init__(self, step_m: float, clearance_m: float, level: bool) -> None:
-        self.step_m, self.clearance_m, self.level = step_m, clearance_m, level
+    A move collides when it fails the labeller's validity rule on the depth camera (the
+    depth at its pixel is under ``step_m`` plus the clearance) or, for a body, when
+    ``radius_m`` swept along it meets a point the depth shows; with ``check`` (``[flights]
+    forward_checks_moves``), also when it fails the flight's own collision rule (the
+    swept body against the mesh and the objects' boxes, as the teacher and ``nbv`` test
+    theirs): a box's inside, or a surface beside the body outside the view, is no
+    depth camera's to see."""
+
+    def __init__(
+        self,
+        step_m: float,
+        clearance_m: float,
+        level: bool,
+        radius_m: float = 0.0,
+        check: MoveCheck | None = None,
+    ) -> None:
+        self.depth = DepthCheck(step_m, clearance_m, level, radius_m)
+        self.check = check
+
+    def _clear(self, obs: Observation, px: np.ndarray, pose: Pose) -> bool:
+        if not self.depth.clear(obs.depth_m, px, obs.intr, pose):
+            return False
+        return self.check is None or not self.check.ends_flight(pose, Command.pixels(px, px))
 
     def command(self, obs: Observation) -> Command:
-        check = DepthCheck(self.step_m, self.clearance_m, self.level)
+        pose = Pose(obs.pose)
         centre = np.array([obs.intr.cx, obs.intr.cy], np.float32)
-        if check.ok(obs.depth_m, centre):
+        if self._clear(obs, centre, pose):
             return Command.pixels(centre, centre.copy())
-        return check.fallback(obs.depth_m, obs.intr, Pose(obs.pose))
+        cmd = deepest(obs.depth_m, obs.intr, self.depth.level)
+        assert cmd.goto_px is not None
+        return Command(cmd.goto_px, cmd.lookat_px, blocked=not self._clear(obs, cmd.goto_px, pose))
 
 
 class NextBestView:
@@ -399,46 +415,25 @@ class NextBestView:
         return next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
 
     def _ends_flight(self, pose: Pose, nxt: list[Pose]) -> list[bool]:
-        """Per action, whether its move ends the flight: :meth:`Collider.check` and
-        :meth:`Collider.ends_flight`, with the contact rays of every move cast in one call
-        (each ray's hit is the same in any batch; the box test and each ray are computed
-        by ``check``'s own expressions)."""
+        """Per action, whether its move ends the flight: the flight's own rule
+        (:meth:`Collider.check_many`, every move in one call, each answered as alone, and
+        :meth:`Collider.ends_flight`); a turn in place never does."""
         c = self.collider
         assert c is not None
         moves = [i for i, cmd in enumerate(self.actions) if cmd.goto_px is not None]
-        bbox = {
-            i: bool(segment_crosses_boxes(pose.t, nxt[i].t, c.boxes).any())
-            if len(c.boxes)
-            else False
-            for i in moves
-        }
-        contact = dict.fromkeys(moves, False)
-        rays: list[tuple[int, float, F64]] = []
-        for i in moves:
-            d = np.asarray(nxt[i].t, np.float64) - np.asarray(pose.t, np.float64)
-            length = float(np.linalg.norm(d))
-            if length > 0:
-                rays.append((i, length, d / length))
-        if rays:
-            hits = c.renderer.cast(
-                np.asarray(pose.t, np.float64)[None], np.stack([r[2] for r in rays])
-            )
-            for k, (i, length, _) in enumerate(rays):
-                contact[i] = bool(hits.t_m[k] <= length)
-        return [i in bbox and c.ends_flight(bbox[i], contact[i]) for i in range(len(self.actions))]
+        out = [False] * len(self.actions)
+        if moves:
+            bbox, contact = c.check_many(pose.t, np.stack([nxt[i].t for i in moves]))
+            for k, i in enumerate(moves):
+                out[i] = c.ends_flight(bool(bbox[k]), bool(contact[k]))
+        return out
 
     def observe(self, obs: Observation) -> Pose:
         """Take in a capture: the collision test at the flight's start (its enclosures are
         known then), the capture into the map. Returns its pose."""
         pose = Pose(obs.pose)
         if self.collider is None:
-            self.collider = Collider.for_start(
-                self.renderer,
-                scene_boxes(self.renderer.scene),
-                pose.t,
-                self.fc.collision,
-                self.fc.collision_margin_m,
-            )
+            self.collider = flight_collider(self.renderer, self.fc, pose.t)
         self.map.integrate(obs.depth_m, obs.intr, pose)
         return pose
 
@@ -492,7 +487,11 @@ def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: s
 
 
 def _forward(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return Forward(man.flights.step_m, man.poses.clearance_m, level=mode == "2d")
+    fc = man.flights
+    check = None
+    if fc.forward_checks_moves:
+        check = MoveCheck(renderer, _intr(man), fc, man.camera.fov_deg, mode == "2d")
+    return Forward(fc.step_m, man.poses.clearance_m, mode == "2d", sweep_radius_m(fc), check)
 
 
 # POLICIES (datafactory.config.registry): built-in policy name -> one of the factories above.
@@ -591,7 +590,8 @@ def make_policy(
         if man.flights.model_checks_moves:
             fc = man.flights
             clearance = man.poses.clearance_m + fc.model_check_margin_m
-            check = DepthCheck(fc.step_m, clearance, mode == "2d", fc.model_check_radius_m)
+            radius = max(fc.model_check_radius_m, sweep_radius_m(fc))  # at least the body's
+            check = DepthCheck(fc.step_m, clearance, mode == "2d", radius)
         model = load_model(name)
         best = man.flights.model_goto == "best_candidate"
         if best and not model.has_candidate_head:

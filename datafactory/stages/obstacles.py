@@ -99,37 +99,102 @@ def scene_boxes(scene: SceneMesh) -> F64:
     return per_scene(scene, ("boxes",), lambda: object_boxes(scene.vertices, scene.faces))
 
 
+SWEEP_STEP_M = 0.01
+"""Spacing of the points at which :meth:`Collider.check` measures a swept body's clearance.
+The distance to a mesh changes by at most the distance moved (it is 1-Lipschitz), so a
+point that keeps ``radius + SWEEP_STEP_M / 2`` clears every point within half a step of
+it: the test is exact up to half a centimetre, and never lets a touching path through."""
+
+
+def grown_boxes(boxes: F64, by_m: float) -> F64:
+    """(B, 2, 3) ``boxes`` grown by ``by_m`` on every side (a sphere of that radius meets a
+    box only if its centre lies in the box grown by it: conservative at edges and corners)."""
+    out = np.array(boxes, np.float64, copy=True)
+    out[:, 0] -= by_m
+    out[:, 1] += by_m
+    return out
+
+
 @dataclass(frozen=True)
 class Collider:
-    """The collision test of one flight.
+    """The collision rule of one flight: what every pilot's move check and the flight
+    itself ask of a move. One place decides it.
 
     boxes : (B, 2, 3) float64 obstacle boxes (enclosures of the start left out, margin
-    added); rule : ``"bbox"`` or ``"contact"`` (which one ends a flight).
+    added); rule : ``"bbox"`` or ``"contact"`` (which one ends a flight); radius_m : the
+    swept body's radius (the drone's body plus its controller's tracking bound,
+    :func:`datafactory.flights.dynamics.sweep_radius_m`; 0 for the paper's point camera).
+
+    A move from ``p0`` to ``p1`` is the sphere of ``radius_m`` swept along the segment, the
+    path the drone's reference trajectory follows. It *touches the mesh* when the sweep
+    comes within ``radius_m`` of a surface (radius 0: the segment's ray cast meets the mesh
+    within its length) and *crosses a box* when the segment meets a box grown by
+    ``radius_m`` (:func:`grown_boxes`).
     """
 
     renderer: Renderer
     boxes: F64
     rule: str
+    radius_m: float = 0.0
 
     @staticmethod
     def for_start(
-        renderer: Renderer, boxes: F64, start: F64, rule: str, margin_m: float
+        renderer: Renderer,
+        boxes: F64,
+        start: F64,
+        rule: str,
+        margin_m: float,
+        radius_m: float = 0.0,
     ) -> Collider:
         keep = boxes[~boxes_containing(boxes, start)].copy()
         keep[:, 0] -= margin_m
         keep[:, 1] += margin_m
-        return Collider(renderer, keep, rule)
+        return Collider(renderer, keep, rule, float(radius_m))
 
     def check(self, p0: F64, p1: F64) -> tuple[bool, bool]:
         """(the move crosses an obstacle's bounding box, the move touches the mesh)."""
-        bbox = bool(segment_crosses_boxes(p0, p1, self.boxes).any()) if len(self.boxes) else False
-        d = np.asarray(p1, np.float64) - np.asarray(p0, np.float64)
-        length = float(np.linalg.norm(d))
-        contact = False
-        if length > 0:
-            hits = self.renderer.cast(np.asarray(p0, np.float64)[None], (d / length)[None])
-            contact = bool(hits.t_m[0] <= length)
-        return bbox, contact
+        bbox, contact = self.check_many(p0, np.asarray(p1, np.float64)[None])
+        return bool(bbox[0]), bool(contact[0])
+
+    def check_many(self, p0: F64, ends: F64) -> tuple[Bool, Bool]:
+        """:meth:`check` of the moves ``p0`` (3,) -> ``ends[k]`` (K, 3), batched: (K,) bool
+        box crossings, (K,) bool contacts. Each move's answer is the one it gets alone."""
+        p0 = np.asarray(p0, np.float64)
+        ends = np.asarray(ends, np.float64).reshape(-1, 3)
+        k = len(ends)
+        boxes = grown_boxes(self.boxes, self.radius_m) if self.radius_m > 0 else self.boxes
+        bbox = np.zeros(k, bool)
+        if len(boxes):
+            bbox = np.array([bool(segment_crosses_boxes(p0, e, boxes).any()) for e in ends], bool)
+        d = ends - p0
+        # per move, as a move alone computes it (a batched norm may round differently)
+        length = np.array([float(np.linalg.norm(x)) for x in d], np.float64)
+        contact = np.zeros(k, bool)
+        moving = np.flatnonzero(length > 0)
+        if not len(moving):
+            return bbox, contact
+        if self.radius_m <= 0:
+            dirs = np.stack([d[i] / length[i] for i in moving])
+            hits = self.renderer.cast(p0[None], dirs)
+            contact[moving] = [bool(t <= length[i]) for t, i in zip(hits.t_m, moving, strict=True)]
+            return bbox, contact
+        return bbox, self._sweep_contacts(p0, ends, length)
+
+    def _sweep_contacts(self, p0: F64, ends: F64, length: F64) -> Bool:
+        """(K,) bool: the sphere of ``radius_m`` swept from ``p0`` to each end comes within
+        ``radius_m`` of the mesh. Measured at points ``SWEEP_STEP_M`` apart along each move
+        (the last at its end; the body's own position, ``p0``, is not asked: the body is
+        there), each of which must keep ``radius_m + SWEEP_STEP_M / 2`` from every surface."""
+        n = np.maximum(np.ceil(length / SWEEP_STEP_M).astype(np.int64), 1)
+        owner = np.repeat(np.arange(len(ends)), n)
+        start = np.concatenate([[0], np.cumsum(n)[:-1]])
+        frac = (np.arange(int(n.sum())) - np.repeat(start, n) + 1) / np.repeat(n, n)
+        pts = p0[None] + frac[:, None] * (ends - p0)[owner]
+        close = self.renderer.distance(pts) < self.radius_m + SWEEP_STEP_M / 2
+        touch = np.zeros(len(ends), bool)
+        np.logical_or.at(touch, owner, close)
+        touch[length <= 0] = False
+        return touch
 
     def end_reason(self, bbox: bool, contact: bool) -> str | None:
         """Why the move ends the flight (``"bbox"`` or ``"contact"``), or None. A move

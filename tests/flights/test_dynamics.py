@@ -17,10 +17,16 @@ from datafactory.flights.dynamics import (
     CRAZYFLIE,
     DYNAMICS,
     Kinematic,
+    MIN_JERK_PEAK_ACCEL,
+    MIN_JERK_PEAK_RATE,
     PybulletDrone,
     body_rotation,
+    flight_collider,
     limit_thrust,
     make_dynamics,
+    min_jerk,
+    move_duration_s,
+    sweep_radius_m,
 )
 from datafactory.flights.fly import FlightSim, flight_path
 from datafactory.flights.motion import Collider, Command, object_boxes, yaw_matrix
@@ -58,7 +64,18 @@ def test_a_flight_across_an_open_room_arrives_within_the_tolerance():
         mv = drone.move(start, goal)
         assert mv.arrived and not mv.contact and not mv.bbox
         assert np.linalg.norm(mv.pose.t - goal.t) < CRAZYFLIE.arrive_m
-        assert mv.physics_steps < CRAZYFLIE.timeout_s * CRAZYFLIE.rate_hz
+        length = float(np.linalg.norm(goal.t - start.t))
+        fc = FlightsSection()
+        duration = move_duration_s(
+            length,
+            math.radians(40.0),
+            fc.max_speed_mps,
+            fc.max_accel_mps2,
+            math.radians(CRAZYFLIE.max_yaw_rate_dps),
+        )
+        # it arrived soon after its reference ended, not on the timeout
+        assert duration * CRAZYFLIE.rate_hz <= mv.physics_steps
+        assert mv.physics_steps < (duration + 0.5) * CRAZYFLIE.rate_hz
         # the camera looks where the command turned it, within the yaw tolerance and a
         # small tilt (the body still holds some thrust off the vertical)
         cos = float(mv.pose.R[:, 2] @ goal.R[:, 2])
@@ -66,6 +83,98 @@ def test_a_flight_across_an_open_room_arrives_within_the_tolerance():
         assert np.all(np.linalg.norm(np.diff(mv.path_m, axis=0), axis=1) < 0.05)  # 240 Hz
     finally:
         drone.close()
+
+
+def _segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    d = b - a
+    L2 = float(d @ d)
+    t = np.clip((points - a) @ d / L2, 0.0, 1.0) if L2 > 0 else np.zeros(len(points))
+    return np.linalg.norm(points - (a + t[:, None] * d), axis=1)
+
+
+def test_the_minimum_jerk_profile_has_its_documented_peaks():
+    T = 1.7
+    t = np.linspace(0.0, T, 20001)
+    s, ds, d2s = np.array([min_jerk(x, T) for x in t]).T
+    assert s[0] == 0.0 and s[-1] == pytest.approx(1.0) and ds[0] == 0.0 and d2s[0] == 0.0
+    assert np.all(np.diff(s) >= 0)  # never back, never beyond: no overshoot in the reference
+    assert ds.max() == pytest.approx(MIN_JERK_PEAK_RATE / T, rel=1e-6)
+    assert d2s.max() == pytest.approx(MIN_JERK_PEAK_ACCEL / T**2, rel=1e-4)
+    # the derivatives are the profile's (finite differences)
+    np.testing.assert_allclose(np.gradient(s, t)[100:-100], ds[100:-100], atol=1e-4)
+    assert min_jerk(T + 1.0, T) == (1.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(("speed", "accel"), [(2.0, 3.0), (3.0, 5.0)])
+def test_the_body_tracks_its_reference_within_the_documented_bound(speed, accel):
+    """Moves of every direction and length, turns among them and yaw-only moves: the body
+    never leaves the reference segment by more than ``tracking_bound_m``, ends within
+    ``arrive_m`` of the commanded point, and keeps the speed and acceleration limits (up
+    to what tracking adds)."""
+    start = cam_pose([3.0, 2.0, 1.5], yaw=0.0)
+    fc = FlightsSection(dynamics="pybullet", max_speed_mps=speed, max_accel_mps2=accel)
+    r = make_renderer("raycast", box_room(), threads=1)
+    drone = make_dynamics(r, fc)
+    drone.start(start, flight_collider(r, fc, start.t))
+    rng = np.random.default_rng(11)
+    pose, worst, dt = start, 0.0, 1.0 / CRAZYFLIE.rate_hz
+    try:
+        for i in range(30):
+            u = rng.normal(size=3)
+            length = 0.0 if i % 5 == 0 else rng.uniform(0.05, 1.5)
+            goal = np.clip(pose.t + length * u / np.linalg.norm(u), [1, 1, 0.5], [5, 3, 2.5])
+            mv = drone.move(pose, _to(pose, goal, rng.uniform(-1.6, 1.6)))
+            assert mv.arrived and not mv.contact and not mv.bbox
+            worst = max(worst, float(_segment_distance(mv.path_m, mv.path_m[0], goal).max()))
+            assert np.linalg.norm(mv.path_m[-1] - goal) < CRAZYFLIE.arrive_m
+            v = np.diff(mv.path_m, axis=0) / dt
+            assert np.linalg.norm(v, axis=1).max() < speed * 1.05
+            pose = mv.pose
+    finally:
+        drone.close()
+    assert worst <= CRAZYFLIE.tracking_bound_m
+    assert sweep_radius_m(fc) == fc.drone_radius_m + CRAZYFLIE.tracking_bound_m
+    assert sweep_radius_m(FlightsSection()) == 0.0  # kinematic: the paper's point
+
+
+def test_a_turn_in_place_is_a_yaw_only_move():
+    start = cam_pose([3.0, 2.0, 1.5], yaw=0.0)
+    drone, _ = _drone(box_room(), start)
+    try:
+        mv = drone.move(start, _to(start, start.t, math.radians(90.0)))
+        assert mv.arrived and not mv.contact
+        assert np.linalg.norm(mv.path_m - start.t, axis=1).max() < 0.01
+        yaw = math.degrees(math.atan2(mv.pose.R[1, 2], mv.pose.R[0, 2]))
+        assert yaw == pytest.approx(90.0, abs=CRAZYFLIE.arrive_deg + 0.5)
+        # the reference's yaw rate stays within the limit: a 90 degree turn takes its time
+        assert mv.physics_steps * (1.0 / CRAZYFLIE.rate_hz) >= 1.875 * 0.5 / 1.0 * 0.99
+    finally:
+        drone.close()
+
+
+def test_a_move_the_swept_rule_clears_never_touches_and_one_it_refuses_would():
+    """The one collision rule against the body: a move past the box at the body's radius
+    plus the tracking bound (and a centimetre) is cleared by the rule and flown by the
+    body without contact; a move whose body would graze the box is refused by the rule
+    and touches in pybullet."""
+    fc = FlightsSection(dynamics="pybullet", drone_radius_m=RADIUS_M)
+    sweep = sweep_radius_m(fc)
+    scene = room_with_box()  # box [2.5, 3.5] x [1.5, 2.5] x [0, 2]
+    for gap, touches in ((sweep + 0.015, False), (RADIUS_M * 0.6, True)):
+        start = cam_pose([2.0, 1.5 - gap, 1.0])
+        r = make_renderer("raycast", scene, threads=1)
+        rule = flight_collider(
+            r, FlightsSection(collision="contact", **fc.model_dump(exclude={"collision"})), start.t
+        )
+        drone = make_dynamics(r, fc)
+        drone.start(start, rule)
+        try:
+            goal = start.t + np.array([2.0, 0.0, 0.0])  # along the box's side, y = 1.5 - gap
+            assert rule.check(start.t, goal)[1] is touches
+            mv = drone.move(start, _to(start, goal))
+            assert mv.contact is touches
+        finally:
+            drone.close()
 
 
 def test_a_flight_into_a_wall_ends_by_pybullet_contact():
@@ -120,6 +229,8 @@ def test_a_pybullet_flight_captures_the_tilt_of_its_moves(plan_of):
         # a 2D flight's camera is level only up to the body's tilt
         tilt = math.degrees(math.acos(min(1.0, float(sim.pose.R[:, 1] @ level[:, 1]))))
         assert 0.0 < tilt < 10.0
+        # the flight's collision rule sweeps the body plus the tracking bound
+        assert sim.collider.radius_m == sweep_radius_m(sim.fc) > sim.fc.drone_radius_m
     finally:
         sim.close()
 

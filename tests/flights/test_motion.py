@@ -147,3 +147,47 @@ def test_a_swept_body_clears_a_far_wall_and_hits_a_near_one_or_a_low_ceiling():
     # what lies behind the start along the move never blocks it; no hit is open space
     assert sweep_clear(wall, intr, -fwd, 1.0, 0.3)
     assert sweep_clear(np.zeros_like(wall), intr, fwd, 1.0, 0.3)
+
+
+def test_the_swept_body_touches_exactly_when_it_comes_within_its_radius():
+    """A sphere of radius r swept past the box's face at a gap g touches when g < r and
+    keeps clear when g >= r + SWEEP_STEP_M / 2 (the test's stated tolerance); radius 0
+    is the segment's ray cast; a sweep ending at the face touches at its end only."""
+    from datafactory.stages.obstacles import SWEEP_STEP_M
+
+    scene = room_with_box()  # box [2.5, 3.5] x [1.5, 2.5] x [0, 2]
+    r = make_renderer("raycast", scene, threads=1)
+    boxes = object_boxes(scene.vertices, scene.faces)
+    radius = 0.15
+    for gap in (0.05, 0.14, 0.15 + SWEEP_STEP_M / 2 + 1e-6, 0.3):
+        p0 = np.array([2.0, 1.5 - gap, 1.0])
+        p1 = p0 + np.array([2.0, 0.0, 0.0])  # along the box's face y = 1.5
+        swept = Collider.for_start(r, boxes, p0, "contact", 0.0, radius)
+        point = Collider.for_start(r, boxes, p0, "contact", 0.0)
+        assert swept.check(p0, p1)[1] is (gap < radius), gap
+        assert point.check(p0, p1) == (False, False)  # the segment never meets the box
+        # the box grown by the radius is what the box rule tests
+        assert swept.check(p0, p1)[0] is (gap <= radius), gap
+    # a sweep toward the face stops being clear a radius before it
+    p0 = np.array([1.0, 2.0, 1.0])
+    swept = Collider.for_start(r, boxes, p0, "contact", 0.0, radius)
+    assert not swept.check(p0, np.array([2.5 - radius - SWEEP_STEP_M, 2.0, 1.0]))[1]
+    assert swept.check(p0, np.array([2.5 - radius + 0.01, 2.0, 1.0]))[1]
+    # a move of no length (a turn in place) never touches: the body is where it is
+    assert swept.check(p0, p0) == (False, False)
+
+
+def test_moves_checked_together_are_answered_as_alone():
+    scene = _room_with_rotated_box()
+    r = make_renderer("raycast", scene, threads=1)
+    boxes = object_boxes(scene.vertices, scene.faces)
+    rng = np.random.default_rng(4)
+    p0 = np.array([1.0, 1.0, 1.0])
+    ends = p0 + rng.uniform(-1.0, 3.0, (24, 3)) * [1.0, 1.0, 0.3]
+    ends[3] = p0  # a turn in place among them
+    for radius in (0.0, 0.12):
+        col = Collider.for_start(r, boxes, p0, "bbox", 0.0, radius)
+        bbox, contact = col.check_many(p0, ends)
+        alone = [col.check(p0, e) for e in ends]
+        assert [(bool(a), bool(b)) for a, b in zip(bbox, contact, strict=True)] == alone
+        assert contact.any() and not contact.all()
