@@ -48,7 +48,7 @@ bench: setup
 fly: setup
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke
 
-# The RGB explorer (issue 20, BENCHMARKS.md "The RGB explorer at scale"): 20,000 samples
+# The RGB explorer (recipes/train-explorer, `datafactory experiment train-explorer`): 20,000 samples
 # drawn like the flights' rooms, the two-stage training within the manifest's budget
 # (120,000 samples seen on both cores, about 87 minutes here), then flown from RGB beside
 # random and forward. Re-running resumes or keeps what is done.
@@ -59,7 +59,7 @@ train-explorer: setup
 	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k-pixel.toml --resume
 	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer-20k --policy random --policy forward --policy model:out/train-explorer-20k-model/model.pt
 
-# DAgger (issue 20): fly the train-explorer model in new scenes, label the states it flew
+# DAgger (recipes/dagger, `datafactory experiment dagger`): fly the train-explorer model in new scenes, label the states it flew
 # into with the teacher, train both nets further on them and the original data, fly it.
 dagger: setup
 	$(BIN)/datafactory fly manifests/dagger-fly.toml --out out/dagger-fly --workers 2 --policy model:out/train-explorer-20k-model/model.pt

@@ -46,4 +46,5 @@ nav:
   - Maintaining:
       - The manifest hash, and upgrading: upgrading.md
       - How the code is laid out: layout.md
+      - What changed the headline figures: changelog.md
       - Conventions: conventions.md

@@ -11,7 +11,7 @@ from typing import Annotated
 
 import typer
 
-from datafactory.cli import audit, bench, export, fly, inspect, run, train, view
+from datafactory.cli import audit, bench, experiment, export, fly, inspect, run, train, view
 
 app = typer.Typer(
     add_completion=False,
@@ -55,7 +55,7 @@ def _options(
 
 
 # In the order `datafactory --help` lists them.
-for _module in (run, audit, export, bench, inspect, view, train, fly):
+for _module in (run, audit, export, bench, inspect, view, train, fly, experiment):
     _module.register(app)
 
 
