@@ -23,7 +23,14 @@ bit (tested). What the pieces are:
   same rule ``fly`` applies to a blocked pilot, so the teacher's flights replay exactly.
 - **Observation**: ``{"rgb": (H, W, 3) uint8, "depth": (H, W) float32 metres along the
   pixel ray (0 = no hit), "pose": (4, 4) float64 T_world_cam}`` (OpenCV camera axes,
-  world z up).
+  world z up); with ``state=True`` also ``"state": (4,) float32 (vx, vy, vz, yaw_rate)``,
+  the body's world velocity (m/s) and yaw rate (rad/s, + = left) when the view was taken
+  (``[flights] dynamics = "pybullet"``; zeros under ``kinematic``, whose camera jumps).
+  ``rgb`` and ``depth`` are what the sensor reads (``[camera.noise]``, or ``noise=``
+  overriding its settings: depth noise and dropout, RGB noise, motion blur over
+  ``exposure_s`` from the body's motion; :mod:`datafactory.render.sensor`); the reward
+  and the metrics measure the exact view, so noise changes what a pilot sees, not how
+  it is scored.
 - **Reward**: ``reward=`` one of :data:`REWARDS`, what the new capture saw for the first
   time: ``"new_surface"`` (default; surface voxels of the ``[flights] voxel_m`` map),
   ``"new_voxels"`` (every voxel a ray passed or hit), ``"new_painted"`` (paint probes,
@@ -80,7 +87,9 @@ def default_out(man: Manifest) -> Path:
     return root / "env" / man.hash()[:16]
 
 
-def _manifest(manifest: str | Path | Manifest | dict, flights: dict | None) -> Manifest:
+def _manifest(
+    manifest: str | Path | Manifest | dict, flights: dict | None, noise: dict | None = None
+) -> Manifest:
     if isinstance(manifest, Manifest):
         man = manifest
     elif isinstance(manifest, dict):
@@ -91,6 +100,10 @@ def _manifest(manifest: str | Path | Manifest | dict, flights: dict | None) -> M
         data = man.model_dump(mode="json")
         data["flights"] = {**data["flights"], **flights}
         man = parse_manifest(data, "ExplorationEnv(flights=...)")
+    if noise:
+        data = man.model_dump(mode="json")
+        data["camera"]["noise"] = {**data["camera"]["noise"], **noise}
+        man = parse_manifest(data, "ExplorationEnv(noise=...)")
     return man
 
 
@@ -106,6 +119,12 @@ def command_action(cmd: Command, blocked_action: bool = True) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def body_state(sim: FlightSim) -> np.ndarray:
+    """(4,) float32 ``(vx, vy, vz, yaw_rate)``: the body's world velocity (m/s) and yaw rate
+    (rad/s) when its current view was taken (zeros under ``kinematic``)."""
+    return np.append(sim.velocity_mps, sim.yaw_rate_rps).astype(np.float32)
+
+
 class ExplorationEnv(gym.Env[dict, np.ndarray]):
     """The paper's exploration flights as a Gymnasium environment (the module doc).
 
@@ -118,6 +137,9 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
     reward : a key of :data:`REWARDS`.
     blocked_action : add the fifth, "blocked", component to the action.
     flights : ``[flights]`` settings that override the manifest's.
+    noise : ``[camera.noise]`` settings that override the manifest's (``{"depth": True,
+        "rgb": True, "exposure_s": 0.02}``).
+    state : add the ``"state"`` key (the body's velocity and yaw rate) to the observation.
     render_mode : ``"rgb_array"`` (``render()`` returns the current RGB frame) or None.
     """
 
@@ -132,8 +154,10 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         blocked_action: bool = False,
         flights: dict | None = None,
         render_mode: str | None = "rgb_array",
+        noise: dict | None = None,
+        state: bool = False,
     ) -> None:
-        man = _manifest(manifest, flights)
+        man = _manifest(manifest, flights, noise)
         if mode not in ("3d", "2d"):
             raise ManifestError(f"ExplorationEnv mode {mode!r}: accepted: '3d', '2d'")
         if reward not in REWARDS:
@@ -141,7 +165,7 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ManifestError(f"ExplorationEnv render_mode {render_mode!r}: 'rgb_array' or None")
         self.man, self.mode, self.reward_name = man, mode, reward
-        self.blocked_action, self.render_mode = blocked_action, render_mode
+        self.blocked_action, self.render_mode, self.state = blocked_action, render_mode, state
         folder = Path(out) if out is not None else default_out(man)
         self.plan = self._prepare(man, folder)
         w, h = man.camera.width, man.camera.height
@@ -149,13 +173,14 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         lo = [-0.5] * 4 + ([0.0] if blocked_action else [])
         self.action_box = spaces.Box(np.array(lo, np.float32), np.array(hi, np.float32))
         self.action_space = self.action_box
-        self.observation_space = spaces.Dict(
-            {
-                "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
-                "depth": spaces.Box(0.0, np.inf, (h, w), np.float32),
-                "pose": spaces.Box(-np.inf, np.inf, (4, 4), np.float64),
-            }
-        )
+        obs_spaces: dict[str, spaces.Space] = {
+            "rgb": spaces.Box(0, 255, (h, w, 3), np.uint8),
+            "depth": spaces.Box(0.0, np.inf, (h, w), np.float32),
+            "pose": spaces.Box(-np.inf, np.inf, (4, 4), np.float64),
+        }
+        if state:
+            obs_spaces["state"] = spaces.Box(-np.inf, np.inf, (4,), np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
         self.run_seed = man.run.seed
         self.episode = -1
         self.sim: FlightSim | None = None
@@ -193,7 +218,14 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
     def _obs(self) -> dict[str, np.ndarray]:
         assert self.sim is not None and self.sim.obs is not None
         o = self.sim.obs  # copies: a caller may keep (and change) what it was given
-        return {"rgb": o.rgb.copy(), "depth": o.depth_m.copy(), "pose": o.pose.copy()}
+        obs: dict[str, np.ndarray] = {
+            "rgb": o.rgb.copy(),
+            "depth": o.depth_m.copy(),
+            "pose": o.pose.copy(),
+        }
+        if self.state:
+            obs["state"] = body_state(self.sim)
+        return obs
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
