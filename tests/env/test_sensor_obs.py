@@ -131,3 +131,25 @@ def test_a_bad_noise_argument_is_one_clear_error(out):
 
     with pytest.raises(ManifestError, match=r"ExplorationEnv\(noise=...\).*noise.dept"):
         ExplorationEnv(tiny(), out=out, noise={"dept": True})
+
+
+def test_motion_blur_only_where_the_body_moves(out):
+    from datafactory.flights.motion import Command
+
+    blur = {"exposure_s": 0.05}
+    seen = {}
+    for dynamics in ("kinematic", "pybullet"):
+        m = tiny(max_steps=3, dynamics=dynamics)
+        m["camera"] = {**TINY["camera"], "noise": blur}
+        sim = FlightSim(_plan(m, out), "3d", 0)
+        try:
+            sim.reset()
+            r = sim.step(Command(np.array([31.5, 23.5]), np.array([31.5, 23.5])))
+            assert r.end not in ("bbox", "contact")
+            frame = sim.renderer.render(sim.intr, sim.pose)
+            assert np.array_equal(r.obs.depth_m, frame.depth_m)  # depth is never blurred
+            seen[dynamics] = (np.array_equal(r.obs.rgb, frame.rgb), sim.velocity_mps.copy())
+        finally:
+            sim.close()
+    assert seen["kinematic"][0] and not np.any(seen["kinematic"][1])  # a jump: no blur
+    assert not seen["pybullet"][0] and np.any(seen["pybullet"][1])  # a moving body: blur
