@@ -71,3 +71,14 @@ dagger: setup
 
 clean:
 	rm -rf out .pytest_cache
+
+# A headline result from its recipe (recipes/NAME/recipe.toml): `make experiment
+# NAME=factory-bench` runs it, records recipes/NAME/results.json and renders BENCHMARKS.md
+# again; `make benchmarks-md` only renders the page from the recorded results.
+.PHONY: experiment benchmarks-md
+experiment: setup
+	@[ -n "$(NAME)" ] || { echo "give NAME=<recipe>; the recipes:"; $(BIN)/datafactory experiment --list; exit 2; }
+	$(BIN)/datafactory experiment $(NAME)
+
+benchmarks-md: setup
+	$(BIN)/datafactory experiment --render

@@ -30,7 +30,7 @@ summary = "Two numbers from two files."
 run = '''python -c "import json, sys; json.dump({'a': {'b': 0.25}}, open(sys.argv[1], 'w'))" {out}/a.json manifests/smoke.toml'''
 
 [[step]]
-run = "python -c \\"print('rate: 12.5 steps/s')\\""
+run = "RATE=12.5 python -c \\"import os; print('rate: ' + os.environ['RATE'] + ' steps/s')\\""
 log = "rate.log"
 
 [[figure]]
@@ -100,7 +100,7 @@ def test_a_changed_recipe_leaves_the_recorded_results_alone(tmp_path, monkeypatc
 
 def test_a_failed_step_records_nothing(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
-    text = TINY.replace("print('rate: 12.5 steps/s')", "raise SystemExit(3)")
+    text = TINY.replace("print('rate: ' + os.environ['RATE'] + ' steps/s')", "raise SystemExit(3)")
     recipes = _recipes(tmp_path, text=text)
     with pytest.raises(RecipeError, match=r"step 2/2 .* failed with exit code 3"):
         runner.run_recipe(load_recipe(recipes, "tiny"), tmp_path / "o", recipes)

@@ -25,9 +25,11 @@ class Command:
 
     argv: tuple[str, ...]
     log: Path | None = None
+    env: tuple[tuple[str, str], ...] = ()
+    """Environment variables set for it (``NAME=VALUE`` words before the command)."""
 
     def text(self) -> str:
-        return shlex.join(self.argv)
+        return shlex.join([f"{k}={v}" for k, v in self.env] + list(self.argv))
 
 
 @dataclass(frozen=True)
@@ -58,10 +60,16 @@ def make_plan(recipe: Recipe, out: Path, base_manifest: dict | None = None) -> P
     commands = []
     for st in recipe.step:
         try:
-            argv = tuple(fill(a, out) for a in shlex.split(st.run))
+            words = [fill(a, out) for a in shlex.split(st.run)]
         except ValueError as exc:
             raise RecipeError(f"recipe {recipe.name}: step {st.run!r}: {exc}") from None
-        commands.append(Command(argv, out / st.log if st.log else None))
+        env = []
+        while words and _ASSIGN.match(words[0]):
+            key, _, value = words.pop(0).partition("=")
+            env.append((key, value))
+        if not words:
+            raise RecipeError(f"recipe {recipe.name}: step {st.run!r}: no command")
+        commands.append(Command(tuple(words), out / st.log if st.log else None, tuple(env)))
     runs: list[FlightRun] = []
     derived: dict[Path, dict] = {}
     fs = recipe.flights
@@ -106,6 +114,7 @@ def _merge(a: dict, b: dict) -> dict:
 
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_ASSIGN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*=")
 
 
 def to_toml(data: dict) -> str:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 from datafactory.experiments.recipe import (
     RESULTS_FILE,
+    FlightsSpec,
     Recipe,
     RecipeError,
     list_recipes,
@@ -68,10 +69,24 @@ def figures_table(figures: dict, order: tuple[str, ...] | list[str] = ()) -> lis
     return lines
 
 
-def flights_tables(flights: dict) -> list[str]:
-    """Per (dynamics, mode, policy): each seed's mean ± std, the mean over seeds, collisions,
-    steps and step seconds; then the pooled ratios."""
+def _order(values: list[str], first: list[str]) -> dict[str, int]:
+    """Rank of each value: ``first``'s order, then the rest sorted."""
+    rest = sorted(set(values) - set(first))
+    return {v: i for i, v in enumerate([*first, *rest])}
+
+
+def flights_tables(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
+    """Per (dynamics, mode, policy), in the recipe's order: each seed's mean ± std, the mean
+    over seeds, collisions, steps and step seconds; then the pooled ratios."""
     rows = flights["rows"]
+    by = flights["pooled"]["by_policy"]
+    given: dict[str, list[str]] = {"dynamics": [], "mode": [], "policy": []}
+    if spec is not None:
+        given = {"dynamics": [*spec.dynamics], "mode": [*spec.modes], "policy": spec.policies}
+    rank = [_order([p[k] for p in by], first) for k, first in given.items()]
+    by = sorted(
+        by, key=lambda p: (rank[0][p["dynamics"]], rank[1][p["mode"]], rank[2][p["policy"]])
+    )
     seeds = sorted({r["seed"] for r in rows})
     cell = {(r["dynamics"], r["mode"], r["policy"], r["seed"]): r for r in rows}
     head = ["dynamics", "mode", "policy", *(f"seed {s}" for s in seeds)]
@@ -82,7 +97,7 @@ def flights_tables(flights: dict) -> list[str]:
         "| " + " | ".join(head) + " |",
         "|---|---|---|" + "---:|" * (len(head) - 3),
     ]
-    for p in flights["pooled"]["by_policy"]:
+    for p in by:
         key = (p["dynamics"], p["mode"], p["policy"])
         per = [cell.get((*key, s)) for s in seeds]
         cells = [
@@ -151,7 +166,7 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
         if res.get("figures"):
             out += [*figures_table(res["figures"], [f.key for f in recipe.figure]), ""]
         if res.get("flights"):
-            out += [*flights_tables(res["flights"]), ""]
+            out += [*flights_tables(res["flights"], recipe.flights), ""]
         for t in res.get("flight_tables", []):
             out += [*flight_table(t), ""]
     elif recipe.recorded is not None:

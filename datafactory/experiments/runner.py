@@ -119,9 +119,10 @@ def command_argv(argv: tuple[str, ...]) -> list[str]:
     return [head, *rest]
 
 
-def run_command(cmd: Command, env: dict[str, str] | None = None) -> int:
+def run_command(cmd: Command) -> int:
     """Run ``cmd``, its output on this console (and copied to ``cmd.log``)."""
     argv = command_argv(cmd.argv)
+    env = {**os.environ, **dict(cmd.env)} if cmd.env else None
     try:
         if cmd.log is None:
             return subprocess.run(argv, env=env).returncode
