@@ -66,7 +66,8 @@ def train(
 
     cfg = train_config(run_dir, config, epochs, size, stages)
     _require_torch()
-    from datafactory.train.trainer import StepInfo
+    from datafactory.train.fit import StepInfo
+    from datafactory.train.metrics import PAPER_RMSE_224PX
     from datafactory.train.trainer import train as run_training
 
     console = Console(stderr=True)
@@ -114,7 +115,7 @@ def train(
                 f"Goto {f[f'goto_rmse_px_{src}_depth']:.2f} px, Lookat "
                 f"{f[f'lookat_rmse_px_{src}_depth']:.2f} px, all {rmse:.2f} px "
                 f"({f[f'rmse_224px_{src}_depth']:.2f} in pixels of 224 x 224; "
-                "paper: 29.23 px on 224 x 224)"
+                f"paper: {PAPER_RMSE_224PX} px on 224 x 224)"
             )
             if f"rmse_px_{src}_depth_single" in f:
                 typer.echo(

@@ -142,6 +142,28 @@ class TrainSection(BaseModel):
     a prediction; training is unchanged, and a resume may change it. ``metrics.json``
     keeps the single-pass RMSE beside it (``*_single``)."""
 
+    @property
+    def trains_depth(self) -> bool:
+        """Whether the depth net is trained (alone, with the pixel net, or end to end)."""
+        return self.stages in ("depth", "both", "end-to-end")
+
+    @property
+    def trains_pixels(self) -> bool:
+        return self.stages in ("pixel", "both", "end-to-end")
+
+    @property
+    def end_to_end(self) -> bool:
+        return self.stages == "end-to-end"
+
+    @property
+    def has_depth_net(self) -> bool:
+        """Whether the model has a depth net: trained, or loaded to feed the pixel net."""
+        return self.trains_depth or self.depth_weights is not None
+
+    @property
+    def has_pixel_net(self) -> bool:
+        return self.trains_pixels or self.pixel_weights is not None
+
     @model_validator(mode="after")
     def _consistent(self) -> TrainSection:
         if self.depth_min_m >= self.depth_max_m:

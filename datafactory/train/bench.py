@@ -1,6 +1,6 @@
 """What a training step of each size costs here: ``python -m datafactory.train.bench``.
 
-Runs :func:`datafactory.train.trainer.train_step` (both stages, the paper's SGD) on
+Runs :func:`datafactory.train.fit.train_step` (both stages, the paper's SGD) on
 random batches at a size's input resolution, after warm-up steps, and prints the median
 seconds per step, per sample, and per epoch of ``--samples`` samples (4,200: the training
 part of ``manifests/train-lite.toml``). Reading the shards is not included (about 5 ms a
@@ -15,15 +15,10 @@ import time
 
 import torch
 
+from datafactory.train.build import build_model, pick_device, set_threads
 from datafactory.train.config import TrainSection
+from datafactory.train.fit import make_optimiser, train_step
 from datafactory.train.nets import SIZES, as_input
-from datafactory.train.trainer import (
-    build_model,
-    make_optimiser,
-    pick_device,
-    set_threads,
-    train_step,
-)
 
 
 def bench_size(

@@ -5,20 +5,37 @@ momentum, RNG states, the history); ``OUT/model.pt`` only what inference needs (
 the depth range and the weights), which :class:`datafactory.train.policy.ModelPolicy`
 and ``[train] depth_weights`` / ``pixel_weights`` read. Both load with
 ``weights_only=True``: plain containers and tensors, no pickled code.
+
+A resume (:func:`resume`) loads the weights, the optimisers' momentum and the RNG state of
+the last finished epoch, so on the CPU (with the same thread count) it continues
+bit-identically; only :data:`RESUMABLE_CHANGES` may differ from the checkpoint's
+``[train]``.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 
-from datafactory.errors import ShardError
+from datafactory.errors import ManifestError, ShardError
 from datafactory.io.atomic import tmp_name
+from datafactory.train.config import TrainSection
+
+if TYPE_CHECKING:
+    from datafactory.train.nets import GoToNet
 
 MODEL_FORMAT = "datafactory-gotonet-1"
+CHECKPOINT = Path("checkpoints") / "last.pt"
+"""The latest epoch, everything a resume needs (relative to the training OUT)."""
+MODEL = Path("model.pt")
+"""The latest epoch's weights, for inference (relative to the training OUT)."""
+RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device", "cache_in_memory", "test_flip"})
+"""[train] settings a resume may change (the rest must equal the checkpoint's)."""
 
 
 def save_atomic(obj: dict[str, Any], path: Path) -> None:
@@ -67,3 +84,128 @@ def net_state(rec: dict[str, Any], key: str) -> dict[str, Any] | None:
         return None
     prefix = f"{key}."
     return {k[len(prefix) :]: v for k, v in model.items() if k.startswith(prefix)} or None
+
+
+def model_file(
+    model: GoToNet, cfg: TrainSection, cam_wh: tuple[int, int], epoch: int, blocked_head: bool
+) -> dict[str, Any]:
+    """What inference needs (``OUT/model.pt``); ``blocked_head``: whether the pixel net's
+    blocked head was trained."""
+    return {
+        "format": MODEL_FORMAT,
+        "size": cfg.size,
+        "input_wh": list(model.size.input_wh),
+        "camera_wh": list(cam_wh),
+        "depth_min_m": cfg.depth_min_m,
+        "depth_max_m": cfg.depth_max_m,
+        "depth_net": model.depth_net.state_dict() if cfg.has_depth_net else None,
+        "pixel_net": model.pixel_net.state_dict() if cfg.has_pixel_net else None,
+        "blocked_head": blocked_head,
+        "candidate_head": cfg.trains_pixels and cfg.candidate_weight > 0,
+        "epoch": epoch,
+        "train": cfg.model_dump(mode="json"),
+    }
+
+
+@dataclass(frozen=True)
+class Epoch:
+    """A finished epoch's state, as the checkpoint records it."""
+
+    epoch: int
+    model: GoToNet
+    optimisers: Mapping[str, torch.optim.Optimizer]
+    blocked_head: bool
+    """Whether the pixel net's blocked head was trained (or loaded trained)."""
+    history: list[dict[str, Any]]
+    """``metrics.json``'s rows up to and including this epoch."""
+
+
+def save_epoch(
+    out: Path, state: Epoch, cfg: TrainSection, dataset_hash: str, cam_wh: tuple[int, int]
+) -> None:
+    """Write ``OUT/checkpoints/last.pt`` and ``OUT/model.pt`` for ``state``."""
+    record = {
+        "format": MODEL_FORMAT,
+        "epoch": state.epoch,
+        "train": cfg.model_dump(mode="json"),
+        "dataset_hash": dataset_hash,
+        "model": state.model.state_dict(),
+        "optimisers": {name: opt.state_dict() for name, opt in state.optimisers.items()},
+        "blocked_head": state.blocked_head,
+        "torch_rng": torch.get_rng_state(),
+        "history": state.history,
+    }
+    save_atomic(record, out / CHECKPOINT)
+    save_atomic(model_file(state.model, cfg, cam_wh, state.epoch, state.blocked_head), out / MODEL)
+
+
+def prepare_out(out: Path, resume: bool) -> Path | None:
+    """The checkpoint to resume from (None: start afresh); refuse an OUT that is not ours
+    or that holds a training run we were not asked to resume."""
+    ckpt = out / CHECKPOINT
+    if out.exists() and not out.is_dir():
+        raise ShardError(f"--out {out}: is a file, not a folder")
+    ours = out.is_dir() and (out / "train.json").is_file()
+    if out.is_dir() and not ours and any(p.name != ".lock" for p in out.iterdir()):
+        raise ShardError(
+            f"--out {out}: not empty and not a datafactory train folder (no train.json); "
+            "choose another --out"
+        )
+    if ckpt.is_file():
+        if not resume:
+            raise ShardError(
+                f"--out {out}: holds a training run (checkpoints/last.pt); pass --resume to "
+                "continue it, or choose another --out"
+            )
+        return ckpt
+    return None
+
+
+def check_resume(ckpt: Mapping[str, Any], cfg: TrainSection, dataset_hash: str, path: Path) -> None:
+    """Refuse a resume under other ``[train]`` settings (but :data:`RESUMABLE_CHANGES`) or
+    on another dataset than the checkpoint's."""
+    old = ckpt["train"]
+    new = cfg.model_dump(mode="json")
+    # a setting added since the checkpoint was written had its default then
+    fields = TrainSection.model_fields
+    diff = sorted(
+        k for k in new if k not in RESUMABLE_CHANGES and old.get(k, fields[k].default) != new[k]
+    )
+    if diff:
+        shown = ", ".join(f"{k} = {old.get(k)!r} -> {new[k]!r}" for k in diff)
+        raise ManifestError(
+            f"--resume {path}: [train] differs from the checkpoint's ({shown}); only "
+            f"{', '.join(sorted(RESUMABLE_CHANGES))} may change; choose another --out"
+        )
+    if ckpt["dataset_hash"] != dataset_hash:
+        raise ShardError(
+            f"--resume {path}: the checkpoint was trained on another dataset "
+            f"(manifest hash {ckpt['dataset_hash'][:12]}, this run's {dataset_hash[:12]})"
+        )
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """Where a resumed run stands."""
+
+    epoch: int
+    """The last finished epoch."""
+    history: list[dict[str, Any]]
+
+
+def resume(
+    path: Path,
+    model: GoToNet,
+    opts: Mapping[str, torch.optim.Optimizer],
+    cfg: TrainSection,
+    dataset_hash: str,
+) -> Resumed:
+    """Load checkpoint ``path`` into ``model``, ``opts`` and torch's RNG, after
+    :func:`check_resume`."""
+    ck = torch.load(path, map_location="cpu", weights_only=True)
+    check_resume(ck, cfg, dataset_hash, path)
+    model.load_state_dict(ck["model"])
+    for name, opt in opts.items():
+        opt.load_state_dict(ck["optimisers"][name])
+    torch.set_rng_state(ck["torch_rng"])
+    return Resumed(int(ck["epoch"]), list(ck["history"]))

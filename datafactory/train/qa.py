@@ -3,8 +3,8 @@
 ``qa/loss_curves.png`` (also embedded in ``qa/index.html``): per epoch, the depth loss
 (train and validation; in a stage that trains no depth net, whose depth loss would be one
 flat line, the blocked head's held-out precision and recall instead), the pixel loss (train
-MSE in [-1, 1] units) and the validation RMSE beside the paper's 29.23 px and the
-image-blind baselines. Drawn with matplotlib (:mod:`datafactory.reporting.charts`), as the
+MSE in [-1, 1] units) and the validation RMSE beside the paper's figure
+(:data:`~datafactory.train.metrics.PAPER_RMSE_224PX`) and the image-blind baselines. Drawn with matplotlib (:mod:`datafactory.reporting.charts`), as the
 run report is.
 """
 
@@ -25,6 +25,7 @@ from datafactory.reporting.html import png_uri
 from datafactory.reporting.images import crosshairs, depth_bgr
 from datafactory.train.config import TrainSection
 from datafactory.train.data import RunSamples
+from datafactory.train.metrics import PAPER_RMSE_224PX
 from datafactory.train.nets import GoToNet, as_input
 from datafactory.train.transforms import from_unit
 
@@ -90,7 +91,7 @@ def loss_panels(metrics: dict) -> list[Panel]:
     def col(key: str) -> list[float | None]:
         return [r.get(key) for r in hist]
 
-    # the RMSE in pixels of a 224 x 224 image, where the paper's 29.23 px is comparable
+    # the RMSE in pixels of a 224 x 224 image, where the paper's figure is comparable
     # (camera pixels for a metrics file written before the 224 figure)
     u = (
         "224px"
@@ -175,7 +176,7 @@ def _samples(
     if len(ds) == 0:
         return ""
     model.eval()
-    has_depth = cfg.stages != "pixel" or cfg.depth_weights is not None
+    has_depth = cfg.has_depth_net
     rows = []
     picks = np.linspace(0, len(ds) - 1, min(QA_SAMPLES, len(ds))).round().astype(int)
     with torch.no_grad():
@@ -254,7 +255,7 @@ def write_qa(
 <p>{metrics["epochs_done"]} epochs on {metrics["info"]["train_samples"]} samples of scenes
 {metrics["info"]["train_scenes"]}; validation: {metrics["info"]["val_samples"]} samples of
 held-out scenes {metrics["info"]["val_scenes"]}.{_labels_words(metrics["info"])} The paper:
-29.23 px RMSE on 224 x 224.</p>
+{PAPER_RMSE_224PX} px RMSE on 224 x 224.</p>
 <h2>Loss curves</h2><img src="{png_uri(curves)}" alt="loss curves">
 <h2>Validation (last epoch)</h2><table>{rows}</table>
 <h2>Validation samples</h2>{_samples(model, val_ds, cfg, cam_wh, device)}
@@ -315,7 +316,7 @@ many samples of the training scenes, {t["epochs"]} epochs of {t["samples_per_epo
 samples (the same budget at every size); validation on {curve["val_samples"]} samples of
 the held-out scenes {curve["val_scenes"]}. Blind baselines: the image centre
 {b["centre_rmse_px"]:.2f} px, the mean training label {b["mean_label_rmse_px"]:.2f} px.
-<code>rmse_224px</code>: the same error in pixels of a 224 x 224 image (the paper: 29.23 px).</p>
+<code>rmse_224px</code>: the same error in pixels of a 224 x 224 image (the paper: {PAPER_RMSE_224PX} px).</p>
 <img src="{png_uri(chart)}" alt="size curve">
 <table><tr>{head}</tr>{body}</table>
 </body></html>"""

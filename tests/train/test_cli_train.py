@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -118,13 +119,24 @@ def test_the_factory_never_imports_torch_unless_it_trains():
 
 def test_an_epoch_line_says_when_the_model_is_no_better_than_a_blind_guess():
     pytest.importorskip("torch")
-    from datafactory.train.trainer import epoch_line
+    from datafactory.train.metrics import (
+        Baselines,
+        BlindScores,
+        BlockedScores,
+        EpochLosses,
+        EpochRecord,
+        EvalResult,
+        PixelScores,
+        epoch_line,
+    )
 
-    baselines = {"centre_rmse_px": 60.9, "mean_label_rmse_px": 59.99}
-    rec = {"epoch": 3, "train_s": 12.0, "val_goto_rmse_px_pred_depth": 61.0}
-    rec |= {"val_lookat_rmse_px_pred_depth": 61.1, "val_rmse_px_pred_depth": 61.03}
+    baselines = Baselines(BlindScores(60.0, 61.0, 60.9, 0.0), BlindScores(59.0, 61.0, 59.99, 0.0))
+    pred = PixelScores(61.0, 61.1, 61.03, 0.0, BlockedScores(None, None, None))
+    val = EvalResult(gt_depth=None, pred_depth=pred, blocked_rate=None, depth=None)
+    rec = EpochRecord(3, EpochLosses(None, None, None), 6, 12.0, 1.0, val)
     line = epoch_line(rec, baselines)
     assert "(blind: centre 60.9, mean label 60.0 px)" in line
     assert "no better than the best blind guess (60.0 px)" in line
-    better = epoch_line(rec | {"val_rmse_px_pred_depth": 45.0}, baselines)
-    assert "blind: centre" in better and "no better" not in better
+    better = EvalResult(None, replace(pred, rmse_px=45.0), None, None)
+    line = epoch_line(replace(rec, val=better), baselines)
+    assert "blind: centre" in line and "no better" not in line

@@ -334,7 +334,7 @@ def test_a_split_in_dataset_json_is_used_and_a_subset_draws_from_its_train_scene
 
 
 def test_an_epoch_is_samples_per_epoch_long_whatever_the_pools_size():
-    from datafactory.train.trainer import epoch_order
+    from datafactory.train.fit import epoch_order
 
     short = epoch_order(5, 0, 1, 12)
     assert short.size == 12 and set(short[:5].tolist()) == set(range(5))  # whole passes first
@@ -358,7 +358,7 @@ def test_the_size_curve_trains_each_size_on_the_same_budget(fake_run, tmp_path):
 
 
 def test_the_optimizer_setting_picks_the_papers_sgd_or_densedepths_adam():
-    from datafactory.train.trainer import make_optimiser
+    from datafactory.train.fit import make_optimiser
 
     w = torch.nn.Parameter(torch.zeros(3))
     sgd = make_optimiser([w], cfg())
@@ -372,7 +372,7 @@ def test_the_optimizer_setting_picks_the_papers_sgd_or_densedepths_adam():
 
 
 def test_the_cosine_schedule_runs_from_lr_to_lr_final_and_constant_stays_put():
-    from datafactory.train.trainer import lr_at
+    from datafactory.train.fit import lr_at
 
     const = cfg(lr=0.01)
     assert [lr_at(const, s, 10) for s in (0, 5, 9)] == [0.01, 0.01, 0.01]
@@ -403,17 +403,17 @@ def test_a_cosine_run_ends_its_last_epoch_at_lr_final(fake_run, tmp_path):
 
 
 def test_a_checkpoint_from_before_a_setting_existed_still_resumes(trained, fake_run):
-    from datafactory.train.trainer import _check_resume
+    from datafactory.train.checkpoint import check_resume
 
     out, _ = trained
     ck = torch.load(out / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
     old = dict(ck["train"])
     old.pop("optimizer")  # written before [train] optimizer: it was SGD then
     same = cfg(epochs=4, crop_min=1.0, flip=False)
-    _check_resume({**ck, "train": old}, same, ck["dataset_hash"], out)
+    check_resume({**ck, "train": old}, same, ck["dataset_hash"], out)
     with pytest.raises(DatafactoryError, match="optimizer"):
         adam = cfg(epochs=4, crop_min=1.0, flip=False, optimizer="adam")
-        _check_resume({**ck, "train": old}, adam, ck["dataset_hash"], out)
+        check_resume({**ck, "train": old}, adam, ck["dataset_hash"], out)
 
 
 def test_the_curve_command_takes_its_budget_in_epochs(fake_run, tmp_path, capsys):
@@ -433,7 +433,7 @@ def test_the_curve_command_takes_its_budget_in_epochs(fake_run, tmp_path, capsys
 
 
 def test_the_candidate_loss_is_the_cross_entropy_against_the_label_weights_by_hand():
-    from datafactory.train.trainer import candidate_loss
+    from datafactory.train.fit import candidate_loss
 
     logits = torch.zeros(3, 9)  # uniform: every candidate 1/9
     logits[1, 4] = math.log(8.0)  # candidate 4 at 8/16 = 1/2, the other eight at 1/16
@@ -494,7 +494,7 @@ def test_a_run_with_the_candidate_head_reports_it_and_flies_its_best_move(
 def test_training_flushes_denormal_floats_to_zero():
     """Under weight decay a dead channel's weights sink into the denormal range, where the
     CPU's arithmetic is many times slower; the trainer (and a flying model) flush them."""
-    from datafactory.train.trainer import set_threads
+    from datafactory.train.build import set_threads
 
     torch.set_flush_denormal(False)
     tiny = torch.tensor([1e-39], dtype=torch.float32)
