@@ -133,7 +133,7 @@ def paint(
 
 @domain_errors
 def candidates(run_dir: DirArg, i: SampleOpt = 0) -> None:
-    """Stage 5: one sample's K candidates (K = kx x ky, the grid's sides in [labels]; one
+    """Stage 5: one sample's K candidates (K = kx x ky, the grid's sides in \\[labels]; one
     row of kx in 2D): their pixels, moves and validity, as a table."""
     from rich.console import Console
     from rich.table import Table

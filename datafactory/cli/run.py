@@ -136,7 +136,7 @@ def run(
 ) -> None:
     """The whole job: scenes, collision-free poses, RGB-D captures and Goto/Lookat labels,
     shard by shard; then the index and the dataset card (OUT/README.md), the audits
-    ([audit]: the dense k = 9 grid against the sparse k = 3 one, paint against exact
+    (\\[audit]: the dense k = 9 grid against the sparse k = 3 one, paint against exact
     visibility) and the QA page OUT/report/index.html. Resumes after a kill; --force
     starts over."""
     from datafactory.run import run_dataset

@@ -27,7 +27,7 @@ def view(
 ) -> None:
     """Show one sample in 3D with rerun: the scene mesh, the camera frustum with its image
     and depth, the depth point cloud, the painted mesh, the K candidate cameras and the
-    Goto and Lookat rays. Needs the view extra: pip install 'datafactory[view]'."""
+    Goto and Lookat rays. Needs the view extra: pip install 'datafactory\\[view]'."""
     from datafactory.viewer import write_recording
 
     spawn = out is None and bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
