@@ -111,3 +111,34 @@ def test_the_pin_patterns_catch_pins_and_spare_numbers():
     assert not COMMIT.search("20,000 samples at 2026122 and 1234567")  # digits only
     assert not COMMIT.search("a defaced facade")  # letters only
     assert not COMMIT.search("torchvision's densenet161-8d451a50.pth")  # a file name
+
+
+SECTION_REF = re.compile(r'(BENCHMARKS\.md|changelog)(?:\.md)?\)?,? \(?"([^"]+)"')
+
+
+def _headings(path: Path) -> list[str]:
+    """A page's section titles, a changelog entry's without its date."""
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line.startswith("## "):
+            out.append(re.sub(r"^[\d-]+( to [\d-]+)?: ", "", line[3:]).strip().lower())
+    return out
+
+
+def test_every_section_the_docs_cite_exists():
+    """``BENCHMARKS.md "Title"`` and ``changelog, "title"`` name a section there (the start
+    of its title is enough)."""
+    pages = {
+        "BENCHMARKS.md": _headings(ROOT / "BENCHMARKS.md"),
+        "changelog": _headings(ROOT / "docs" / "changelog.md"),
+    }
+    texts = [p for p in DOCS if p.name != "BENCHMARKS.md"]
+    texts += [ROOT / "Makefile", *sorted((ROOT / "manifests").glob("*.toml"))]
+    bad = []
+    for p in texts:
+        text = p.read_text(encoding="utf-8").replace("\n# ", "\n")
+        for page, title in SECTION_REF.findall(text):
+            want = " ".join(title.split()).lower()
+            if not any(h.startswith(want) for h in pages[page]):
+                bad.append(f"{p.relative_to(ROOT)}: {page} {title!r}")
+    assert not bad, bad
