@@ -11,8 +11,9 @@ import hashlib
 import json
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
 from pydantic_core import ErrorDetails
@@ -310,6 +311,23 @@ class PosesSection(_Strict):
 
 
 class LabelsSection(_Strict):
+    MEANING: ClassVar[tuple[str, ...]] = (
+        "enabled",
+        "mode",
+        "method",
+        "count",
+        "count_voxel_m",
+        "kx",
+        "ky",
+        "step_m",
+        "non_exposing_fraction",
+        "fallback_2d",
+        "move_rule",
+    )
+    """The settings that change what a Goto or Lookat label means (what is counted, over
+    which moves, with which fallback); the others tune how paint approximates the same
+    labels. Runs whose labels differ in one of them teach different answers."""
+
     enabled: Bool = True
     mode: Literal["3d", "2d"] = "3d"
     """``2d``: one row of ``kx`` candidates on the horizontal line through the centre."""
@@ -379,6 +397,17 @@ class LabelsSection(_Strict):
     def counted(self) -> str:
         """What N counts, in words: ``"pixels"`` or ``"surface voxels"``."""
         return "surface voxels" if self.count == "voxels" else "pixels"
+
+    @classmethod
+    def meaning_of(cls, labels: Mapping[str, Any]) -> dict[str, Any]:
+        """:attr:`MEANING` of a resolved ``[labels]`` (a run index's manifest's), in that
+        order; a missing key (a run made before the setting) at the default it was made
+        with; ``count_voxel_m`` only when voxels are counted."""
+        base = cls().model_dump(mode="json")
+        got = {k: labels.get(k, base[k]) for k in cls.MEANING}
+        if got["count"] != "voxels":
+            got.pop("count_voxel_m")
+        return got
 
     def fallback_row(self, height: int) -> float | None:
         """The row (y, pixels) of the non-exposing fallback in an image ``height`` tall:

@@ -68,40 +68,11 @@ from datafactory.train.predicted import PredictedOnce, predict_whole
 Say = Callable[[str], None]
 
 
-LABEL_MEANING = (
-    "enabled",
-    "mode",
-    "method",
-    "count",
-    "count_voxel_m",
-    "kx",
-    "ky",
-    "step_m",
-    "non_exposing_fraction",
-    "fallback_2d",
-    "move_rule",
-)
-"""The ``[labels]`` settings that change what a Goto or Lookat label means (what is
-counted, over which moves, with which fallback); the others tune how paint approximates
-the same labels."""
-
-
-def label_meaning(manifest: Mapping[str, Any]) -> dict[str, Any]:
-    """:data:`LABEL_MEANING` of a run's resolved manifest, a missing key (a run made before
-    the setting) at the default it was made with; ``count_voxel_m`` only when voxels are
-    counted."""
-    given = manifest.get("labels") or {}
-    base = LabelsSection().model_dump(mode="json")
-    got = {k: given.get(k, base[k]) for k in LABEL_MEANING}
-    if got["count"] != "voxels":
-        got.pop("count_voxel_m")
-    return got
-
-
 def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, Any]) -> list[dict]:
     """``[train] extra_runs``, each read and checked: its run dir, dataset hash, sample
     count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``, or
-    when its labels mean something else than ``labels``, the run's :func:`label_meaning`:
+    when its labels mean something else than ``labels``, the run's
+    :meth:`LabelsSection.meaning_of`:
     pixel counts joined to voxel counts would teach two answers for one image)."""
     out = []
     for r in cfg.extra_runs:
@@ -113,11 +84,11 @@ def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, 
                 f"[train] extra_runs: {r} has a {wh[0]} x {wh[1]} camera, the run trained "
                 f"on {cam_wh[0]} x {cam_wh[1]}"
             )
-        theirs = label_meaning(index["manifest"])
+        theirs = LabelsSection.meaning_of(index["manifest"].get("labels") or {})
         if theirs != dict(labels):
             diff = ", ".join(
                 f"{k} = {theirs.get(k)!r} (the run's {labels.get(k)!r})"
-                for k in LABEL_MEANING
+                for k in LabelsSection.MEANING
                 if theirs.get(k) != labels.get(k)
             )
             raise ShardError(f"[train] extra_runs: {r} has other labels: [labels] {diff}")
@@ -359,7 +330,7 @@ def _train(
         loaded.pixel_net is not None and loaded.pixel_net.blocked_head
     )
     out.mkdir(parents=True, exist_ok=True)
-    labels = label_meaning(man)
+    labels = LabelsSection.meaning_of(man.get("labels") or {})
     extra = extra_runs(cfg, cam_wh, labels)
     info = run_info(s, threads, labels, extra, loaded)
     write_json(out / "train.json", info)

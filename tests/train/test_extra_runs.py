@@ -110,10 +110,11 @@ def test_an_extra_run_of_other_labels_gets_one_line(tmp_path: Path):
 
 
 def test_label_meaning_reads_a_run_made_before_a_setting_at_its_default():
-    from datafactory.train.trainer import label_meaning
+    from datafactory.manifest import LabelsSection
 
-    old = label_meaning({"labels": {"method": "geometric"}})
+    old = LabelsSection.meaning_of({"method": "geometric"})
     assert old["count"] == "pixels" and "count_voxel_m" not in old
     assert old["method"] == "geometric" and old["move_rule"] == "depth"
-    vox = label_meaning({"labels": {"count": "voxels"}})
+    assert list(old) == [k for k in LabelsSection.MEANING if k != "count_voxel_m"]
+    vox = LabelsSection.meaning_of({"count": "voxels"})
     assert vox["count_voxel_m"] == 0.2
