@@ -98,6 +98,22 @@ def test_a_changed_recipe_leaves_the_recorded_results_alone(tmp_path, monkeypatc
     assert res["command"] == "datafactory experiment tiny --set figure.1.scale=2"
 
 
+def test_a_run_starts_from_an_empty_out_unless_resumed(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    recipes = _recipes(tmp_path)
+    out = tmp_path / "o"
+    runner.run_recipe(load_recipe(recipes, "tiny"), out, recipes)
+    (out / "stale.json").write_text("{}")
+    res, _ = runner.run_recipe(load_recipe(recipes, "tiny"), out, recipes, resume=True)
+    assert (out / "stale.json").exists() and res["resumed"] is True
+    runner.run_recipe(load_recipe(recipes, "tiny"), out, recipes)
+    assert not (out / "stale.json").exists()
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    with pytest.raises(RecipeError, match="was not made by datafactory experiment"):
+        runner.run_recipe(load_recipe(recipes, "tiny"), foreign, recipes)
+
+
 def test_a_failed_step_records_nothing(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     text = TINY.replace("print('rate: ' + os.environ['RATE'] + ' steps/s')", "raise SystemExit(3)")
@@ -199,7 +215,7 @@ def test_a_flights_recipe_flies_derived_manifests_and_pools_the_seeds(tmp_path, 
     recipes = _recipes(tmp_path, "fl", FLIGHTS)
     recipe = load_recipe(recipes, "fl")
     plan = make_plan(
-        recipe, tmp_path / "o", tomllib.loads(Path(recipe.flights.manifest).read_text())
+        recipe, tmp_path / "plan", tomllib.loads(Path(recipe.flights.manifest).read_text())
     )
     assert len(plan.commands) == 4 and all(
         c.argv[:2] == ("datafactory", "fly") for c in plan.commands

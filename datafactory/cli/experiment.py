@@ -44,6 +44,14 @@ def experiment(
             show_default=False,
         ),
     ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume",
+            help="Keep what an interrupted run of the recipe finished in OUT (by default OUT "
+            "is emptied first, so every figure comes from this run).",
+        ),
+    ] = False,
     list_: Annotated[bool, typer.Option("--list", help="List the recipes and exit.")] = False,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="Print the commands it would run, run nothing.")
@@ -109,7 +117,7 @@ def experiment(
             typer.echo(c.text())
         return
     res, written = run_recipe(
-        recipe, out, recipes, raw, say=lambda s: console.rule(s, align="left")
+        recipe, out, recipes, raw, say=lambda s: console.rule(s, align="left"), resume=resume
     )
     for f in res.get("figures", {}).values():
         typer.echo(f"{f['label']}: {format(f['value'], f['format'])} {f['unit']}".rstrip())

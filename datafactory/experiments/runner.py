@@ -6,6 +6,7 @@ figures and write ``results.json`` atomically (nothing is written if a command f
     recipe, title, format       the recipe's name and title; format 1
     command                     the one command that remakes the file
     overrides                   --set values ({} for a recorded run)
+    resumed                     whether OUT kept an interrupted run's outputs (--resume)
     date                        UTC, ISO 8601, when the run finished
     wall_s                      the whole run; steps[]: each command and its wall_s
     code                        git describe, dirty flag, datafactory's code_version
@@ -23,6 +24,7 @@ import hashlib
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -36,6 +38,8 @@ from datafactory.experiments.plan import Command, Plan, fill, make_plan, to_toml
 from datafactory.experiments.recipe import RESULTS_FILE, Recipe, RecipeError, recipe_dir
 
 RESULTS_FORMAT = 1
+MARKER = ".datafactory-experiment"
+"""Marks an output folder as a recipe's: only such a folder is emptied for a fresh run."""
 
 Say = Callable[[str], None]
 
@@ -213,6 +217,20 @@ def experiment_command(name: str, sets: dict[str, str]) -> str:
     return f"datafactory experiment {name}{extra}"
 
 
+def fresh_out(out: Path, resume: bool) -> None:
+    """Make ``out`` ready: emptied (it must be a recipe's, by its marker) unless ``resume``,
+    so that every figure comes from this run's commands."""
+    if out.exists() and not resume:
+        if not (out / MARKER).is_file():
+            raise RecipeError(
+                f"--out {out}: exists and was not made by datafactory experiment; "
+                "remove it or give another folder"
+            )
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).touch()
+
+
 def run_recipe(
     recipe: Recipe,
     out: Path,
@@ -220,15 +238,17 @@ def run_recipe(
     sets: dict[str, str] | None = None,
     say: Say = lambda s: None,
     root: Path = Path("."),
+    resume: bool = False,
 ) -> tuple[dict, list[Path]]:
     """Run every command of ``recipe`` into ``out`` and write ``out/results.json``; without
     ``sets`` (a run of the recipe as checked in) also ``recipes/NAME/results.json``.
-    Returns the results and the files written."""
+    ``out`` is emptied first unless ``resume`` (the commands then keep what they finished:
+    ``fly`` and ``run`` resume). Returns the results and the files written."""
     from datafactory.io.atomic import write_json
 
     sets = dict(sets or {})
     plan = make_plan(recipe, out, base_manifest(recipe))
-    out.mkdir(parents=True, exist_ok=True)
+    fresh_out(out, resume)
     for path, content in plan.derived.items():
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(
@@ -260,6 +280,7 @@ def run_recipe(
         "title": recipe.recipe.title,
         "command": experiment_command(recipe.name, sets),
         "overrides": sets,
+        "resumed": resume,
         "date": dt.datetime.now(dt.UTC).replace(microsecond=0).isoformat().replace("+00:00", "Z"),
         "wall_s": round(wall_s, 1),
         "steps": steps,
