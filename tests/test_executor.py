@@ -1,9 +1,12 @@
 """The executors: determinism across executors and worker counts, a killed worker,
 a shard that fails deterministically, progress fed from the workers, MALLOC_TRIM, the
-same ordered ``map`` in-process and on Dask, ``datafactory label`` on Dask."""
+same ordered ``map`` in-process and on Dask, ``datafactory label`` on Dask, and a local
+cluster that lets its workers exit by themselves."""
 
 from __future__ import annotations
 
+import atexit
+import logging
 import os
 import shutil
 import signal
@@ -11,6 +14,7 @@ from pathlib import Path
 
 import dask
 import numpy as np
+import psutil
 import pytest
 from distributed import Client
 from tiny_runs import checksums, write_manifest
@@ -178,3 +182,30 @@ def test_label_on_dask_gives_the_checksums_of_label_in_process(tmp_path):
         got[workers] = checksums(out)
     assert got["0"] == got["2"]
     assert set(got["0"][0]) > set(captured[0]) and got["0"][0]["rgb"] == captured[0]["rgb"]
+
+
+def test_a_worker_slow_to_exit_is_let_exit_not_killed(tmp_path):
+    # A worker's interpreter teardown took > 4 s on a loaded machine, and the nanny's
+    # fixed 4 s allowance killed it. Here each worker's exit takes 5 s (an atexit sleep).
+    logs: list[str] = []
+    handler = logging.Handler(logging.INFO)
+    handler.emit = lambda record: logs.append(record.getMessage())  # type: ignore[method-assign]
+    nanny_log = logging.getLogger("distributed.nanny")
+    nanny_log.addHandler(handler)
+    try:
+        with local_cluster(2) as cluster, Client(cluster, set_as_default=False) as c:
+            pids = c.run(os.getpid)
+            # Builtins only, so that the worker unpickles the hook without this module.
+            for addr, pid in pids.items():
+                done = tmp_path / f"exited-{pid}"
+                code = f"import time; time.sleep(5.0); open({str(done)!r}, 'w').close()"
+                c.run(atexit.register, exec, code, {}, workers=[addr])
+    finally:
+        nanny_log.removeHandler(handler)
+    assert len(pids) == 2
+    assert not [m for m in logs if "still alive" in m or "killed" in m], logs
+    # Each worker ran its exit to the end, and no worker process is left.
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"exited-{p}" for p in pids.values()
+    )
+    assert not [p for p in pids.values() if psutil.pid_exists(p)]

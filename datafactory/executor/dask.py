@@ -6,6 +6,7 @@ The only module of datafactory that imports dask, and only when it is used.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hashlib
 import logging
@@ -35,6 +36,14 @@ DASK_OVERRIDES = {
     # None removes the variable (see dask.yaml, which says the same for CLI workers).
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
+
+WORKER_EXIT_S = 60.0
+"""How long a worker process of a local cluster may take to exit once the cluster stops
+it, before its nanny kills it. A worker that has flown or rendered has imported ~2,300
+modules (scipy, numba, open3d, trimesh, ...); the interpreter's teardown of them (its
+garbage collector going over ~270,000 objects) costs ~0.5 s of CPU, and on a loaded
+machine (load 10-17 on 2 cores) that ran past the nanny's own allowance (4 s, fixed in
+``SpecCluster``), so the nanny killed workers that were only exiting."""
 
 SHARD_RETRIES = 2
 """Extra tries for a shard whose task raised an unexpected error (a flaky disk, say).
@@ -186,7 +195,10 @@ def cluster_client(
     """
     distributed = _import_distributed()
     if scheduler:
-        with _connect(distributed, scheduler) as c:
+        with (
+            dask_logs(logging.getLogger().getEffectiveLevel()),
+            _connect(distributed, scheduler) as c,
+        ):
             _warn_malloc_trim(c)
             yield c
         return
@@ -204,31 +216,38 @@ def cluster_client(
 
 @contextlib.contextmanager
 def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
-    """A LocalCluster of ``n_workers`` single-threaded worker processes, quiet, no dashboard.
+    """A LocalCluster of ``n_workers`` single-threaded worker processes, no dashboard.
 
     Its workers run without the nanny's MALLOC_TRIM_THRESHOLD_ (see ``DASK_OVERRIDES``).
+    Dask logs at the level of the root logger (:func:`dask_logs`). On a clean exit every
+    worker process has ended, each given ``WORKER_EXIT_S`` to exit by itself.
     """
     distributed = _import_distributed()
     import dask
 
     saved = {k: os.environ.get(k) for k in dask.config.get("distributed.nanny.pre-spawn-environ")}
+    level = logging.getLogger().getEffectiveLevel()
     try:
-        # Each nanny reads its pre-spawn environment once, when it is made; a worker it
-        # restarts gets the same.
-        with dask.config.set(DASK_OVERRIDES):
-            # Without a dashboard the scheduler still serves health routes over HTTP, on
-            # port 8787 unless told otherwise: a free loopback port, so nothing warns.
-            http = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
-            cluster = distributed.LocalCluster(
-                n_workers=n_workers,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":8787" if dashboard else None,
-                silence_logs=logging.ERROR,
-                scheduler_kwargs=http,
-            )
-        with cluster:
-            yield cluster
+        with dask_logs(level):
+            # Each nanny reads its pre-spawn environment once, when it is made; a worker it
+            # restarts gets the same.
+            with dask.config.set(DASK_OVERRIDES):
+                # Without a dashboard the scheduler still serves health routes over HTTP, on
+                # port 8787 unless told otherwise: a free loopback port, so nothing warns.
+                http = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
+                cluster = distributed.LocalCluster(
+                    n_workers=n_workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":8787" if dashboard else None,
+                    silence_logs=level,
+                    scheduler_kwargs=http,
+                )
+            with cluster:
+                yield cluster
+                # A clean end: no task runs, the workers only have to exit. After an error
+                # or Ctrl-C the cluster's own close kills a worker still in a task after 4 s.
+                cluster.sync(_stop_workers, cluster, WORKER_EXIT_S)
     finally:
         # The nanny exports its pre-spawn variables (OMP_NUM_THREADS=1, ...) into this
         # process too; give the driver its own environment back.
@@ -237,6 +256,29 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+@contextlib.contextmanager
+def dask_logs(level: int) -> Iterator[None]:
+    """Dask's messages in this process at ``level`` (the CLI's ``--log-level``), restored on exit.
+
+    ``distributed`` sets its own logger to INFO when imported, and a root handler (the
+    CLI's) then prints the scheduler's and nannies' addresses around the progress bars.
+    """
+    logger = logging.getLogger("distributed")
+    old = logger.level
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(old)
+
+
+async def _stop_workers(cluster, timeout_s: float) -> None:
+    """Close every nanny of ``cluster``, each waiting ``timeout_s`` for its worker process
+    to exit before it kills it (``SpecCluster.close`` would wait 4 s)."""
+    # Nanny.close waits 0.8 x timeout for the process, then kills it and joins it.
+    await asyncio.gather(*(w.close(timeout=timeout_s / 0.8) for w in cluster.workers.values()))
 
 
 def _connect(distributed, address: str, timeout_s: float = 30.0, workers_timeout_s: float = 60.0):
