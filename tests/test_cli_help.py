@@ -73,3 +73,18 @@ def test_every_command_help_keeps_its_bracketed_text(path, cmd):
     missing = sorted(t for t in _written(cmd) if " ".join(t.split()) not in shown)
     assert not missing, f"`datafactory {' '.join(path)} --help` lost {missing}"
     assert "\\[" not in shown, "a Rich escape shows as a backslash"
+
+
+def test_every_command_that_starts_a_cluster_takes_log_level():
+    starts = {" ".join(p) for p, c in COMMANDS if any(q.name == "workers" for q in c.params)}
+    with_option = {" ".join(p) for p, c in COMMANDS if any(q.name == "log_level" for q in c.params)}
+    assert {"run", "capture", "label", "fly", "audit density", "audit visibility"} <= starts
+    assert starts | {"bench"} == with_option
+
+
+def test_a_commands_bad_log_level_is_the_same_one_line():
+    res = cli("fly", "manifests/flights-smoke.toml", "--log-level", "loud")
+    assert res.exit_code == 2
+    assert res.stderr.strip().splitlines() == [
+        "error: --log-level 'loud': accepted: debug, info, warning, error"
+    ]

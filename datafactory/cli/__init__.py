@@ -6,12 +6,12 @@ One module per group of commands, each with a ``register(app)``; they import onl
 
 from __future__ import annotations
 
-import logging
 from typing import Annotated
 
 import typer
 
 from datafactory.cli import audit, bench, experiment, export, fly, inspect, run, train, view
+from datafactory.cli.common import LOG_LEVEL_HELP, set_log_level
 
 app = typer.Typer(
     add_completion=False,
@@ -19,8 +19,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     help="A reproducible dataset factory for learned drone exploration (GoToNet labels).",
 )
-
-LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
 def _version(value: bool) -> None:
@@ -41,17 +39,10 @@ def _options(
     ] = False,
     log_level: Annotated[
         str,
-        typer.Option(
-            "--log-level",
-            help=f"Messages of the standard logging module shown on stderr: {', '.join(LOG_LEVELS)}.",
-            case_sensitive=False,
-        ),
+        typer.Option("--log-level", help=LOG_LEVEL_HELP, case_sensitive=False),
     ] = "warning",
 ) -> None:
-    if log_level.lower() not in LOG_LEVELS:
-        typer.echo(f"error: --log-level {log_level!r}: accepted: {', '.join(LOG_LEVELS)}", err=True)
-        raise typer.Exit(2)
-    logging.basicConfig(level=log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    set_log_level(log_level)
 
 
 # In the order `datafactory --help` lists them.

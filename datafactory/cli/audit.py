@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from datafactory.cli.common import DirArg, SchedulerOpt, WorkersOpt, domain_errors
+from datafactory.cli.common import DirArg, LogLevelOpt, SchedulerOpt, WorkersOpt, domain_errors
 
 audit_app = typer.Typer(
     no_args_is_help=True, help="Audits of a finished run (written to DIR/audit/)."
@@ -49,7 +49,10 @@ def _audit(run_dir: Path, name: str, workers: int | None, scheduler: str | None)
 @audit_app.command("density")
 @domain_errors
 def audit_density_cmd(
-    run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None
+    run_dir: DirArg,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Dense (a k = 9 grid side: K = 81 candidates, argmax) versus sparse (k = 3: K = 9,
     N^2-weighted) labels, beside the paper's table."""
@@ -59,7 +62,10 @@ def audit_density_cmd(
 @audit_app.command("visibility")
 @domain_errors
 def audit_visibility_cmd(
-    run_dir: DirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None
+    run_dir: DirArg,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Paint-based unseen masks versus exact visibility: IoU, label error, disagreements."""
     _audit(run_dir, "visibility", workers, scheduler)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from datafactory.cli.common import domain_errors
+from datafactory.cli.common import LogLevelOpt, domain_errors
 
 
 @domain_errors
@@ -36,6 +36,7 @@ def bench(
             help="A render backend to measure (repeat the option for several); default: all of them.",
         ),
     ] = None,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Benchmark: 64 samples, K=9, 224x224; cost per stage, samples/s with 1 and 2 workers, memory."""
     from datafactory.benchmarks.bench import main as bench_main

@@ -4,6 +4,7 @@ the options and arguments that several commands take (declared once, here)."""
 from __future__ import annotations
 
 import functools
+import logging
 from pathlib import Path
 from typing import Annotated, NoReturn
 
@@ -53,6 +54,37 @@ SchedulerOpt = Annotated[
         help="Use an existing Dask scheduler, e.g. tcp://HOST:8786.",
     ),
 ]
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+def set_log_level(level: str | None) -> None:
+    """Show messages of the standard logging module (Dask's too) from ``level`` up on
+    stderr; None leaves the level as it is. A level not in :data:`LOG_LEVELS` is one line
+    and exit code 2."""
+    if level is None:
+        return
+    if level.lower() not in LOG_LEVELS:
+        _fail(f"--log-level {level!r}: accepted: {', '.join(LOG_LEVELS)}")
+    logging.basicConfig(format="%(levelname)s %(name)s: %(message)s")  # once: the handler
+    logging.getLogger().setLevel(level.upper())
+
+
+LOG_LEVEL_HELP = (
+    f"Messages of the standard logging module shown on stderr: {', '.join(LOG_LEVELS)}; "
+    "info adds the Dask cluster's (scheduler, nannies, workers)."
+)
+LogLevelOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--log-level",
+        help=LOG_LEVEL_HELP + " Default: warning, or datafactory --log-level.",
+        callback=set_log_level,
+        show_default=False,
+        case_sensitive=False,
+    ),
+]
+"""For the commands that start a cluster; the option parses and applies the level."""
+
 ForceOpt = Annotated[
     bool,
     typer.Option(

@@ -9,6 +9,7 @@ import typer
 
 from datafactory.cli.common import (
     ForceOpt,
+    LogLevelOpt,
     ManifestArg,
     OutOpt,
     SchedulerOpt,
@@ -45,6 +46,7 @@ def fly(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Test flights: every policy from the same random starts toward the same random
     targets, in the \\[flights] modes (3D, 2D); writes OUT/flights.json, one .npz per

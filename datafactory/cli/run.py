@@ -8,6 +8,7 @@ import typer
 
 from datafactory.cli.common import (
     ForceOpt,
+    LogLevelOpt,
     ManifestArg,
     OutOpt,
     RunDirArg,
@@ -112,6 +113,7 @@ def capture(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """Stages 1-2: scenes, collision-free poses and RGB-D captures, without labels; then
     the index, the dataset card and the QA page. Resumes after a kill."""
@@ -133,6 +135,7 @@ def run(
     workers: WorkersOpt = None,
     scheduler: SchedulerOpt = None,
     force: ForceOpt = False,
+    log_level: LogLevelOpt = None,
 ) -> None:
     """The whole job: scenes, collision-free poses, RGB-D captures and Goto/Lookat labels,
     shard by shard; then the index and the dataset card (OUT/README.md), the audits
@@ -151,7 +154,12 @@ def run(
 
 
 @domain_errors
-def label(run_dir: RunDirArg, workers: WorkersOpt = None, scheduler: SchedulerOpt = None) -> None:
+def label(
+    run_dir: RunDirArg,
+    workers: WorkersOpt = None,
+    scheduler: SchedulerOpt = None,
+    log_level: LogLevelOpt = None,
+) -> None:
     """Stages 3-7: (re)compute the Goto/Lookat labels of every complete shard in DIR."""
     from dataclasses import replace
 
