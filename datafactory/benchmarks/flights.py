@@ -65,9 +65,17 @@ def _say(line: str) -> None:
 
 
 def measure(
-    manifest: Path, work: Path, flights: int, steps: int, variants: list[str], modes: list[str]
+    manifest: Path,
+    work: Path,
+    flights: int,
+    steps: int,
+    variants: list[str],
+    modes: list[str],
+    dynamics: tuple[str, ...] = ("kinematic",),
 ) -> list[dict]:
-    """One row per (mode, variant): median seconds per step and the flights' pose hashes."""
+    """One row per (dynamics, mode, variant): median seconds per step and the flights'
+    pose hashes. The dynamics alternate innermost, so each pair of rows that compares
+    them ran back to back (the machine's load changes slowly)."""
     from datafactory.config import derive
     from datafactory.flights.fly import fly_one
     from datafactory.manifest import load_manifest
@@ -78,11 +86,11 @@ def measure(
     scenes = prepare_scenes(base, work)
     rows = []
     for mode in modes:
-        for name in variants:
+        for name, dyn in [(n, d) for n in variants for d in dynamics]:
             policy, labels = VARIANTS[name]
-            man = base
+            man = derive(base, flights={"dynamics": dyn})
             if labels is not None:
-                man = derive(base, labels=labels)
+                man = derive(man, labels=labels)
             plan = make_plan(man, work, scenes, render_threads=1)
             short = derive(man, flights={"max_steps": 1})
             for i in range(flights):  # the scenes' renderers, voxels and probes, untimed
@@ -102,6 +110,7 @@ def measure(
             row = {
                 "mode": mode,
                 "policy": name,
+                "dynamics": dyn,
                 "steps_measured": len(step_s),
                 "step_s": statistics.median(step_s) if step_s else None,
                 "policy_s": statistics.median(policy_s) if policy_s else None,
@@ -115,7 +124,7 @@ def measure(
             }
             rows.append(row)
             _say(
-                f"{mode}  {name:18s} step {row['step_s']:.4f}  policy {row['policy_s']:.4f}"
+                f"{mode}  {name:18s} {dyn:9s} step {row['step_s']:.4f}  policy {row['policy_s']:.4f}"
                 f"  sim {row['sim_s']:.4f}  cpu {row['cpu_s_per_step']:.4f}"
                 f"  steps {len(step_s):4d}  poses {' '.join(hashes)}"
             )
@@ -130,6 +139,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=10)
     ap.add_argument("--policy", action="append", choices=list(VARIANTS))
     ap.add_argument("--mode", action="append", choices=["3d", "2d"])
+    ap.add_argument(
+        "--dynamics", action="append", choices=["kinematic", "pybullet"], help="(repeat)"
+    )
     ap.add_argument("--json", default=Path("out/bench/flights.json"), type=Path)
     ap.add_argument("--reference", action="store_true", help="the *_reference versions")
     a = ap.parse_args(argv)
@@ -140,7 +152,13 @@ def main(argv: list[str] | None = None) -> None:
         _say(f"note: NUMBA_NUM_THREADS={threads} (one core: NUMBA_NUM_THREADS=1)")
     load = os.getloadavg()
     rows = measure(
-        a.manifest, a.work, a.flights, a.steps, a.policy or list(VARIANTS), a.mode or ["3d", "2d"]
+        a.manifest,
+        a.work,
+        a.flights,
+        a.steps,
+        a.policy or list(VARIANTS),
+        a.mode or ["3d", "2d"],
+        tuple(a.dynamics or ["kinematic"]),
     )
     a.json.parent.mkdir(parents=True, exist_ok=True)
     rec = {

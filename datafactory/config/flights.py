@@ -70,13 +70,6 @@ class FlightsSection(BaseModel):
     """The teacher tests its move with the flight's collision rule (as ``nbv`` does) and
     takes its best safe candidate instead of a move that would end the flight
     (:class:`~datafactory.flights.policies.Teacher`); false: the plain labels."""
-    forward_checks_moves: Annotated[bool, Strict()] = True
-    """``forward`` also tests its move with the flight's collision rule (the swept body
-    against the mesh and the objects' boxes, as the teacher and ``nbv`` do) before it
-    flies it, and falls back to its deepest pixel, then blocked, where that fails
-    (:class:`~datafactory.flights.policies.Forward`); false: the depth camera alone (the
-    validity rule at its pixel, the body's sweep through the points the depth shows),
-    which crosses the boxes no depth shows."""
     model_goto: Literal["regressed", "best_candidate"] = "regressed"
     """Where a ``model:`` pilot flies. ``regressed``: the pixel net's Goto (the paper's;
     trained toward the labels' weighted mean of the candidates, so between two good moves

@@ -93,11 +93,14 @@ POLICIES: Registry[Any] = Registry(
         "nbv-moves": "datafactory.flights.policies:_nbv_moves",  # nbv without turns in place
         "teacher-map": "datafactory.flights.policies:_teacher_map",  # teacher + nbv's turns
         "random": "datafactory.flights.policies:_random",
-        "forward": "datafactory.flights.policies:_forward",
+        "forward": "datafactory.flights.policies:_forward",  # checks moves by the flight's rule
+        "forward-depth": "datafactory.flights.policies:_forward_depth",  # the depth camera alone
     }
 )
 """Built-in flight policy name -> ``factory(man, renderer, rng, mode) -> Pilot``."""
 
-NAMED_ONLY_POLICIES: tuple[str, ...] = ("teacher-map",)
-"""Built-in policies flown only when named (``--policy``, ``[flights] policies``): a
-reference that costs an oracle's step and is not part of the paper's comparison."""
+NAMED_ONLY_POLICIES: tuple[str, ...] = ("teacher-map", "forward-depth")
+"""Built-in policies flown only when named (``--policy``, ``[flights] policies``):
+references that are not part of the paper's comparison (``teacher-map`` costs an oracle's
+step; ``forward-depth`` is ``forward`` without the flight's collision rule, the baseline a
+camera-only pilot is compared with)."""

@@ -105,7 +105,7 @@ def versus(rows: dict[str, dict], policy: str = "teacher") -> list[str]:
         if o.get("mean"):
             share = 100 * me["mean"] / o["mean"]
             out.append(f"{policy} sees {share:.0f}% of what {name} ({what}) sees")
-    for base in ("random", "forward"):
+    for base in ("random", "forward", "forward-depth"):
         b = rows.get(base, {}).get("surface_seen_pct", {})
         if b.get("mean") is None:
             continue

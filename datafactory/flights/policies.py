@@ -305,11 +305,12 @@ class Forward:
 
     A move collides when it fails the labeller's validity rule on the depth camera (the
     depth at its pixel is under ``step_m`` plus the clearance) or, for a body, when
-    ``radius_m`` swept along it meets a point the depth shows; with ``check`` (``[flights]
-    forward_checks_moves``), also when it fails the flight's own collision rule (the
-    swept body against the mesh and the objects' boxes, as the teacher and ``nbv`` test
-    theirs): a box's inside, or a surface beside the body outside the view, is no
-    depth camera's to see."""
+    ``radius_m`` swept along it meets a point the depth shows; with ``check``, also when
+    it fails the flight's own collision rule (the swept body against the mesh and the
+    objects' boxes, as the teacher and ``nbv`` test theirs): a box's inside, or a surface
+    beside the body outside the view, is no depth camera's to see. ``forward`` has the
+    check; ``forward-depth`` reads the depth camera alone (a camera-only pilot's
+    baseline)."""
 
     def __init__(
         self,
@@ -488,10 +489,13 @@ def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: s
 
 def _forward(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
     fc = man.flights
-    check = None
-    if fc.forward_checks_moves:
-        check = MoveCheck(renderer, _intr(man), fc, man.camera.fov_deg, mode == "2d")
+    check = MoveCheck(renderer, _intr(man), fc, man.camera.fov_deg, mode == "2d")
     return Forward(fc.step_m, man.poses.clearance_m, mode == "2d", sweep_radius_m(fc), check)
+
+
+def _forward_depth(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+    fc = man.flights
+    return Forward(fc.step_m, man.poses.clearance_m, mode == "2d", sweep_radius_m(fc))
 
 
 # POLICIES (datafactory.config.registry): built-in policy name -> one of the factories above.

@@ -34,6 +34,7 @@ POLICY_COLOURS = {
     "nbv-moves": "#9ecae1",
     "random": "#7f7f7f",
     "forward": "#2ca02c",
+    "forward-depth": "#98df8a",
 }
 """A policy's colour on every chart (others take the next of :data:`FLIGHT_COLOURS`)."""
 FLIGHT_COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]

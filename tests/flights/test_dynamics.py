@@ -16,9 +16,9 @@ from datafactory.flights.driver import run_flights
 from datafactory.flights.dynamics import (
     CRAZYFLIE,
     DYNAMICS,
-    Kinematic,
     MIN_JERK_PEAK_ACCEL,
     MIN_JERK_PEAK_RATE,
+    Kinematic,
     PybulletDrone,
     body_rotation,
     flight_collider,
