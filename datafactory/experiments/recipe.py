@@ -236,6 +236,10 @@ def recipe_dir(recipes: Path, name: str) -> Path:
 def load_recipe(recipes: Path, name: str, sets: dict[str, object] | None = None) -> Recipe:
     """``recipes/NAME/recipe.toml``, with ``sets`` (dotted keys) applied before it is checked."""
     path = recipe_dir(recipes, name) / RECIPE_FILE
+    if not Path(recipes).is_dir():
+        raise RecipeError(
+            f"{recipes}: no recipes folder here (run from the repository's root, or give --recipes)"
+        )
     if not path.is_file():
         known = ", ".join(list_recipes(recipes)) or "none"
         raise RecipeError(f"{path}: no such recipe (recipes in {recipes}: {known})")
