@@ -122,7 +122,8 @@ def experiment(
     for f in res.get("figures", {}).values():
         typer.echo(f"{f['label']}: {format(f['value'], f['format'])} {f['unit']}".rstrip())
     for p in res.get("flights", {}).get("pooled", {}).get("ratios", []):
-        typer.echo(f"{p['dynamics']} {p['mode']}: {p['a']} / {p['b']} pooled {p['ratio']}")
+        ratio = "n/a" if p["ratio"] is None else f"{100 * p['ratio']:.1f}%"
+        typer.echo(f"{p['dynamics']} {p['mode']}: {p['a']} / {p['b']}, pooled over seeds: {ratio}")
     typer.echo("wrote " + ", ".join(map(str, written)))
     if not raw:
         lines = write_page(recipes, page)
