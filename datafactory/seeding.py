@@ -16,6 +16,10 @@ class Stage(IntEnum):
     LABELS = 4
     AUDIT = 5
     FLIGHTS = 6
+    TRAIN = 7
+    """Training's run-wide draws: ``(TRAIN, epoch, slot)``, epoch 0 before the first."""
+    TRAIN_AUGMENT = 8
+    """Training's augmentations: ``(TRAIN_AUGMENT, epoch, sample index)``."""
 
 
 def seed_tuple(

@@ -14,6 +14,7 @@ import torch
 from datafactory.errors import ManifestError
 from datafactory.train.checkpoint import check_record, net_state
 from datafactory.train.config import TrainSection
+from datafactory.train.draws import torch_seed
 from datafactory.train.nets import SIZES, GoToNet, load_pixel_state
 from datafactory.train.pretrained import (
     WeightsError,
@@ -85,8 +86,9 @@ class LoadedWeights:
 
 
 def init_model(cfg: TrainSection) -> GoToNet:
-    """GoToNet of ``cfg.size``, its weights drawn after ``torch.manual_seed(cfg.seed)``."""
-    torch.manual_seed(cfg.seed)
+    """GoToNet of ``cfg.size``, its weights drawn after ``torch.manual_seed`` of
+    :func:`~datafactory.train.draws.torch_seed`."""
+    torch.manual_seed(torch_seed(cfg.seed))
     return GoToNet(SIZES[cfg.size], cfg.depth_min_m, cfg.depth_max_m)
 
 

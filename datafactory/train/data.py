@@ -6,8 +6,9 @@
 
 Random access, safe with ``num_workers > 0``: a :class:`RunSamples` holds paths and
 offsets only; each process opens the shards itself on first use (open Zarr handles are
-never pickled). Every random draw (the crop, the flip) comes from a generator seeded by
-(seed, epoch, sample index), so an item is the same in any worker, in any order.
+never pickled). Every random draw (the crop, the flip) comes from the generator of
+(seed, epoch, sample index) (:mod:`datafactory.train.draws`), so an item is the same in
+any worker, in any order.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from datafactory.io.location import Location
 from datafactory.io.rundir import INDEX, RunDir
 from datafactory.io.shard import open_group, read_array
 from datafactory.labels.weighting import weights
+from datafactory.train.draws import Slot, augment_rng, train_rng
 from datafactory.train.transforms import (
     MIRROR,
     CropBox,
@@ -33,10 +35,6 @@ from datafactory.train.transforms import (
     random_crop_box,
 )
 
-SPLIT_KEY = 1
-"""Spawn-key prefixes of this module's generators (apart from everything else's)."""
-AUGMENT_KEY = 2
-SUBSET_KEY = 4
 IMAGE_ARRAYS = ("rgb", "depth")
 """Read one sample at a time (one chunk of the shard's file)."""
 SMALL_ARRAYS = ("goto", "lookat", "scene_id", "blocked")
@@ -133,13 +131,14 @@ def subset(indices: np.ndarray, n: int | None, seed: int) -> np.ndarray:
     not smaller): the training pool for a dataset-size curve."""
     if n is None or n >= indices.size:
         return indices
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SUBSET_KEY,)))
+    rng = train_rng(seed, Slot.SUBSET)
     return np.sort(rng.choice(indices, size=n, replace=False))
 
 
 def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
     """(train scene ids, validation scene ids), both sorted: round(val_fraction x n) of the
-    n distinct scenes (at least 1, at most n - 1) drawn from a generator of ``seed``."""
+    n distinct scenes (at least 1, at most n - 1), drawn from ``seed``'s
+    (:mod:`datafactory.train.draws`)."""
     uniq = np.unique(np.asarray(scenes))
     if len(uniq) < 2:
         raise ShardError(
@@ -147,7 +146,7 @@ def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[li
             "(set [scenes] count >= 2; 20 or more gives a meaningful validation set)"
         )
     n_val = min(len(uniq) - 1, max(1, int(round(val_fraction * len(uniq)))))
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(SPLIT_KEY,)))
+    rng = train_rng(seed, Slot.SPLIT)
     perm = rng.permutation(uniq)
     val = sorted(int(s) for s in perm[:n_val])
     train = sorted(int(s) for s in perm[n_val:])
@@ -163,12 +162,6 @@ def split_by_scene(
     _, val, _ = run_split(read_index(run_dir), sid, val_fraction, seed)
     is_val = np.isin(sid, np.asarray(val))
     return np.flatnonzero(~is_val).astype(np.int64), np.flatnonzero(is_val).astype(np.int64)
-
-
-def augment_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
-    return np.random.default_rng(
-        np.random.SeedSequence(seed, spawn_key=(AUGMENT_KEY, int(epoch), int(index)))
-    )
 
 
 class RunSamples(Dataset):

@@ -18,12 +18,11 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader
 
 from datafactory.train.config import TrainSection
+from datafactory.train.draws import Slot, train_rng
 from datafactory.train.metrics import EpochLosses, mean_or_none
 from datafactory.train.nets import GoToNet, PixelOut, as_input, depth_loss, norm_to_depth
 from datafactory.train.predicted import PredictedOnce
 
-ORDER_KEY = 3
-"""Spawn-key prefix of the per-epoch sample-order generator."""
 Optimisers = Mapping[str, torch.optim.Optimizer]
 """``depth`` and / or ``pixel`` (one per net, two-stage), or ``all`` (end-to-end)."""
 
@@ -49,7 +48,7 @@ def epoch_order(n: int, seed: int, epoch: int, limit: int | None) -> np.ndarray:
     ``limit`` exceeds n, permutation after permutation up to ``limit`` (an epoch is then
     ``limit`` samples whatever the pool's size: the same budget at every size of a
     dataset-size curve)."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(ORDER_KEY, epoch)))
+    rng = train_rng(seed, Slot.ORDER, epoch)
     order = rng.permutation(n)
     if limit is None:
         return order

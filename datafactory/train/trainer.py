@@ -15,9 +15,10 @@ weights), :mod:`~datafactory.train.fit` (optimisers, losses, an epoch of steps),
 model files, resume). This module splits the run, builds the datasets, runs the epochs and
 writes train.json, metrics.json and the QA page.
 
-Determinism: the weights are initialised after ``torch.manual_seed(seed)``, the sample
-order of epoch e is a permutation drawn from (seed, e), each augmentation from (seed,
-e, sample index) (:mod:`datafactory.train.data`); nothing else draws. A resume loads the
+Determinism: every draw comes from ``[train] seed`` through
+:func:`datafactory.seeding.rng_for` (:mod:`datafactory.train.draws` lists them): the
+initial weights (torch's generator seeded from it), the sample order of epoch e, each
+augmentation from (e, sample index); nothing else draws. A resume loads the
 weights, the optimisers' momentum and the RNG states of the last finished epoch, so on
 the CPU (with the same thread count) it continues bit-identically.
 """
@@ -72,8 +73,8 @@ def extra_runs(cfg: TrainSection, cam_wh: tuple[int, int], labels: Mapping[str, 
     """``[train] extra_runs``, each read and checked: its run dir, dataset hash, sample
     count and blocked rate (:class:`ShardError` when its camera is not ``cam_wh``, or
     when its labels mean something else than ``labels``, the run's
-    :meth:`LabelsSection.meaning_of`:
-    pixel counts joined to voxel counts would teach two answers for one image)."""
+    :meth:`LabelsSection.meaning_of`: pixel counts joined to voxel counts would teach two
+    answers for one image)."""
     out = []
     for r in cfg.extra_runs:
         index = read_index(r)
@@ -120,6 +121,8 @@ class Split:
 
 
 def split_run(run_dir: Path, index: dict, cfg: TrainSection) -> Split:
+    """The run's :class:`Split` under ``cfg`` (``val_fraction``, ``train_samples``,
+    ``val_samples``, ``seed``)."""
     sid = scene_ids(run_dir)
     train_scenes, val_scenes, split_from = run_split(index, sid, cfg.val_fraction, cfg.seed)
     is_val = np.isin(sid, np.asarray(val_scenes))
