@@ -26,6 +26,7 @@ from datafactory.executor import AUDIT_CHUNK, open_executor
 from datafactory.executor.dask import (
     DASK_OVERRIDES,
     DaskExecutor,
+    cluster_client,
     dask_render_threads,
     local_cluster,
 )
@@ -209,3 +210,14 @@ def test_a_worker_slow_to_exit_is_let_exit_not_killed(tmp_path):
         f"exited-{p}" for p in pids.values()
     )
     assert not [p for p in pids.values() if psutil.pid_exists(p)]
+
+
+def test_the_run_s_workers_exit_with_their_heaps_frozen(tmp_path):
+    # Frozen objects are left out of the collector's passes at interpreter teardown, the
+    # bulk of a worker's exit. Each worker records the count at its exit.
+    with cluster_client(2) as c:
+        for addr, pid in c.run(os.getpid).items():
+            code = f"import gc; open({str(tmp_path / str(pid))!r}, 'w').write(str(gc.get_freeze_count()))"
+            c.run(atexit.register, exec, code, {}, workers=[addr])
+    counts = [int(p.read_text()) for p in tmp_path.iterdir()]
+    assert len(counts) == 2 and min(counts) > 10_000, counts
