@@ -131,6 +131,26 @@ def measure(
     return rows
 
 
+def dynamics_ratios(rows: list[dict]) -> list[dict]:
+    """Per (mode, policy) flown under both dynamics: pybullet's CPU seconds a step and
+    median step seconds over kinematic's (rows measured back to back)."""
+    by = {(r["mode"], r["policy"], r["dynamics"]): r for r in rows}
+    out = []
+    for (mode, policy, dyn), pb in by.items():
+        kin = by.get((mode, policy, "kinematic"))
+        if dyn != "pybullet" or kin is None:
+            continue
+        out.append(
+            {
+                "mode": mode,
+                "policy": policy,
+                "cpu": pb["cpu_s_per_step"] / kin["cpu_s_per_step"],
+                "step_s": pb["step_s"] / kin["step_s"] if kin["step_s"] else None,
+            }
+        )
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("manifest", nargs="?", default="manifests/flights-paper.toml", type=Path)
@@ -170,6 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         "loadavg_at_start": [round(x, 2) for x in load],
         "loadavg_at_end": [round(x, 2) for x in os.getloadavg()],
         "rows": rows,
+        "dynamics_ratios": dynamics_ratios(rows),
     }
     a.json.write_text(json.dumps(rec, indent=1))
     _say(f"wrote {a.json}")

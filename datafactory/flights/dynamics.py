@@ -347,34 +347,44 @@ class PybulletDrone:
         length = math.sqrt(span[0] ** 2 + span[1] ** 2 + span[2] ** 2)
         duration = move_duration_s(length, delta, self.max_speed_mps, self.max_accel_mps2, max_rate)
         n_max = int(math.ceil((duration + m.settle_s) * m.rate_hz))
-        integral, force = self.integral, self.force
+        ix, iy, iz = self.integral
+        fx, fy, fz = self.force
+        sx, sy, sz = span
+        ox, oy, oz = start
+        kpx, kpy, kpz = kp
+        kix, kiy, kiz = ki
+        kdx, kdy, kdz = kd
+        lx, ly, lz = ilim
+        f_max = m.max_thrust_n
+        gain, yaw_goal = m.yaw_gain_per_s, yaw0 + delta
+        # the reference, once: (s, ds/dt, d2s/dt2) at each physics step's start
+        ref = [min_jerk(k * dt, duration) for k in range(int(math.ceil(duration / dt)) + 1)]
+        rest = (1.0, 0.0, 0.0)  # after the reference: hold the commanded point
         path = [pos]
         contact = arrived = False
         yaw_rate = 0.0
         n = 0
         for n in range(1, n_max + 1):  # noqa: B007 - n is the count
-            t = (n - 1) * dt
-            sr, dsr, d2sr = min_jerk(t, duration)
-            err = [start[k] + sr * span[k] - pos[k] for k in range(3)]
-            integral = [min(max(integral[k] + err[k] * dt, -ilim[k]), ilim[k]) for k in range(3)]
-            want = [
-                mass * d2sr * span[k]
-                + kp[k] * err[k]
-                + ki[k] * integral[k]
-                + kd[k] * (dsr * span[k] - vel[k])
-                for k in range(3)
-            ]
-            want[2] += weight_n
-            cmd = limit_thrust(want, m.max_thrust_n)
-            force = [force[k] + lag * (cmd[k] - force[k]) for k in range(3)]
-            norm = math.sqrt(force[0] ** 2 + force[1] ** 2 + force[2] ** 2)
-            if norm > 1e-9:
-                self.thrust_dir = np.array(force) / norm
-            yaw_ref = yaw0 + sr * delta
-            yaw_rate = dsr * delta + m.yaw_gain_per_s * (yaw_ref - self.yaw)
+            sr, dsr, d2sr = ref[n - 1] if n <= len(ref) else rest
+            px, py, pz = pos
+            vx, vy, vz = vel
+            ex, ey, ez = ox + sr * sx - px, oy + sr * sy - py, oz + sr * sz - pz
+            ix = min(max(ix + ex * dt, -lx), lx)
+            iy = min(max(iy + ey * dt, -ly), ly)
+            iz = min(max(iz + ez * dt, -lz), lz)
+            want = (
+                mass * d2sr * sx + kpx * ex + kix * ix + kdx * (dsr * sx - vx),
+                mass * d2sr * sy + kpy * ey + kiy * iy + kdy * (dsr * sy - vy),
+                mass * d2sr * sz + kpz * ez + kiz * iz + kdz * (dsr * sz - vz) + weight_n,
+            )
+            cx, cy, cz = limit_thrust(want, f_max)
+            fx += lag * (cx - fx)
+            fy += lag * (cy - fy)
+            fz += lag * (cz - fz)
+            yaw_rate = dsr * delta + gain * (yaw0 + sr * delta - self.yaw)
             yaw_rate = max(-max_rate, min(max_rate, yaw_rate))
             self.yaw += yaw_rate * dt
-            p.applyExternalForce(body, -1, force, pos, p.WORLD_FRAME, physicsClientId=c)
+            p.applyExternalForce(body, -1, (fx, fy, fz), pos, p.WORLD_FRAME, physicsClientId=c)
             p.stepSimulation(physicsClientId=c)
             pos = p.getBasePositionAndOrientation(body, physicsClientId=c)[0]
             vel = p.getBaseVelocity(body, physicsClientId=c)[0]
@@ -383,13 +393,17 @@ class PybulletDrone:
                 contact = True
                 break
             if (
-                t + dt >= duration
+                n * dt >= duration
                 and math.dist(goal, pos) < m.arrive_m
                 and math.hypot(*vel) < m.arrive_mps
-                and abs(yaw0 + delta - self.yaw) < arrive_yaw
+                and abs(yaw_goal - self.yaw) < arrive_yaw
             ):
                 arrived = True
                 break
+        integral, force = [ix, iy, iz], [fx, fy, fz]
+        norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+        if norm > 1e-9:  # the body's z axis: the applied thrust's direction
+            self.thrust_dir = np.array(force) / norm
         self.integral, self.force = integral, force
         P = np.asarray(path, np.float64)
         bbox = bool(_points_in_boxes(P, self.boxes))
