@@ -167,6 +167,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("labels", "audits"),
     ("pipeline", "run", "verify", "report", "flights", "train", "env", "export", "benchmarks"),
     ("viewer",),  # datafactory view: reads a finished run, logs it to rerun
+    ("experiments",),  # datafactory experiment: runs the commands of a recipe, reads their files
     ("cli", "datafactory"),
 )
 """The packages (and top-level modules) of ``datafactory`` from the bottom up (STYLE.md,
