@@ -268,3 +268,26 @@ def test_the_checked_in_page_is_rendered_from_the_checked_in_recipes():
     assert (ROOT / "BENCHMARKS.md").read_text() == page, (
         "BENCHMARKS.md is stale: run `datafactory experiment --render`"
     )
+
+
+def test_the_docs_tables_are_rendered_from_the_checked_in_recipes():
+    from datafactory.experiments.render import DOC_BLOCK, doc_pages, fill_doc_tables
+
+    _, items = load_page_inputs(ROOT / "recipes")
+    results = {r.name: (r, res) for r, res, _ in items}
+    blocks = 0
+    for page in doc_pages(ROOT):
+        text = page.read_text()
+        blocks += len(DOC_BLOCK.findall(text))
+        assert fill_doc_tables(text, results, str(page)) == text, (
+            f"{page.name}'s recipe tables are stale: run `datafactory experiment --render`"
+        )
+    assert blocks >= 2  # the README's flights and docs/flights.md's
+
+
+def test_a_docs_table_names_a_recipe_that_exists():
+    from datafactory.experiments.render import fill_doc_tables
+
+    text = "a\n<!-- recipe-table: no-such -->\nold\n<!-- end recipe-table -->\n"
+    with pytest.raises(RecipeError, match="no-such"):
+        fill_doc_tables(text, {}, "page.md")

@@ -9,6 +9,7 @@ A recipe without results is shown with its ``[recorded]`` figures, labelled as s
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from datafactory.experiments.recipe import (
@@ -228,10 +229,96 @@ def load_page_inputs(recipes: Path) -> tuple[str, list[tuple[Recipe, dict | None
     return intro, items
 
 
+DOC_BLOCK = re.compile(
+    r"(?P<head><!-- recipe-table: (?P<name>[a-z0-9-]+)(?: (?P<style>[a-z]+))? -->\n)"
+    r"(?P<body>.*?)(?P<tail><!-- end recipe-table -->)",
+    re.S,
+)
+"""A table in a docs page that the recipes fill: ``<!-- recipe-table: NAME [compact] -->``,
+the generated lines, ``<!-- end recipe-table -->``."""
+
+
+def compact_flights_table(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
+    """One row per policy; per (dynamics, mode) its surface seen (the mean of the seeds'
+    means) and its collisions over its flights: the front page's view of a flights recipe."""
+    by = flights["pooled"]["by_policy"]
+    given: dict[str, list[str]] = {"dynamics": [], "mode": [], "policy": []}
+    if spec is not None:
+        given = {"dynamics": [*spec.dynamics], "mode": [*spec.modes], "policy": spec.policies}
+    rank = {k: _order([p[k] for p in by], first) for k, first in given.items()}
+    cols = sorted(
+        {(p["dynamics"], p["mode"]) for p in by},
+        key=lambda c: (rank["mode"][c[1]], rank["dynamics"][c[0]]),
+    )
+    cell = {(p["policy"], p["dynamics"], p["mode"]): p for p in by}
+    policies = sorted({p["policy"] for p in by}, key=lambda x: rank["policy"][x])
+    head = ["policy", *(f"{m.upper()} {d}" for d, m in cols)]
+    out = [
+        "Surface seen (mean of the seeds' means) and flights ended by a collision:",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|---|" + "---:|" * len(cols),
+    ]
+    for pol in policies:
+        cells = []
+        for d, m in cols:
+            p = cell.get((pol, d, m))
+            cells.append(
+                "-"
+                if p is None
+                else f"{_num(p['surface_seen_pct_mean'], '.1f')}%, {p['collisions']} of {p['flights']}"
+            )
+        out.append("| " + " | ".join([pol, *cells]) + " |")
+    return out
+
+
+def doc_table(recipe: Recipe, res: dict | None, style: str | None) -> list[str]:
+    """What a docs page's block for ``recipe`` holds."""
+    cmd = f"`datafactory experiment {recipe.name}`"
+    if res is None:
+        return [f"*Not yet run by {cmd}.*"]
+    out = [f"From `recipes/{recipe.name}/{RESULTS_FILE}` ({cmd}, last run {res['date'][:10]}):", ""]
+    if res.get("flights"):
+        table = compact_flights_table if style == "compact" else flights_tables
+        out += table(res["flights"], recipe.flights)
+    elif res.get("figures"):
+        out += figures_table(res["figures"], [f.key for f in recipe.figure])
+    return out
+
+
+def fill_doc_tables(text: str, results: dict[str, tuple[Recipe, dict | None]], where: str) -> str:
+    """``text`` with every recipe-table block rendered from ``results`` (name -> (recipe,
+    results or None)); a block naming no recipe is an error."""
+
+    def one(m: re.Match) -> str:
+        name = m["name"]
+        if name not in results:
+            raise RecipeError(f"{where}: recipe-table {name!r}: no recipe of that name")
+        body = "\n".join(doc_table(*results[name], m["style"]))
+        return f"{m['head']}{body}\n{m['tail']}"
+
+    return DOC_BLOCK.sub(one, text)
+
+
+def doc_pages(root: Path) -> list[Path]:
+    """The pages whose recipe-table blocks the recipes fill: README.md and docs/*.md."""
+    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+
+
 def write_page(recipes: Path, page: Path) -> int:
-    """Render the page from ``recipes`` into ``page`` (atomically); returns its line count."""
+    """Render the page from ``recipes`` into ``page`` (atomically), and the recipe-table
+    blocks of the docs pages beside it (:func:`doc_pages`); returns the page's line count."""
     from datafactory.io.location import write_bytes_atomic
 
-    text = render_page(*load_page_inputs(recipes))
+    intro, items = load_page_inputs(recipes)
+    text = render_page(intro, items)
     write_bytes_atomic(Path(page), text.encode("utf-8"))
+    results = {r.name: (r, res) for r, res, _ in items}
+    for doc in doc_pages(Path(page).parent):
+        if not doc.is_file():
+            continue
+        old = doc.read_text(encoding="utf-8")
+        new = fill_doc_tables(old, results, str(doc))
+        if new != old:
+            write_bytes_atomic(doc, new.encode("utf-8"))
     return text.count("\n")
