@@ -58,8 +58,9 @@ import numpy as np
 from datafactory.camera import Pose
 from datafactory.config.flights import FlightsSection
 from datafactory.flights.motion import Collider, heading_yaw, yaw_matrix
-from datafactory.flights.scene import scene_boxes
+from datafactory.flights.scene import per_scene, scene_boxes
 from datafactory.render.base import Renderer
+from datafactory.scenes.mesh import SceneMesh
 from datafactory.stages.obstacles import grown_boxes
 from datafactory.types import F64
 
@@ -286,11 +287,11 @@ class PybulletDrone:
         m = self.model
         p.setGravity(0.0, 0.0, -m.gravity_mps2, physicsClientId=c)
         p.setTimeStep(1.0 / m.rate_hz, physicsClientId=c)
-        scene = self.renderer.scene
+        vertices, indices = _mesh_lists(self.renderer.scene)
         shape = p.createCollisionShape(
             p.GEOM_MESH,
-            vertices=np.asarray(scene.vertices, np.float64).tolist(),
-            indices=np.asarray(scene.faces, np.int64).ravel().tolist(),
+            vertices=vertices,
+            indices=indices,
             flags=p.GEOM_FORCE_CONCAVE_TRIMESH,
             physicsClientId=c,
         )
@@ -428,6 +429,22 @@ class PybulletDrone:
             self.close()
         except Exception:  # noqa: BLE001, S110 - at interpreter exit pybullet may be gone
             pass
+
+
+def _mesh_lists(scene: SceneMesh) -> tuple[list[list[float]], list[int]]:
+    """The scene's vertices and face indices as the Python lists pybullet's
+    ``createCollisionShape`` reads, once per scene and process: pybullet keeps a reference
+    to every vertex list it is given and never frees it, so lists made per flight would
+    leak a mesh's worth of objects each flight (lists shared by the flights of a scene
+    leak once)."""
+    return per_scene(
+        scene,
+        ("pybullet-lists",),
+        lambda: (
+            np.asarray(scene.vertices, np.float64).tolist(),
+            np.asarray(scene.faces, np.int64).ravel().tolist(),
+        ),
+    )
 
 
 def _points_in_boxes(points: F64, boxes: F64) -> bool:

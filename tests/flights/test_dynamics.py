@@ -289,3 +289,22 @@ def test_a_pybullet_flight_starts_clear_of_its_body(plan_of):
         sim.close()
     assert parse_manifest({}).hash() == parse_manifest({"poses": {"body_radius_m": 0.0}}).hash()
     assert parse_manifest({}).hash() != parse_manifest({"poses": {"body_radius_m": 0.4}}).hash()
+
+
+def test_pybullet_worlds_of_one_scene_leak_nothing_per_flight():
+    """pybullet keeps every vertex list ``createCollisionShape`` is given: the lists are
+    made once per scene, so flight after flight in one scene adds no objects."""
+    import gc
+
+    r = make_renderer("raycast", room_with_box(), threads=1)
+    fc = FlightsSection(dynamics="pybullet")
+    start = cam_pose([1.0, 1.0, 1.0])
+    counts = []
+    for _ in range(6):
+        d = make_dynamics(r, fc)
+        d.start(start, flight_collider(r, fc, start.t))
+        d.close()
+        del d
+        gc.collect()
+        counts.append(len(gc.get_objects()))
+    assert counts[-1] <= counts[1] + 20, counts
