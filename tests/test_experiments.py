@@ -291,3 +291,13 @@ def test_a_docs_table_names_a_recipe_that_exists():
     text = "a\n<!-- recipe-table: no-such -->\nold\n<!-- end recipe-table -->\n"
     with pytest.raises(RecipeError, match="no-such"):
         fill_doc_tables(text, {}, "page.md")
+
+
+def test_a_models_policy_is_shown_by_its_path_under_the_working_directory(tmp_path):
+    from datafactory.experiments.figures import policy_label
+
+    ckpt = tmp_path / "out" / "m" / "model.pt"
+    assert policy_label(f"model:{ckpt}", tmp_path) == "model:out/m/model.pt"
+    assert policy_label(f"model-gt-depth:{ckpt}", tmp_path) == "model-gt-depth:out/m/model.pt"
+    assert policy_label("model:/elsewhere/model.pt", tmp_path) == "model:/elsewhere/model.pt"
+    assert policy_label("teacher", tmp_path) == "teacher"

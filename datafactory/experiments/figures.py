@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import statistics
 from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 from datafactory.experiments.recipe import Figure, RecipeError
@@ -58,13 +59,29 @@ def figure_value(fig: Figure, content: object | str, where: str) -> float:
     return v * fig.scale
 
 
+def policy_label(name: str, root: Path | None = None) -> str:
+    """A policy's name as a page shows it: a model's checkpoint path relative to ``root``
+    (the working directory) where it lies under it, so a table reads the same on every
+    machine (``fly`` records the absolute path it resolved)."""
+    prefix, sep, path = name.partition(":")
+    if not sep or not path.startswith("/"):
+        return name
+    try:
+        rel = Path(path).relative_to((root or Path.cwd()).resolve())
+    except ValueError:
+        return name
+    return f"{prefix}:{rel}"
+
+
 def flight_rows(flights: dict, where: str) -> list[dict]:
-    """One row per mode and policy of a ``flights.json``."""
+    """One row per mode and policy of a ``flights.json`` (a model's path made relative:
+    :func:`policy_label`)."""
     rows = []
     try:
         modes = flights["modes"]
         for mode, rec in modes.items():
-            for policy, s in rec["policies"].items():
+            for name, s in rec["policies"].items():
+                policy = policy_label(name)
                 seen, ends = s["surface_seen_pct"], s["ends"]
                 rows.append(
                     {
