@@ -8,6 +8,7 @@ std of surface seen over the flights, the steps flown, the ends, and the per-ste
 
 from __future__ import annotations
 
+import math
 import re
 import statistics
 from collections.abc import Iterable
@@ -110,6 +111,35 @@ def _ratio(a: float | None, b: float | None) -> float | None:
     return a / b if a is not None and b else None
 
 
+def flights_mean_std(rows: list[dict]) -> tuple[float, float] | None:
+    """(mean, std) of surface seen over every flight of ``rows`` (each a seed's flights:
+    its mean, population std and count), by the law of total variance."""
+    rs = [r for r in rows if r["surface_seen_pct_mean"] is not None and r["flights"]]
+    n = sum(r["flights"] for r in rs)
+    if not n:
+        return None
+    mean = sum(r["surface_seen_pct_mean"] * r["flights"] for r in rs) / n
+    var = (
+        sum(
+            r["flights"]
+            * ((r["surface_seen_pct_std"] or 0.0) ** 2 + (r["surface_seen_pct_mean"] - mean) ** 2)
+            for r in rs
+        )
+        / n
+    )
+    return mean, math.sqrt(var)
+
+
+def _margin(a: list[dict], b: list[dict]) -> float | None:
+    """(a's mean - b's mean) over their pooled std, sqrt((sa^2 + sb^2) / 2), every flight of
+    every seed counted."""
+    ma, mb = flights_mean_std(a), flights_mean_std(b)
+    if ma is None or mb is None:
+        return None
+    sd = math.sqrt((ma[1] ** 2 + mb[1] ** 2) / 2)
+    return (ma[0] - mb[0]) / sd if sd > 0 else None
+
+
 def pooled_flights(rows: list[dict], pairs: Iterable[tuple[str, str]]) -> dict:
     """Figures over the seeds, from rows that carry ``seed`` and ``dynamics``:
 
@@ -117,7 +147,8 @@ def pooled_flights(rows: list[dict], pairs: Iterable[tuple[str, str]]) -> dict:
       surface seen summed over seeds (``pooled_sum``), collisions and flights summed, the
       mean steps and the median of the per-seed median step seconds;
     - ``ratios``: per (dynamics, mode) and pair (a, b), a's pooled surface seen over b's
-      (sum over seeds of the per-seed means, as one figure rather than a mean of ratios);
+      (sum over seeds of the per-seed means, as one figure rather than a mean of ratios),
+      and a's lead in pooled standard deviations over every flight (:func:`_margin`);
     - ``dynamics_ratios``: per (mode, policy), pybullet's pooled surface seen, steps and
       step seconds over kinematic's.
     """
@@ -159,6 +190,9 @@ def pooled_flights(rows: list[dict], pairs: Iterable[tuple[str, str]]) -> dict:
                         "a": a,
                         "b": b,
                         "ratio": _ratio(pa["pooled_sum"], pb["pooled_sum"]),
+                        "margin_pooled_std": _margin(
+                            groups[(dyn, mode, a)], groups[(dyn, mode, b)]
+                        ),
                     }
                 )
     dyn_ratios = []

@@ -12,6 +12,7 @@ import json
 import re
 from pathlib import Path
 
+from datafactory.experiments.figures import pooled_flights
 from datafactory.experiments.recipe import (
     RESULTS_FILE,
     FlightsSpec,
@@ -76,11 +77,22 @@ def _order(values: list[str], first: list[str]) -> dict[str, int]:
     return {v: i for i, v in enumerate([*first, *rest])}
 
 
+def _pooled(flights: dict, spec: FlightsSpec | None) -> dict:
+    """The pooled figures of a flights recipe's results, computed again from its rows (the
+    seeds' flights as recorded) when the recipe is known, so a figure added to the pooled
+    set needs no new flights; the recorded ones otherwise."""
+    if spec is None:
+        pooled: dict = flights["pooled"]
+        return pooled
+    return pooled_flights(flights["rows"], spec.pooled)
+
+
 def flights_tables(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
     """Per (dynamics, mode, policy), in the recipe's order: each seed's mean ± std, the mean
     over seeds, collisions, steps and step seconds; then the pooled ratios."""
     rows = flights["rows"]
-    by = flights["pooled"]["by_policy"]
+    pooled = _pooled(flights, spec)
+    by = pooled["by_policy"]
     given: dict[str, list[str]] = {"dynamics": [], "mode": [], "policy": []}
     if spec is not None:
         given = {"dynamics": [*spec.dynamics], "mode": [*spec.modes], "policy": spec.policies}
@@ -118,15 +130,19 @@ def flights_tables(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
             )
             + " |"
         )
-    ratios = flights["pooled"]["ratios"]
+    ratios = pooled["ratios"]
     if ratios:
         out += ["", "Pooled over the seeds (sum of the per-seed means, a over b):", ""]
-        out += ["| dynamics | mode | a / b | surface seen |", "|---|---|---|---:|"]
         out += [
-            f"| {r['dynamics']} | {r['mode']} | {r['a']} / {r['b']} | {_pct(r['ratio'])} |"
+            "| dynamics | mode | a / b | surface seen | a's lead, pooled std |",
+            "|---|---|---|---:|---:|",
+        ]
+        out += [
+            f"| {r['dynamics']} | {r['mode']} | {r['a']} / {r['b']} | {_pct(r['ratio'])} "
+            f"| {_num(r.get('margin_pooled_std'), '+.2f')} |"
             for r in ratios
         ]
-    dyn = flights["pooled"]["dynamics_ratios"]
+    dyn = pooled["dynamics_ratios"]
     if dyn:
         out += ["", "pybullet over kinematic, pooled over the seeds:", ""]
         out += [
@@ -241,7 +257,8 @@ the generated lines, ``<!-- end recipe-table -->``."""
 def compact_flights_table(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
     """One row per policy; per (dynamics, mode) its surface seen (the mean of the seeds'
     means) and its collisions over its flights: the front page's view of a flights recipe."""
-    by = flights["pooled"]["by_policy"]
+    pooled = _pooled(flights, spec)
+    by = pooled["by_policy"]
     given: dict[str, list[str]] = {"dynamics": [], "mode": [], "policy": []}
     if spec is not None:
         given = {"dynamics": [*spec.dynamics], "mode": [*spec.modes], "policy": spec.policies}
