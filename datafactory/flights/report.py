@@ -310,9 +310,18 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
     model pilot's (with its sweep radius, margin and Goto), so a page says what it flew."""
     parts = [
         "the teacher "
-        + ("tests its moves" if fs.get("teacher_checks_moves") else "does not test its moves")
+        + (
+            "tests its moves by the flight's collision rule"
+            if fs.get("teacher_checks_moves")
+            else "does not test its moves"
+        )
     ]
-    if any(p == "teacher-map" for rec in modes.values() for p in rec["policies"]):
+    flown = {p for rec in modes.values() for p in rec["policies"]}
+    if flown & {"nbv", "nbv-moves", "forward"}:
+        parts.append("nbv and forward test theirs by the same rule")
+    if "forward-depth" in flown:
+        parts.append("forward-depth tests its moves on the depth camera alone")
+    if "teacher-map" in flown:
         parts.append(
             "teacher-map flies the teacher's labels, and turns in place where its own map of "
             "the flight scores a turn above every safe move (nbv's scores)"
@@ -330,6 +339,29 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
             f"a model pilot {how}; its Goto: {html.escape(str(fs.get('model_goto', 'regressed')))}"
         )
     return "<p>Move checks: " + "; ".join(parts) + ".</p>"
+
+
+def dynamics_paragraph(fs: dict) -> str:
+    """How the commands were flown (``[flights] dynamics``), and what every move check swept."""
+    dyn = str(fs.get("dynamics", "kinematic"))
+    if dyn != "pybullet":
+        return (
+            "<p>Dynamics: <b>kinematic</b> (the paper's point camera jumps to each commanded "
+            "pose; every move check tests the segment).</p>"
+        )
+    from datafactory.config.flights import FlightsSection
+    from datafactory.flights.dynamics import CRAZYFLIE, sweep_radius_m
+
+    known = {k: v for k, v in fs.items() if k in FlightsSection.model_fields}
+    sweep = sweep_radius_m(FlightsSection(**known))
+    return (
+        "<p>Dynamics: <b>pybullet</b>: a sphere body of "
+        f"{float(fs['drone_radius_m']):g} m flown along a minimum-jerk reference (at most "
+        f"{float(fs.get('max_speed_mps', 2.0)):g} m/s and "
+        f"{float(fs.get('max_accel_mps2', 3.0)):g} m/s&sup2;) by a PID controller at "
+        f"{CRAZYFLIE.rate_hz} Hz; every move check sweeps {sweep:g} m (the body plus the "
+        f"{CRAZYFLIE.tracking_bound_m:g} m tracking bound) along the move.</p>"
+    )
 
 
 def write_flights_report(out: Path | str, result: dict) -> Path:
@@ -358,6 +390,7 @@ def write_flights_report(out: Path | str, result: dict) -> Path:
         f"{' by ' + format(fs['blocked_turn_deg'], 'g') + ' degrees' if fs.get('blocked') == 'turn' else ''}. Painted surface: the share of the surface facing free space that the "
         "captures painted (beyond the paper). The paper's distances carry no unit; its voxel "
         "size is not given, so voxel counts compare only between our policies.</p>",
+        dynamics_paragraph(fs),
         checks_paragraph(fs, result["modes"]),
     ]
     scene = SceneMesh.load(out / "scenes" / "scene-00000.npz")

@@ -310,5 +310,17 @@ def test_report_says_how_pilots_checked_their_moves():
     # no model pilot flown: nothing said about one
     assert "model pilot" not in checks_paragraph(fs, {"3d": {"policies": {"teacher": {}}}})
     assert "teacher-map" not in line  # said only where it flew
+    both = checks_paragraph(fs, {"3d": {"policies": {"forward": {}, "forward-depth": {}}}})
+    assert "nbv and forward test theirs by the same rule" in both
+    assert "forward-depth tests its moves on the depth camera alone" in both
+
+
+def test_the_qa_page_says_how_the_commands_were_flown():
+    from datafactory.flights.report import dynamics_paragraph
+
+    assert "kinematic" in dynamics_paragraph({"dynamics": "kinematic"})
+    line = dynamics_paragraph({"dynamics": "pybullet", "drone_radius_m": 0.2, "max_speed_mps": 1.5})
+    assert "sphere body of 0.2 m" in line and "1.5 m/s" in line
+    assert "sweeps 0.25 m" in line  # the body plus the 0.05 m tracking bound
     tm = checks_paragraph(fs, {"2d": {"policies": {"teacher": {}, "teacher-map": {}}}})
     assert "teacher-map flies the teacher's labels, and turns in place" in tm
