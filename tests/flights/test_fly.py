@@ -313,6 +313,8 @@ def test_report_says_how_pilots_checked_their_moves():
     both = checks_paragraph(fs, {"3d": {"policies": {"forward": {}, "forward-depth": {}}}})
     assert "nbv and forward test theirs by the same rule" in both
     assert "forward-depth tests its moves on the depth camera alone" in both
+    tm = checks_paragraph(fs, {"2d": {"policies": {"teacher": {}, "teacher-map": {}}}})
+    assert "teacher-map flies the teacher's labels, and turns in place" in tm
 
 
 def test_the_qa_page_says_how_the_commands_were_flown():
@@ -322,5 +324,3 @@ def test_the_qa_page_says_how_the_commands_were_flown():
     line = dynamics_paragraph({"dynamics": "pybullet", "drone_radius_m": 0.2, "max_speed_mps": 1.5})
     assert "sphere body of 0.2 m" in line and "1.5 m/s" in line
     assert "sweeps 0.25 m" in line  # the body plus the 0.05 m tracking bound
-    tm = checks_paragraph(fs, {"2d": {"policies": {"teacher": {}, "teacher-map": {}}}})
-    assert "teacher-map flies the teacher's labels, and turns in place" in tm
