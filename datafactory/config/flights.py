@@ -11,13 +11,18 @@ Each flight's file records its own key (see :func:`datafactory.flights.fly.fligh
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, model_validator
 
-from datafactory.config.registry import NAMED_ONLY_POLICIES, POLICIES
+from datafactory.config.registry import DYNAMICS, NAMED_ONLY_POLICIES, POLICIES
 
 Mode = Literal["3d", "2d"]
+
+if TYPE_CHECKING:
+    DynamicsName = str
+else:  # the registry's names, not restated
+    DynamicsName = DYNAMICS.literal()
 
 BUILTIN_POLICIES: tuple[str, ...] = tuple(p for p in POLICIES.names if p not in NAMED_ONLY_POLICIES)
 """The built-in policies (:data:`datafactory.config.registry.POLICIES`) flown by default:
@@ -125,8 +130,9 @@ class FlightsSection(BaseModel):
     painted_samples: Annotated[int, Strict(), Field(ge=0, le=10_000_000)] = 20000
     """Points on the scene surface (area-weighted) whose paint the pixel-based exposure
     metric tracks; 0 turns the metric off."""
-    dynamics: Literal["kinematic", "pybullet"] = "kinematic"
-    """How a command is flown (:mod:`datafactory.flights.dynamics`). ``kinematic``: the
+    dynamics: DynamicsName = "kinematic"
+    """How a command is flown: a key of :data:`datafactory.config.registry.DYNAMICS` (the
+    choices are its names; :mod:`datafactory.flights.dynamics`). ``kinematic``: the
     camera jumps to the commanded pose and a move is tested as a segment (the paper's
     tables). ``pybullet``: a sphere body of ``drone_radius_m`` with a small quadrotor's mass
     and thrust limit is flown there by a PID controller at 240 Hz in a pybullet world of the

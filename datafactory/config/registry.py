@@ -3,8 +3,8 @@
 A :class:`Registry` maps a name to what it builds, given as ``"module:attr"`` and imported
 when first asked for (a backend's module may be heavy: open3d), so the registries sit down
 here, beside the manifest, which builds its choices from their names
-(:meth:`Registry.literal`) instead of repeating them. A new render backend, labeller, audit
-or flight policy is one module plus one line below.
+(:meth:`Registry.literal`) instead of repeating them. A new render backend, labeller, audit,
+flight policy, flight dynamics or export format is one module plus one line below.
 """
 
 from __future__ import annotations
@@ -104,3 +104,21 @@ NAMED_ONLY_POLICIES: tuple[str, ...] = ("teacher-map", "forward-depth")
 references that are not part of the paper's comparison (``teacher-map`` costs an oracle's
 step; ``forward-depth`` is ``forward`` without the flight's collision rule, the baseline a
 camera-only pilot is compared with)."""
+
+DYNAMICS: Registry[Any] = Registry(
+    {
+        "kinematic": "datafactory.flights.dynamics:Kinematic",  # the paper's: at the command
+        "pybullet": "datafactory.flights.dynamics:PybulletDrone",  # a Crazyflie, PID-tracked
+    }
+)
+"""``[flights] dynamics`` -> its model (:class:`datafactory.flights.dynamics.DynamicsModel`:
+``model(renderer, fc) -> Dynamics``, ``model.sweep_m(fc)``)."""
+
+FORMATS: Registry[Any] = Registry(
+    {
+        "kubric": "datafactory.export.kubric:EXPORTER",  # a folder per sample: PNGs + metadata.json
+        "parquet": "datafactory.export.parquet:EXPORTER",  # HF datasets: images as Image features
+        "webdataset": "datafactory.export.webdataset:EXPORTER",  # tar shards of key.ext files
+    }
+)
+"""``datafactory export --to`` -> its :class:`datafactory.export.base.Exporter`."""

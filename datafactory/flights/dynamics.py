@@ -4,8 +4,8 @@ command and where the camera gets.
 A :class:`Dynamics` takes the current pose and the pose a command asks for
 (:func:`~datafactory.flights.motion.next_pose`) and returns a :class:`Move`: where the
 camera got, and whether the way there crossed an obstacle's bounding box or touched the
-mesh. :data:`DYNAMICS` maps the setting's name to a factory; a new model is one class plus
-one line there.
+mesh. :data:`DYNAMICS` (:data:`datafactory.config.registry.DYNAMICS`, the one registry)
+maps the setting's name to a factory; a new model is one class plus one line there.
 
 - ``kinematic`` (:class:`Kinematic`, the default and the paper's tables): the camera is
   at the commanded pose, and the move is the straight segment the
@@ -56,7 +56,9 @@ from typing import Protocol
 import numpy as np
 
 from datafactory.camera import Pose
+from datafactory.config import registry
 from datafactory.config.flights import FlightsSection
+from datafactory.config.registry import Registry
 from datafactory.flights.motion import Collider, heading_yaw, yaw_matrix
 from datafactory.flights.scene import per_scene, scene_boxes
 from datafactory.render.base import Renderer
@@ -464,10 +466,7 @@ class DynamicsModel(Protocol):
     def sweep_m(self, fc: FlightsSection) -> float: ...
 
 
-DYNAMICS: dict[str, DynamicsModel] = {
-    "kinematic": Kinematic,
-    "pybullet": PybulletDrone,
-}
+DYNAMICS: Registry[DynamicsModel] = registry.DYNAMICS
 """``[flights] dynamics`` -> its model (``model(renderer, fc) -> Dynamics``, ``model.sweep_m(fc)``)."""
 
 

@@ -17,6 +17,7 @@ import os
 import re
 from pathlib import Path
 
+from datafactory.config.registry import FORMATS
 from datafactory.errors import OutDirError
 from datafactory.io.location import Location, is_remote, remove_tree
 from datafactory.io.rundir import INDEX, RUN_STATE, RunDir
@@ -47,8 +48,8 @@ OWNED: dict[str, tuple[str, ...]] = {
     ),
     "report": (r"index\.html", r"\.index\.html\.tmp-.*"),
     "audit": (r"(density|visibility)\.(json|npz)", r"\.(density|visibility)\.(json|npz)\.tmp-.*"),
-    # `datafactory export` without --out (the names of datafactory.export.FORMATS)
-    "export": (r"kubric", r"parquet", r"webdataset"),
+    # `datafactory export` without --out: a folder per format's name
+    "export": tuple(re.escape(name) for name in FORMATS.names),
 }
 
 
