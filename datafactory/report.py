@@ -33,7 +33,7 @@ from datafactory.reporting import charts
 from datafactory.reporting.html import figure, html_page, img, table
 from datafactory.stages.candidates import candidate_poses
 from datafactory.stages.count import delta_e
-from datafactory.stages.paint import paint_reference
+from datafactory.stages.paint import paint
 
 MOSAIC_SAMPLES = 4
 """Samples shown at least (one of each scene first, then spread over the run)."""
@@ -247,7 +247,7 @@ def _samples(ctx: FinishedRun, picks: list[int], pixels: np.ndarray) -> tuple[st
         counts, valid = s["unseen_count"], s["candidate_valid"]
         sid = int(s["scene_id"])
         renderer = ctx.renderer(sid)
-        pm = paint_reference(depth, intr, pose, man.labels)
+        pm = paint(depth, intr, pose, man.labels)
         overlay = renderer.make_overlay(pm.vertices, pm.faces)
         poses = candidate_poses(pose, intr, pixels, man.labels.step_m)
         best = int(np.argmax(counts))

@@ -3,7 +3,7 @@
 What a label is made of, in the scene it was made in: the scene mesh, the capture
 camera (a pinhole frustum with its image and depth), the depth back-projected to world
 points, the painted mesh the labeller renders the candidates against
-(:func:`datafactory.stages.paint.paint_reference`), the K candidate cameras (valid or
+(:func:`datafactory.stages.paint.paint`), the K candidate cameras (valid or
 not, with their unseen-pixel counts) and the Goto and Lookat rays.
 
 :func:`sample_view` reads and computes (numpy only); :func:`log_sample` logs to a
@@ -28,7 +28,7 @@ from datafactory.render.base import PAINT_RGB
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
-from datafactory.stages.paint import PaintMesh, paint_reference
+from datafactory.stages.paint import PaintMesh, paint
 from datafactory.types import F32, F64, U8, Bool
 
 if TYPE_CHECKING:
@@ -129,7 +129,7 @@ def sample_view(root: str | Location, i: int) -> SampleView:
         depth_m=depth,
         points=bp.points[bp.valid],
         point_rgb=rgb[bp.valid],
-        paint=paint_reference(depth, intr, pose, lab),
+        paint=paint(depth, intr, pose, lab),
         step_m=lab.step_m,
         candidate_T=candidate_poses(pose, intr, pix, lab.step_m),
         candidate_ok=ok,

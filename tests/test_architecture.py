@@ -165,7 +165,18 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("io", "scenes", "render", "executor", "reporting"),
     ("stages",),
     ("labels", "audits"),
-    ("pipeline", "run", "verify", "report", "flights", "train", "env", "export", "benchmarks"),
+    (
+        "pipeline",
+        "run",
+        "verify",
+        "report",
+        "flights",
+        "train",
+        "env",
+        "export",
+        "benchmarks",
+        "testing",  # the test oracles: the tests and the benchmarks check the code against it
+    ),
     ("viewer",),  # datafactory view: reads a finished run, logs it to rerun
     ("experiments",),  # datafactory experiment: runs the commands of a recipe, reads their files
     ("cli", "datafactory"),
@@ -211,3 +222,36 @@ def test_no_import_cycles_between_packages():
         if a < b and a in edges.get(b, set()) and frozenset((a, b)) not in known
     )
     assert not cycles, f"package pairs that import each other: {cycles}"
+
+
+TESTING = "datafactory.testing"
+"""The one module of test oracles (``*_reference``, ``*_naive``) the package ships."""
+
+
+def _oracle_names(tree: ast.AST) -> list[str]:
+    return [
+        n.name
+        for n in ast.walk(tree)
+        if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)
+        and (n.name.endswith("_reference") or n.name.endswith("_naive"))
+    ]
+
+
+def test_reference_implementations_live_in_the_testing_module_only():
+    """No ``def *_reference`` / ``*_naive`` (function or method) ships outside
+    :mod:`datafactory.testing`, and nothing that ships imports it but the benchmarks."""
+    found = {}
+    for f in sorted(PKG.rglob("*.py")):
+        if _module(f).startswith(TESTING):
+            continue
+        names = _oracle_names(ast.parse(f.read_text()))
+        if names:
+            found[str(f.relative_to(PKG))] = names
+    assert not found, f"move these to {TESTING}.reference (or tests/): {found}"
+    importers = {
+        mod
+        for mod, deps in _graph().items()
+        if not mod.startswith(TESTING) and any(d.startswith(TESTING) for d in deps)
+    }
+    assert {_package(m) for m in importers} <= {"benchmarks"}, importers
+    assert _oracle_names(ast.parse((PKG / "testing" / "reference.py").read_text()))  # it saw them

@@ -286,7 +286,7 @@ def workload(out: Path, n_samples: int):  # noqa: ANN201
 def run_child(out: Path, repeats: int, n_samples: int) -> dict:
     from datafactory.camera import Pose, pixel_rays
     from datafactory.stages.candidates import candidate_pixels, candidate_poses
-    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.paint import paint
 
     man, intr, r, cap = workload(out, n_samples)
     cfg = man.labels
@@ -295,7 +295,7 @@ def run_child(out: Path, repeats: int, n_samples: int) -> dict:
     dirs_cam = rays_cam.reshape(-1, 3)
     pixels = candidate_pixels(intr, *cfg.grid)
     paints = [
-        paint_reference(cap.depth_m[i], intr, Pose(cap.pose[i]), cfg) for i in range(n_samples)
+        paint(cap.depth_m[i], intr, Pose(cap.pose[i]), cfg) for i in range(n_samples)
     ]
 
     times: dict[str, list[float]] = {

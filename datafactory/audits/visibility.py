@@ -22,7 +22,7 @@ from datafactory.labels.visibility import reproject
 from datafactory.labels.weighting import goto_lookat
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.stages.count import far_from_paint
-from datafactory.stages.paint import paint_reference
+from datafactory.stages.paint import paint
 from datafactory.types import F32, Bool
 
 IOU_REQUIRED = 0.9
@@ -115,7 +115,7 @@ def visibility_sample(
     cands = plan(renderer, depth_m, intr, pose, lc)
     pixels, valid, poses = cands.pixels, cands.valid, cands.poses
     k = len(pixels)
-    pm = paint_reference(depth_m, intr, pose, lab)
+    pm = paint(depth_m, intr, pose, lab)
     overlay = renderer.make_overlay(pm.vertices, pm.faces)
     cnt = {key: np.zeros(k, np.int64) for key in ("paint", "geometric", "both")}
     cent = {key: np.full((k, 2), np.nan, np.float32) for key in ("paint", "geometric")}

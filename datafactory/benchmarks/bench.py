@@ -122,7 +122,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:
     from datafactory.stages.backproject import backproject_depth
     from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
     from datafactory.stages.capture import capture
-    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.paint import paint as paint_mesh
     from datafactory.stages.poses import sample_poses
 
     plan1 = replace(plan, render_threads=1)
@@ -141,7 +141,7 @@ def stage_costs(plan, n_samples: int) -> dict[str, float | None]:
         bp += _timed(lambda: backproject_depth(cap.depth_m[i], intr, pose))[0]  # noqa: B023
 
         def painted():
-            pm = paint_reference(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
+            pm = paint_mesh(cap.depth_m[i], intr, pose, cfg)  # noqa: B023
             ov = r.make_overlay(pm.vertices, pm.faces)
             if r.culls_overlay:  # a paint BVH, built on first use: inside the clock
                 ov.cast_t(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))

@@ -13,13 +13,16 @@ one-step flight first). The teacher is flown four times, with ``[labels] method 
 "paint"`` and ``"geometric"``, each counting unseen pixels and unseen voxels (``[labels]
 count``). Run it with ``NUMBA_NUM_THREADS=1`` for one core.
 
-``--reference`` flies on the ``*_reference`` versions of the voxel map, the oracle's
-scoring and the paint metric instead (:func:`use_references`). Each flight's poses are
-hashed (sha256 of the float64 bytes, first 12 hex digits) into
-the JSON, so two versions of the code can be compared for unchanged trajectories.
+``--reference`` flies the same flights built from the slow, obviously correct versions of
+the voxel map, the oracle's scoring and the paint metric instead: ``fly_one``'s ``parts``
+is :data:`datafactory.testing.reference.REFERENCE_PARTS` (:func:`measure`'s
+``reference``). Each flight's poses are hashed (sha256 of the float64 bytes, first 12 hex
+digits) into the JSON, so the two, or two versions of the code, can be compared for
+unchanged trajectories.
 
-It imports only :func:`~datafactory.flights.fly.fly_one` and the plan helpers, so the
-same file runs against an older checkout (``PYTHONPATH=OLD python THIS_FILE``).
+It imports only :func:`~datafactory.flights.fly.fly_one` and the plan helpers (and, for
+``--reference``, the testing module), so the same file runs against an older checkout
+(``PYTHONPATH=OLD python THIS_FILE``).
 """
 
 from __future__ import annotations
@@ -45,20 +48,6 @@ VARIANTS: dict[str, tuple[str, dict | None]] = {
 """Row name -> (policy, ``[labels]`` overrides: the labeller, and what its N counts)."""
 
 
-def use_references() -> None:
-    """Fly this process on the slow, obviously correct versions: the voxel map's numpy
-    traversal, the oracle's one-by-one renders and the paint metric's whole-paint BVH
-    (``--reference``: the A/B of the same code, and of its trajectories)."""
-    from datafactory.flights.painted import PaintedSurface
-    from datafactory.flights.policies import NextBestView
-    from datafactory.flights.voxels import VoxelMap
-
-    VoxelMap.integrate = VoxelMap.integrate_reference  # type: ignore[method-assign]
-    VoxelMap.new_surface = VoxelMap.new_surface_reference  # type: ignore[method-assign]
-    NextBestView.scores = NextBestView.scores_reference  # type: ignore[method-assign]
-    PaintedSurface.add = PaintedSurface.add_reference  # type: ignore[method-assign]
-
-
 def _say(line: str) -> None:
     sys.stdout.write(line + "\n")
     sys.stdout.flush()
@@ -72,15 +61,22 @@ def measure(
     variants: list[str],
     modes: list[str],
     dynamics: tuple[str, ...] = ("kinematic",),
+    reference: bool = False,
 ) -> list[dict]:
     """One row per (dynamics, mode, variant): median seconds per step and the flights'
     pose hashes. The dynamics alternate innermost, so each pair of rows that compares
-    them ran back to back (the machine's load changes slowly)."""
+    them ran back to back (the machine's load changes slowly). ``reference``: fly every
+    flight built from the reference parts (the module doc)."""
     from datafactory.config import derive
     from datafactory.flights.fly import fly_one
     from datafactory.manifest import load_manifest
     from datafactory.pipeline import make_plan, prepare_scenes
 
+    kw: dict = {}  # no argument at all for the shipping parts: an older fly_one takes none
+    if reference:
+        from datafactory.testing.reference import REFERENCE_PARTS
+
+        kw["parts"] = REFERENCE_PARTS
     base = load_manifest(manifest)
     base = derive(base, flights={"max_steps": steps, "stall_voxels": 0})
     scenes = prepare_scenes(base, work)
@@ -94,14 +90,14 @@ def measure(
             plan = make_plan(man, work, scenes, render_threads=1)
             short = derive(man, flights={"max_steps": 1})
             for i in range(flights):  # the scenes' renderers, voxels and probes, untimed
-                fly_one(make_plan(short, work, scenes, render_threads=1), mode, policy, i)
+                fly_one(make_plan(short, work, scenes, render_threads=1), mode, policy, i, **kw)
             step_s: list[float] = []
             policy_s: list[float] = []
             sim_s: list[float] = []
             hashes, lengths = [], []
             t0, c0 = time.perf_counter(), time.process_time()
             for i in range(flights):
-                f = fly_one(plan, mode, policy, i)
+                f = fly_one(plan, mode, policy, i, **kw)
                 policy_s += f.policy_s.tolist()
                 sim_s += f.sim_s.tolist()
                 step_s += (f.policy_s + f.sim_s).tolist()
@@ -163,10 +159,8 @@ def main(argv: list[str] | None = None) -> None:
         "--dynamics", action="append", choices=["kinematic", "pybullet"], help="(repeat)"
     )
     ap.add_argument("--json", default=Path("out/bench/flights.json"), type=Path)
-    ap.add_argument("--reference", action="store_true", help="the *_reference versions")
+    ap.add_argument("--reference", action="store_true", help="fly the reference parts")
     a = ap.parse_args(argv)
-    if a.reference:
-        use_references()
     threads = os.environ.get("NUMBA_NUM_THREADS")
     if threads != "1":
         _say(f"note: NUMBA_NUM_THREADS={threads} (one core: NUMBA_NUM_THREADS=1)")
@@ -179,6 +173,7 @@ def main(argv: list[str] | None = None) -> None:
         a.policy or list(VARIANTS),
         a.mode or ["3d", "2d"],
         tuple(a.dynamics or ["kinematic"]),
+        a.reference,
     )
     a.json.parent.mkdir(parents=True, exist_ok=True)
     rec = {

@@ -110,11 +110,11 @@ def paint(
     """Stage 4: one sample's gradient-culled painted mesh (kept triangles + splats) as PLY."""
     import trimesh
 
-    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.paint import paint as paint_mesh
 
     ctx = _context(run_dir)
     _, depth, pose = _sample(ctx, i)
-    pm = paint_reference(depth, ctx.intr, pose, ctx.man.labels)
+    pm = paint_mesh(depth, ctx.intr, pose, ctx.man.labels)
     used = np.unique(pm.faces)
     remap = np.full(len(pm.vertices), -1, np.int64)
     remap[used] = np.arange(len(used))
@@ -186,7 +186,7 @@ def count(
     from datafactory.render.base import PAINT_RGB
     from datafactory.stages.candidates import candidate_pixels, candidate_poses, candidate_valid
     from datafactory.stages.count import count_unseen
-    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.paint import paint as paint_mesh
 
     ctx = _context(run_dir)
     scene_id, depth, pose = _sample(ctx, i)
@@ -196,7 +196,7 @@ def count(
     pix = candidate_pixels(intr, *lab.grid)
     valid = candidate_valid(depth, pix, lab.step_m, man.poses.clearance_m)
     poses = candidate_poses(pose, intr, pix, lab.step_m)
-    pm = paint_reference(depth, intr, pose, lab)
+    pm = paint_mesh(depth, intr, pose, lab)
     overlay = r.make_overlay(pm.vertices, pm.faces)
     counts = np.zeros(len(pix), np.int64)
     cents = np.full((len(pix), 2), np.nan, np.float32)

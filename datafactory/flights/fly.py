@@ -29,11 +29,10 @@ from datafactory.config import derive
 from datafactory.config.flights import FlightsSection
 from datafactory.flights.dynamics import flight_collider, make_dynamics
 from datafactory.flights.motion import Command, next_pose, turn_toward_deeper_half
-from datafactory.flights.painted import PaintedSurface, surface_probes
-from datafactory.flights.policies import Observation, make_policy, model_spec
+from datafactory.flights.painted import surface_probes
+from datafactory.flights.policies import SHIPPING, FlightParts, Observation, make_policy, model_spec
 from datafactory.flights.scene import per_scene, scene_voxels
 from datafactory.flights.starts import start_pose, target_point
-from datafactory.flights.voxels import VoxelMap
 from datafactory.io.atomic import write_npz
 from datafactory.manifest import Manifest
 from datafactory.pipeline import RunPlan, renderer_for
@@ -180,10 +179,11 @@ class FlightSim:
     after ``max_steps`` moves, when fewer than ``stall_voxels`` new voxels were seen at each
     of the last ``stall_steps`` poses, or when a pilot is still blocked after turning a full
     circle. Each step is recorded; :meth:`flight` is the record, :meth:`close` frees the
-    dynamics (a pybullet world).
+    dynamics (a pybullet world). ``parts``: the voxel map's and the paint metric's
+    implementations (:class:`~datafactory.flights.policies.FlightParts`).
     """
 
-    def __init__(self, plan: RunPlan, mode: str, index: int) -> None:
+    def __init__(self, plan: RunPlan, mode: str, index: int, parts: FlightParts = SHIPPING) -> None:
         man = plan.manifest
         self.man, self.fc, self.mode, self.index = man, man.flights, mode, index
         self.intr = plan.intrinsics
@@ -197,7 +197,7 @@ class FlightSim:
         self.pose = start_pose(self.renderer, starts, mode, index)
         self.target = target_point(self.renderer, man, mode, self.pose.t, index)
         self.vox = scene_voxels(self.renderer.scene, self.fc.voxel_m)
-        self.vmap = VoxelMap(self.vox, self.fc.ray_stride)
+        self.vmap = parts.voxel_map(self.vox, self.fc.ray_stride)
         self.collider = flight_collider(self.renderer, self.fc, self.pose.t)
         self.dynamics.start(self.pose, self.collider)
         self.painter = None
@@ -212,7 +212,7 @@ class FlightSim:
                     rng_for(man.run.seed, Stage.FLIGHTS, scene_id, PROBE_SLOT),
                 ),
             )
-            self.painter = PaintedSurface(renderer, probes, man.labels, self.intr)
+            self.painter = parts.painted(renderer, probes, man.labels, self.intr)
         self.steps = 0
         self.stall = 0
         self.turns_blocked = 0
@@ -396,10 +396,13 @@ def coverage_at(new_surface: np.ndarray, n_surface: int, steps: list[int]) -> di
     return {str(k): float(pct[min(k, len(pct) - 1)]) for k in steps}
 
 
-def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
-    """Fly flight ``index`` of ``policy`` in ``mode`` (``"3d"`` or ``"2d"``)."""
+def fly_one(
+    plan: RunPlan, mode: str, policy: str, index: int, parts: FlightParts = SHIPPING
+) -> Flight:
+    """Fly flight ``index`` of ``policy`` in ``mode`` (``"3d"`` or ``"2d"``), its state (and
+    its pilot's map) built from ``parts``."""
     man = plan.manifest
-    sim = FlightSim(plan, mode, index)
+    sim = FlightSim(plan, mode, index, parts)
     try:
         pilot = make_policy(
             policy,
@@ -407,6 +410,7 @@ def fly_one(plan: RunPlan, mode: str, policy: str, index: int) -> Flight:
             sim.renderer,
             rng_for(man.run.seed, Stage.FLIGHTS, index, policy_slot(policy)),
             mode,
+            parts,
         )
         obs = sim.reset()[0]
         while sim.end is None:

@@ -2,7 +2,7 @@
 how much of the scene's surface the flight's captures have *painted*.
 
 Each capture is painted exactly as the labeller paints it
-(:func:`datafactory.stages.paint.paint_reference`). Instead of keeping the union of every
+(:func:`datafactory.stages.paint.paint`). Instead of keeping the union of every
 capture's paint (its area cannot be summed, the layers overlap) the surface is probed:
 ``[flights] painted_samples`` points drawn uniformly by area on the scene's triangles,
 kept where the surface faces the free space of the scene (a probe 5 cm in front of it is
@@ -19,7 +19,7 @@ tolerance (a nearer hit hides the paint, a farther one paints nothing), and a tr
 whose bounding box misses that segment's (widened by :data:`NEAR_PAD_M`) cannot be met
 there. Building the BVH of the ~100k triangles of a
 224 x 224 capture's paint cost ~45 ms a step; of the few thousand near the probes, ~1 ms.
-:meth:`PaintedSurface.add_reference` casts at the whole paint (tested equal).
+:func:`datafactory.testing.reference.add_reference` casts at the whole paint (tested equal).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from numba import njit
 from datafactory.camera import Intrinsics, Pose, project
 from datafactory.manifest import LabelsSection
 from datafactory.render.base import Renderer
-from datafactory.stages.paint import paint_reference
+from datafactory.stages.paint import paint
 from datafactory.stages.poses import free_space_mask
 from datafactory.types import F32, F64, Bool
 
@@ -204,30 +204,37 @@ class PaintedSurface:
     def add(self, depth_m: F32, pose: Pose) -> int:
         """Paint one capture (depth (H, W) float32 metres, 0 = no hit); returns the probe
         points it painted for the first time. The probes' rays are cast at the paint near
-        them only (module doc); :meth:`add_reference` casts at all of it."""
-        return self._add(depth_m, pose, near_only=True)
-
-    def add_reference(self, depth_m: F32, pose: Pose) -> int:
-        """:meth:`add` with the whole capture's paint in the BVH."""
-        return self._add(depth_m, pose, near_only=False)
-
-    def _add(self, depth_m: F32, pose: Pose, near_only: bool) -> int:
+        them only (module doc)."""
         cand = self.candidates(pose)
         if cand.size == 0:
             return 0
-        pm = paint_reference(depth_m, self.intr, pose, self.labels)
+        pm = paint(depth_m, self.intr, pose, self.labels)
         if len(pm.faces) == 0:
             return 0
+        start, tol = self.probe_rays(cand, pose)
+        # a hit beyond PROBE_M + tol paints nothing, nor hides a nearer one
+        end = self.probes.points[cand] - tol[:, None] * self.probes.normals[cand]
+        near = near_segments(pm.vertices, pm.faces, start, end, self.renderer.scene.bounds)
+        return self.paint_probes(cand, start, tol, pm.vertices, pm.faces[near])
+
+    def probe_rays(self, cand: np.ndarray, pose: Pose) -> tuple[F64, F64]:
+        """The paint tests of the probes ``cand`` (C,) int64 seen from ``pose``: start
+        (C, 3) float64 world points :data:`PROBE_M` in front of them, and tol (C,) float64
+        metres, how far from its probe a paint hit may lie (the compositing tolerance of
+        :func:`datafactory.render.base.paint_wins` at the probe's distance)."""
         p, nrm = self.probes.points[cand], self.probes.normals[cand]
         dist = np.linalg.norm(p - pose.t, axis=1)
         tol = self.renderer.paint_tol_m + self.renderer.paint_tol_rel * dist
-        start = p + PROBE_M * nrm
-        faces = pm.faces
-        if near_only:  # a hit beyond PROBE_M + tol paints nothing, nor hides a nearer one
-            bounds = self.renderer.scene.bounds
-            faces = faces[near_segments(pm.vertices, faces, start, p - tol[:, None] * nrm, bounds)]
-        overlay = self.renderer.make_overlay(pm.vertices, faces)
-        t = overlay.cast_t(start, -nrm).astype(np.float64)
+        return p + PROBE_M * nrm, tol
+
+    def paint_probes(
+        self, cand: np.ndarray, start: F64, tol: F64, vertices: F64, faces: np.ndarray
+    ) -> int:
+        """Cast the probes ``cand``'s rays (:meth:`probe_rays`) at the paint ``vertices``
+        (V, 3) float64, ``faces`` (F, 3) int; marks the probes it lies on and returns how
+        many."""
+        overlay = self.renderer.make_overlay(vertices, faces)
+        t = overlay.cast_t(start, -self.probes.normals[cand]).astype(np.float64)
         hit = np.abs(t - PROBE_M) <= tol
         self.painted[cand[hit]] = True
         return int(hit.sum())

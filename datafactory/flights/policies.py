@@ -9,8 +9,9 @@ Two small protocols:
   through :class:`PixelPilot`; the next-best-view baseline is a pilot of its own, since
   its rotations in place (25 degrees, 180 degrees) are not pixels.
 
-:data:`POLICIES` maps a name to a factory ``(man, renderer, rng, mode) -> Pilot``: a new
-policy is one class plus one line there. :func:`make_policy` also resolves
+:data:`POLICIES` maps a name to a factory ``(man, renderer, rng, mode, parts) -> Pilot``: a
+new policy is one class plus one line there (``parts``, :class:`FlightParts`: the
+implementations a pilot that keeps a map builds it from). :func:`make_policy` also resolves
 ``model:PATH`` and ``model-gt-depth:PATH`` (a trained GoToNet checkpoint, with predicted
 or ground-truth depth) through ``datafactory.train.policy.ModelPolicy``, imported only
 then (it needs torch: the ``datafactory[train]`` extra). Policies that draw anything get
@@ -41,6 +42,7 @@ from datafactory.flights.motion import (
     next_pose,
     sweep_clear,
 )
+from datafactory.flights.painted import PaintedSurface
 from datafactory.flights.scene import scene_voxels
 from datafactory.flights.voxels import VoxelMap
 from datafactory.labels import LabelConfig, label_sample
@@ -361,10 +363,11 @@ class NextBestView:
         fov_deg: float,
         level: bool,
         turns: bool = True,
+        voxel_map: type[VoxelMap] = VoxelMap,
     ) -> None:
         self.renderer, self.intr, self.fc = renderer, intr, fc
         self.fov_deg, self.level = fov_deg, level
-        self.map = VoxelMap(scene_voxels(renderer.scene, fc.voxel_m), fc.ray_stride)
+        self.map = voxel_map(scene_voxels(renderer.scene, fc.voxel_m), fc.ray_stride)
         self.collider: Collider | None = None
         yaws = (math.radians(fc.nbv_yaw_deg), -math.radians(fc.nbv_yaw_deg))
         self.actions = [Command(p, None, 0.0) for p in candidate_pixels(intr, *grid)]
@@ -377,8 +380,9 @@ class NextBestView:
         The actions' depths are rendered in batches of views that share an orientation
         (the moves share the current one: one :meth:`Renderer.cast_t_shared` call for
         them all, each view the same t as :meth:`Renderer.render_depth`) and counted by
-        the map's compiled traversal; :meth:`scores_reference` renders and counts them
-        one by one."""
+        the map's compiled traversal;
+        :func:`datafactory.testing.reference.scores_reference` renders and counts them one
+        by one."""
         if self.collider is None:
             raise AssertionError("scores before the first observation")
         out = np.full(len(self.actions), -1, np.int64)
@@ -394,22 +398,6 @@ class NextBestView:
             depth = np.where(np.isfinite(t), t, np.float32(0.0)).astype(np.float32)
             for g, i in enumerate(idx):
                 out[i] = self.map.new_surface(depth[g].reshape(self.intr.shape), self.intr, nxt[i])
-        return out
-
-    def scores_reference(self, pose: Pose) -> np.ndarray:
-        """:meth:`scores` by definition: each action moved, checked, rendered by
-        :meth:`Renderer.render_depth` and counted by the map's numpy traversal."""
-        if self.collider is None:
-            raise AssertionError("scores before the first observation")
-        out = np.full(len(self.actions), -1, np.int64)
-        for i, cmd in enumerate(self.actions):
-            nxt = next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
-            if cmd.goto_px is not None and self.collider.ends_flight(
-                *self.collider.check(pose.t, nxt.t)
-            ):
-                continue
-            depth = self.renderer.render_depth(self.intr, nxt)
-            out[i] = self.map.new_surface_reference(depth, self.intr, nxt)
         return out
 
     def _next(self, pose: Pose, cmd: Command) -> Pose:
@@ -449,7 +437,23 @@ class NextBestView:
 
 
 # -- the registry -----------------------------------------------------------------------
-PilotFactory = Callable[[Manifest, Renderer, np.random.Generator, str], Pilot]
+@dataclass(frozen=True)
+class FlightParts:
+    """The implementations a flight builds its state from: its voxel map, its paint metric
+    (:mod:`datafactory.flights.painted`) and the oracle of the pilots that keep a map
+    (``nbv``, ``nbv-moves``, ``teacher-map``). The shipping ones by default; the flights
+    benchmark's ``--reference`` flies :data:`datafactory.testing.reference.REFERENCE_PARTS`
+    (the A/B of the same flights)."""
+
+    voxel_map: type[VoxelMap] = VoxelMap
+    painted: type[PaintedSurface] = PaintedSurface
+    oracle: type[NextBestView] = NextBestView
+
+
+SHIPPING = FlightParts()
+"""The parts every flight is built from but the benchmark's A/B."""
+
+PilotFactory = Callable[[Manifest, Renderer, np.random.Generator, str, FlightParts], Pilot]
 
 
 def _intr(man: Manifest) -> Intrinsics:
@@ -457,7 +461,9 @@ def _intr(man: Manifest) -> Intrinsics:
     return Intrinsics.from_fov(c.width, c.height, c.fov_deg)
 
 
-def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+def _teacher(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
     cfg = LabelConfig.of(man).with_labels(mode=mode, fallback_2d="centre_row")
     check = None
     if man.flights.teacher_checks_moves:
@@ -465,35 +471,52 @@ def _teacher(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: 
     return Teacher(renderer, cfg, check)
 
 
-def _oracle(man: Manifest, renderer: Renderer, mode: str, turns: bool) -> NextBestView:
+def _oracle(
+    man: Manifest, renderer: Renderer, mode: str, turns: bool, parts: FlightParts
+) -> NextBestView:
     grid = derive(man.labels, mode=mode).grid
-    fov = man.camera.fov_deg
-    return NextBestView(renderer, _intr(man), man.flights, grid, fov, mode == "2d", turns)
+    fov, level = man.camera.fov_deg, mode == "2d"
+    return parts.oracle(
+        renderer, _intr(man), man.flights, grid, fov, level, turns, voxel_map=parts.voxel_map
+    )
 
 
-def _nbv(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return _oracle(man, renderer, mode, turns=True)
+def _nbv(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
+    return _oracle(man, renderer, mode, True, parts)
 
 
-def _nbv_moves(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return _oracle(man, renderer, mode, turns=False)
+def _nbv_moves(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
+    return _oracle(man, renderer, mode, False, parts)
 
 
-def _teacher_map(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
-    return MapTurns(_teacher(man, renderer, rng, mode), _oracle(man, renderer, mode, turns=True))
+def _teacher_map(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
+    teacher = _teacher(man, renderer, rng, mode, parts)
+    return MapTurns(teacher, _oracle(man, renderer, mode, True, parts))
 
 
-def _random(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+def _random(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
     return PixelPilot(RandomPixels(rng))
 
 
-def _forward(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+def _forward(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
     fc = man.flights
     check = MoveCheck(renderer, _intr(man), fc, man.camera.fov_deg, mode == "2d")
     return Forward(fc.step_m, man.poses.clearance_m, mode == "2d", sweep_radius_m(fc), check)
 
 
-def _forward_depth(man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str) -> Pilot:
+def _forward_depth(
+    man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str, parts: FlightParts
+) -> Pilot:
     fc = man.flights
     return Forward(fc.step_m, man.poses.clearance_m, mode == "2d", sweep_radius_m(fc))
 
@@ -583,11 +606,17 @@ def load_model(name: str) -> ModelPolicy:
 
 
 def make_policy(
-    name: str, man: Manifest, renderer: Renderer, rng: np.random.Generator, mode: str = "3d"
+    name: str,
+    man: Manifest,
+    renderer: Renderer,
+    rng: np.random.Generator,
+    mode: str = "3d",
+    parts: FlightParts = SHIPPING,
 ) -> Pilot:
     """The pilot named ``name`` for one flight in ``renderer``'s scene.
 
-    ``rng`` is the flight's own generator for this policy; ``mode`` is ``"3d"`` or ``"2d"``.
+    ``rng`` is the flight's own generator for this policy; ``mode`` is ``"3d"`` or ``"2d"``;
+    ``parts`` : what a pilot that keeps a map builds it from (:class:`FlightParts`).
     """
     if model_spec(name) is not None:
         check = None
@@ -606,4 +635,4 @@ def make_policy(
         return ModelPilot(model, check, best)
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
-    return POLICIES[name](man, renderer, rng, mode)
+    return POLICIES[name](man, renderer, rng, mode, parts)

@@ -8,12 +8,14 @@ exposure of a flight is the share of them seen at its end.
 Why our own code: open3d's ``VoxelGrid`` stores occupied voxels only (no free-space
 state, no traversal), and Octomap is not a dependency and does probabilistic updates the
 paper does not. The exact traversal is written three times, each tested against the
-one before: :func:`ray_voxels_reference`, the plain per-ray definition;
-:func:`ray_voxels`, the same voxels from a few numpy array operations over all rays at
-once; and the numba kernel the map uses (:func:`distinct_ray_voxels`), which walks each
-ray's plane crossings with :func:`ray_voxels`'s very arithmetic (so the same voxels, bit
-for bit) and keeps each voxel once, with no (crossings,) arrays: at 224 x 224 a capture
-costs ~5 ms instead of ~70. :class:`VoxelMap` keeps its numpy methods as ``*_reference``.
+one before: the plain per-ray definition and the same voxels from a few numpy array
+operations over all rays at once (:func:`datafactory.testing.reference.ray_voxels_reference`
+and :func:`~datafactory.testing.reference.ray_voxels`, kept with the other test oracles),
+and the numba kernel the map uses (:func:`distinct_ray_voxels`), which walks each ray's
+plane crossings with ``ray_voxels``'s very arithmetic (so the same voxels, bit for bit)
+and keeps each voxel once, with no (crossings,) arrays: at 224 x 224 a capture costs
+~5 ms instead of ~70. The map's updates by the numpy traversal are
+:class:`datafactory.testing.reference.ReferenceVoxelMap`'s.
 
 Grid convention: voxel (i, j, k) spans ``origin + voxel_m * [i, i + 1)`` (and so on)
 in world metres; flat ids are row-major over ``shape``. :meth:`VoxelGrid.around` puts
@@ -141,116 +143,7 @@ class SceneVoxels:
         return SceneVoxels(grid, occ.ravel(), surface_voxels(occ).ravel())
 
 
-# -- ray traversal ----------------------------------------------------------------------
-def _cell(x: F64, d: F64) -> F64:
-    """The voxel coordinate a ray at ``x`` (voxel units) moving with sign ``d`` is in just
-    after: floor(x), or the voxel below when x is on a boundary and d < 0."""
-    return np.where(d >= 0, np.floor(x), np.ceil(x) - 1.0)
-
-
-def clip_to_grid(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> F64:
-    """(R,) float64 ``t_end`` clipped where each ray (origin inside the grid) leaves it."""
-    s = (np.asarray(origins, np.float64) - grid.origin) / grid.voxel_m
-    dv = np.asarray(dirs, np.float64) / grid.voxel_m
-    n = np.asarray(grid.shape, np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_axis = np.where(dv > 0, (n - s) / dv, np.where(dv < 0, -s / dv, np.inf))
-    return np.minimum(np.asarray(t_end, np.float64), t_axis.min(axis=-1))
-
-
-def segments(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> tuple[F64, F64, F64]:
-    """The segments of :func:`ray_voxels` in voxel units: start ``s``, direction ``dv``
-    (voxel units per metre) and end ``e`` = ``s + dv t_end`` (``t_end`` clipped to the
-    grid), each (R, 3) float64. The compiled walk computes the same values in the same
-    operations, ray by ray."""
-    dirs = np.asarray(dirs, np.float64).reshape(-1, 3)
-    r = len(dirs)
-    origins = np.broadcast_to(np.asarray(origins, np.float64), (r, 3))
-    t_end = clip_to_grid(grid, origins, dirs, np.broadcast_to(t_end, (r,)))
-    s = (origins - grid.origin) / grid.voxel_m  # voxel units
-    dv = dirs / grid.voxel_m  # voxel units per metre
-    e = s + dv * t_end[:, None]
-    return np.ascontiguousarray(s), np.ascontiguousarray(dv), np.ascontiguousarray(e)
-
-
-def ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> I64:
-    """Flat ids of every voxel the segments ``origins + t dirs``, t in [0, t_end], pass
-    through (with repeats; in no particular order).
-
-    Exact and loop-free over rays: a segment enters a new voxel exactly where it crosses
-    a voxel plane, so the voxel entered at each crossing is computed on its own, the
-    crossed axis's index from the plane index (no rounding), the other two from the
-    position at that instant; plus each segment's first voxel. Where a segment crosses
-    two planes at the same instant (an exact tie) the voxel touched only along that edge
-    may be listed too; no voxel it enters is ever left out.
-
-    Parameters
-    ----------
-    origins : (R, 3) or (3,) float64 world metres, inside the grid.
-    dirs : (R, 3) float64 unit directions.
-    t_end : (R,) float64 metres, inf = to the grid's edge.
-    """
-    s, dv, e = segments(grid, origins, dirs, t_end)
-    r = len(s)
-    n = np.asarray(grid.shape, np.int64)
-    strides = np.array([n[1] * n[2], n[2], 1], np.int64)
-    first = np.clip(_cell(s, dv), 0, n - 1).astype(np.int64)
-    parts = [first @ strides]
-    for a in range(3):
-        da = dv[:, a]
-        pos = da > 0
-        # Planes crossed strictly inside (0, t_end): integers k with s < k < e (or e < k < s).
-        k_first = np.where(pos, np.floor(s[:, a]) + 1, np.ceil(s[:, a]) - 1)
-        k_last = np.where(pos, np.ceil(e[:, a]) - 1, np.floor(e[:, a]) + 1)
-        count = np.where(pos, k_last - k_first + 1, k_first - k_last + 1)
-        count = np.where(da == 0, 0, np.maximum(count, 0)).astype(np.int64)
-        total = int(count.sum())
-        if total == 0:
-            continue
-        ray = np.repeat(np.arange(r), count)
-        offset = np.arange(total) - np.repeat(np.cumsum(count) - count, count)
-        sign = np.where(pos, 1.0, -1.0)
-        k = k_first[ray] + sign[ray] * offset
-        t = (k - s[ray, a]) / da[ray]
-        # The voxel beyond plane k: index k going up, k - 1 going down.
-        beyond = (k - (~pos[ray])).astype(np.int64)
-        flat = np.clip(beyond, 0, n[a] - 1) * strides[a]
-        for b in range(3):
-            if b != a:
-                cb = np.floor(s[ray, b] + dv[ray, b] * t).astype(np.int64)
-                flat += np.clip(cb, 0, n[b] - 1) * strides[b]
-        parts.append(flat)
-    return np.concatenate(parts)
-
-
-def ray_voxels_reference(grid: VoxelGrid, origin: F64, direction: F64, t_end: float) -> set[int]:
-    """The voxels one segment passes through, by definition: cut it at every voxel plane
-    it crosses, and take the voxel holding the middle of each piece (pieces of zero
-    length, where it crosses two planes at once, are skipped). Plain Python, per ray."""
-    o = [float(x) for x in origin]
-    d = [float(x) for x in direction]
-    t1 = float(clip_to_grid(grid, np.array([o]), np.array([d]), np.array([t_end]))[0])
-    cuts = {0.0, t1}
-    for a in range(3):
-        if d[a] == 0:
-            continue
-        s = (o[a] - grid.origin[a]) / grid.voxel_m
-        e = s + d[a] / grid.voxel_m * t1
-        for k in range(math.floor(min(s, e)), math.ceil(max(s, e)) + 1):
-            t = (k - s) * grid.voxel_m / d[a]
-            if 0.0 < t < t1:
-                cuts.add(t)
-    ts = sorted(cuts)
-    out = set()
-    for ta, tb in zip(ts[:-1], ts[1:], strict=True):
-        if tb <= ta:
-            continue
-        mid = [o[i] + d[i] * (ta + tb) / 2 for i in range(3)]
-        cell = grid.cells(np.array([mid]))
-        out.add(int(grid.flat(cell)[0]))
-    return out
-
-
+# -- ray traversal: the compiled walk (its references: datafactory.testing.reference) --
 @njit(cache=True, nogil=True, inline="always")
 def _clip(i: int, n: int) -> int:
     return 0 if i < 0 else (n - 1 if i > n - 1 else i)
@@ -277,7 +170,7 @@ def _cross(  # noqa: PLR0913 - the axis and the other two, written out
     m: int,
 ) -> int:
     """The voxels one segment enters through the planes of axis ``a`` (``b``, ``c`` the
-    other two; ``n*`` sizes, ``x*`` strides), as :func:`ray_voxels` computes them."""
+    other two; ``n*`` sizes, ``x*`` strides), as ``ray_voxels`` computes them."""
     if da == 0:
         return m
     if da > 0:
@@ -315,13 +208,13 @@ def _walk(  # noqa: PLR0913
     gen: int,
     out: np.ndarray,
 ) -> int:
-    """The voxels of :func:`ray_voxels` (``origins`` (R, 3) or (1, 3), ``dirs`` (R, 3),
+    """The voxels of ``ray_voxels`` (``origins`` (R, 3) or (1, 3), ``dirs`` (R, 3),
     ``t_end`` (R,)), each once, into ``out``; returns how many. ``stamp`` (int32, one per
     voxel) holds ``gen`` where a voxel is listed (no other entry may hold it).
 
-    Every value is computed with :func:`segments`' and :func:`ray_voxels`' expressions,
-    operation by operation (IEEE float64, no contraction): the same voxels, not nearly
-    the same."""
+    Every value is computed with the expressions of ``segments`` and ``ray_voxels``
+    (:mod:`datafactory.testing.reference`), operation by operation (IEEE float64, no
+    contraction): the same voxels, not nearly the same."""
     sx, sy, sz = ny * nz, nz, 1
     fx, fy, fz = float(nx), float(ny), float(nz)
     one = origins.shape[0] == 1
@@ -365,7 +258,7 @@ class RayWalker:
         self._gen = 0
 
     def distinct(self, origins: F64, dirs: F64, t_end: F64) -> I64:
-        """(M,) int64 the distinct flat ids of :func:`ray_voxels` (same arguments), in the
+        """(M,) int64 the distinct flat ids of ``ray_voxels`` (same arguments), in the
         order the walk first reaches them; a view valid until the next call."""
         d = np.ascontiguousarray(dirs, np.float64).reshape(-1, 3)
         o = np.ascontiguousarray(origins, np.float64).reshape(-1, 3)
@@ -394,7 +287,7 @@ class RayWalker:
 
 
 def distinct_ray_voxels(grid: VoxelGrid, origins: F64, dirs: F64, t_end: F64) -> I64:
-    """(M,) int64 sorted distinct flat ids of the voxels :func:`ray_voxels` lists, by the
+    """(M,) int64 sorted distinct flat ids of the voxels ``ray_voxels`` lists, by the
     compiled walk (:class:`RayWalker`)."""
     return np.sort(RayWalker(grid).distinct(origins, dirs, t_end))
 
@@ -456,25 +349,6 @@ class VoxelMap:
         new = ids[~self.seen[ids]]
         self.seen[new] = True
         return len(new), int(np.count_nonzero(self.vox.surface[new]))
-
-    # -- the same by the numpy traversal (:func:`ray_voxels`), kept to test against ----------
-    def reached_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> Bool:
-        """:meth:`reached` by :func:`ray_voxels`."""
-        o, d, t = capture_rays(depth_m, intr, pose, self.stride)
-        mark = np.zeros(self.vox.grid.size, bool)
-        mark[ray_voxels(self.vox.grid, o, d, t)] = True
-        return mark
-
-    def new_surface_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> int:
-        """:meth:`new_surface` by :func:`ray_voxels`."""
-        mark = self.reached_reference(depth_m, intr, pose)
-        return int((mark & ~self.seen & self.vox.surface).sum())
-
-    def integrate_reference(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> tuple[int, int]:
-        """:meth:`integrate` by :func:`ray_voxels`."""
-        new = self.reached_reference(depth_m, intr, pose) & ~self.seen
-        self.seen |= new
-        return int(new.sum()), int((new & self.vox.surface).sum())
 
     @property
     def surface_seen(self) -> I64:

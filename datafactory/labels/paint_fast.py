@@ -41,7 +41,7 @@ from datafactory.labels.base import CandidatePlan, LabelConfig, Unseen
 from datafactory.labels.frustum import reachable_faces
 from datafactory.render.base import PAINT_RGB, PaintOverlay, Renderer, Views
 from datafactory.stages.count import far_from_paint
-from datafactory.stages.paint import paint_reference
+from datafactory.stages.paint import paint
 from datafactory.types import F64
 
 MAX_RAYS_PER_CALL = 460_000
@@ -109,7 +109,7 @@ class PaintFast:
         cands: CandidatePlan,
         cfg: LabelConfig,
     ) -> Unseen:
-        pm = paint_reference(depth_m, intr, pose, cfg.labels)
+        pm = paint(depth_m, intr, pose, cfg.labels)
         idx = cands.todo
         pixels: list[np.ndarray] = []
         if idx.size:

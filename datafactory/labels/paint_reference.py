@@ -1,4 +1,4 @@
-"""The REFERENCE paint labeller: :func:`~datafactory.stages.paint.paint_reference`, one full
+"""The REFERENCE paint labeller: :func:`~datafactory.stages.paint.paint`, one full
 render per valid candidate and :func:`~datafactory.stages.count.count_unseen` (a full
 sRGB -> CIELAB conversion) of every candidate image. Faster labellers are checked
 against it; it is also the one that stores the candidate images.
@@ -14,7 +14,7 @@ from datafactory.camera import Intrinsics, Pose
 from datafactory.labels.base import CandidatePlan, LabelConfig, Unseen
 from datafactory.render.base import PAINT_RGB, Renderer
 from datafactory.stages.count import count_unseen
-from datafactory.stages.paint import paint_reference
+from datafactory.stages.paint import paint
 from datafactory.types import F32
 
 
@@ -34,7 +34,7 @@ class PaintReference:
         cfg: LabelConfig,
     ) -> Unseen:
         lab = cfg.labels
-        pm = paint_reference(depth_m, intr, pose, lab)
+        pm = paint(depth_m, intr, pose, lab)
         overlay = renderer.make_overlay(pm.vertices, pm.faces)
         k = len(cands.pixels)
         cand_rgb = np.zeros((k, *intr.shape, 3), np.uint8) if lab.store_candidate_rgb else None

@@ -2,8 +2,9 @@
 and the protocols that list every method a stage, labeller or audit calls on a backend.
 
 A backend implements :class:`Renderer` in full (mypy checks it); callers never probe a
-backend with ``hasattr``/``getattr``. :func:`unpainted_hits_reference` is the plain
-definition of the one batched query, beside which a backend keeps its fast version.
+backend with ``hasattr``/``getattr``. The plain definition of the one batched query,
+which each backend's fast version is tested against, is
+:func:`datafactory.testing.reference.unpainted_hits_reference`.
 """
 
 from __future__ import annotations
@@ -211,7 +212,7 @@ class Renderer(Protocol):
         """The pixel rays of ``views`` (G views of N pixels) that hit the scene (t > 0)
         where paint does not win, as :meth:`render` composites them: (M,) int64 flat ray
         index ``g * N + j`` (ascending) and their hits. Reference:
-        :func:`unpainted_hits_reference`."""
+        :func:`datafactory.testing.reference.unpainted_hits_reference`."""
         ...
 
     def face_planes(self) -> I64:
@@ -228,20 +229,3 @@ class Renderer(Protocol):
         :meth:`render_depth` of each view."""
         ...
 
-
-def unpainted_hits_reference(
-    renderer: Renderer, overlay: PaintOverlay, views: Views
-) -> tuple[I64, Hits]:
-    """:meth:`Renderer.unpainted_hits` by definition, for a backend whose views are ray
-    casts: cast every ray at the scene and at the paint, composite with :func:`paint_wins`,
-    keep the scene hits paint does not win. (Every backend's query is also tested against
-    its own :meth:`Renderer.render`, view by view.)"""
-    dirs = views.dirs
-    g, n = len(views), len(dirs)
-    d = np.broadcast_to(dirs, (g, n, 3))
-    o = np.asarray(views.origins)[:, None, :]
-    hits = renderer.cast(o, d)
-    t = hits.t_m
-    painted = paint_wins(t, overlay.cast_t(o, d), renderer.paint_tol_m, renderer.paint_tol_rel)
-    idx = np.flatnonzero(np.isfinite(t) & (t > 0) & ~painted)
-    return idx, hits.take(idx)

@@ -25,7 +25,7 @@ rays that show the scene, not paint, with less work than compositing every ray:
    closer than ``tol_m``) gets the scene closest-hit cast on the *same* float32 ray
    as :meth:`~RaycastRenderer.render`, and :func:`~datafactory.render.base.paint_wins`.
 
-The result equals :func:`~datafactory.render.base.unpainted_hits_reference` except for a
+The result equals :func:`~datafactory.testing.reference.unpainted_hits_reference` except for a
 ray that grazes a triangle's edge so exactly that the scaled (occlusion) and unscaled
 (closest-hit) ray disagree on whether it touches that triangle; none occurred in the
 equality tests.

@@ -1,7 +1,8 @@
 """Scene painting (`datafactory paint`): the capture's depth as a mesh of painted triangles.
 
-This is the REFERENCE painter (:func:`paint_reference`, exported as :func:`paint`),
-written for clarity; any faster painter must reproduce its output.
+The one painter (:func:`paint`): the labeller, the audits, the flights' paint metric
+and the viewer all paint with it. Written for clarity (vectorised numpy, no loops over
+pixels); any faster painter must reproduce its output.
 
 Following the paper ("Scene painting"): neighbouring pixels form triangles, two per
 2x2 pixel quad; the Sobel-Feldman gradient magnitude of the depth marks suspicious
@@ -187,8 +188,8 @@ def surface_normals(points: F64, depth_m: F32, valid: Bool) -> F64:
         return np.where(norm > 1e-12, n / norm, np.nan)
 
 
-def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> PaintMesh:
-    """The reference painter (vectorised numpy; no loops over pixels).
+def paint(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> PaintMesh:
+    """The capture's depth painted (vectorised numpy; no loops over pixels).
 
     Parameters
     ----------
@@ -246,6 +247,3 @@ def paint_reference(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSecti
         grad,
         thr,
     )
-
-
-paint = paint_reference

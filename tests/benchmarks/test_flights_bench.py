@@ -30,3 +30,16 @@ def test_flight_bench_reports_each_policy_and_its_poses(tmp_path):
     for r in rows:
         assert r["steps_measured"] >= 1 and r["step_s"] > 0 and r["cpu_s_per_step"] > 0
         assert len(r["pose_sha"]) == 1 and len(r["pose_sha"][0]) == 12
+
+
+def test_the_reference_parts_fly_the_same_poses(tmp_path):
+    """The benchmark's A/B: the same flights built from the testing module's reference
+    voxel map, oracle scoring and paint metric give the shipping flights' poses, bit for
+    bit."""
+    path = tmp_path / "m.toml"
+    path.write_text(TINY)
+    work, names = tmp_path / "work", ["teacher-paint", "nbv"]
+    fast = measure(path, work, 1, 3, names, ["3d"])
+    ref = measure(path, work, 1, 3, names, ["3d"], reference=True)
+    assert [r["pose_sha"] for r in ref] == [r["pose_sha"] for r in fast]
+    assert all(r["steps_measured"] >= 1 for r in ref)

@@ -12,6 +12,7 @@ from datafactory.flights.policies import NextBestView, Observation, make_policy
 from datafactory.manifest import parse_manifest
 from datafactory.pipeline import make_plan, prepare_scenes, renderer_for
 from datafactory.seeding import Stage, rng_for
+from datafactory.testing.reference import scores_reference
 
 
 def _manifest(backend: str, collision: str, width: int = 64, height: int = 48) -> dict:
@@ -45,7 +46,7 @@ def test_fast_scores_equal_the_reference_along_a_flight(tmp_path, backend, colli
         cmd = pilot.command(
             Observation(r.render(intr, pose).rgb, depth, pose.T_world_cam, intr, step)
         )
-        fast, ref = pilot.scores(pose), pilot.scores_reference(pose)
+        fast, ref = pilot.scores(pose), scores_reference(pilot, pose)
         assert fast.dtype == ref.dtype == np.int64
         assert np.array_equal(fast, ref), (step, fast, ref)
         scored += int((fast > 0).sum())

@@ -10,6 +10,7 @@ from datafactory.flights.painted import PaintedSurface, near_segments, surface_p
 from datafactory.manifest import LabelsSection, PosesSection
 from datafactory.render import make_renderer
 from datafactory.stages.poses import sample_poses
+from datafactory.testing.reference import ReferencePaintedSurface
 
 
 def test_paint_near_the_probes_paints_exactly_what_the_whole_paint_does():
@@ -21,12 +22,12 @@ def test_paint_near_the_probes_paints_exactly_what_the_whole_paint_does():
     rng = np.random.default_rng(7)
     probes = surface_probes(r, 4000, rng)
     fast = PaintedSurface(r, probes, LabelsSection(), intr)
-    ref = PaintedSurface(r, probes, LabelsSection(), intr)
+    ref = ReferencePaintedSurface(r, probes, LabelsSection(), intr)
     poses = sample_poses(r, room.bounds, PosesSection(), 12, rng).poses
     for T in poses:
         pose = Pose(T)
         depth = r.render_depth(intr, pose)
-        assert fast.add(depth, pose) == ref.add_reference(depth, pose)
+        assert fast.add(depth, pose) == ref.add(depth, pose)
         assert np.array_equal(fast.painted, ref.painted)
     assert 0 < fast.painted.sum() < len(probes.points)
 

@@ -15,11 +15,10 @@ from datafactory.flights.voxels import (
     VoxelGrid,
     VoxelMap,
     distinct_ray_voxels,
-    ray_voxels,
-    ray_voxels_reference,
     surface_voxels,
 )
 from datafactory.render import make_renderer
+from datafactory.testing.reference import ReferenceVoxelMap, ray_voxels, ray_voxels_reference
 from datafactory.types import F64
 
 
@@ -177,7 +176,7 @@ def test_compiled_map_updates_equal_the_reference_ones(paper_intr, backend):
     room = room_with_box()
     r = make_renderer(backend, room, threads=1)
     vox = SceneVoxels.of(room.vertices, room.faces, room.bounds, 0.2)
-    fast, ref = VoxelMap(vox), VoxelMap(vox, stride=1)
+    fast, ref = VoxelMap(vox), ReferenceVoxelMap(vox, stride=1)
     poses = [
         cam_pose([1.0, 2.0, 1.5]),
         cam_pose([1.2, 0.7, 1.0], yaw=0.7, pitch=-0.2),
@@ -186,13 +185,11 @@ def test_compiled_map_updates_equal_the_reference_ones(paper_intr, backend):
     ]
     for pose in poses:
         depth = r.render_depth(paper_intr, pose)
-        assert fast.new_surface(depth, paper_intr, pose) == ref.new_surface_reference(
-            depth, paper_intr, pose
-        )
+        assert fast.new_surface(depth, paper_intr, pose) == ref.new_surface(depth, paper_intr, pose)
         assert np.array_equal(
-            fast.reached(depth, paper_intr, pose), ref.reached_reference(depth, paper_intr, pose)
+            fast.reached(depth, paper_intr, pose), ref.reached(depth, paper_intr, pose)
         )
         got = fast.integrate(depth, paper_intr, pose)
-        assert got == ref.integrate_reference(depth, paper_intr, pose)
+        assert got == ref.integrate(depth, paper_intr, pose)
         assert got[1] > 0
         assert np.array_equal(fast.seen, ref.seen)

@@ -13,11 +13,12 @@ from datafactory.labels import paint_fast as paint_fast_mod
 from datafactory.labels.capture import label_capture
 from datafactory.manifest import parse_manifest
 from datafactory.render import BACKENDS, make_renderer
-from datafactory.render.base import Views, unpainted_hits_reference
+from datafactory.render.base import Views
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.procedural import ProceduralConfig, generate_scene
 from datafactory.stages.capture import capture
 from datafactory.stages.poses import sample_poses
+from datafactory.testing.reference import unpainted_hits_reference
 
 FIELDS = (
     "goto",
@@ -160,13 +161,13 @@ def test_the_backend_paint_query_equals_its_definition(captures):
         pytest.skip("one backend query; the paint captures exercise it")
     from datafactory.labels.base import plan
     from datafactory.labels.frustum import reachable_faces
-    from datafactory.stages.paint import paint_reference
+    from datafactory.stages.paint import paint
 
     for i in range(3):
         pose = Pose(cap.pose[i])
         cands = plan(renderer, cap.depth_m[i], intr, pose, cfg)
         origins = cands.poses[cands.todo, :3, 3]
-        pm = paint_reference(cap.depth_m[i], intr, pose, cfg.labels)
+        pm = paint(cap.depth_m[i], intr, pose, cfg.labels)
         overlay = renderer.make_overlay(
             pm.vertices, pm.faces[reachable_faces(pm.vertices, pm.faces, intr, pose, origins)]
         )

@@ -16,7 +16,7 @@ from textured_scenes import (
 )
 
 from datafactory.camera import Intrinsics, pixel_rays
-from datafactory.render.base import PAINT_RGB, Views, unpainted_hits_reference
+from datafactory.render.base import PAINT_RGB, Views
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.scenes.textures import (
     log2_approx,
@@ -25,6 +25,7 @@ from datafactory.scenes.textures import (
     remap_red,
     too_red,
 )
+from datafactory.testing.reference import unpainted_hits_reference
 
 TOL = 1  # uint8 levels: the renderer's float32 against this float64 reference, then rounding
 
