@@ -97,7 +97,7 @@ POLICIES: Registry[Any] = Registry(
         "forward-depth": "datafactory.flights.policies:_forward_depth",  # the depth camera alone
     }
 )
-"""Built-in flight policy name -> ``factory(man, renderer, rng, mode) -> Pilot``."""
+"""Built-in flight policy name -> ``factory(man, renderer, rng, mode, parts) -> Pilot``."""
 
 NAMED_ONLY_POLICIES: tuple[str, ...] = ("teacher-map", "forward-depth")
 """Built-in policies flown only when named (``--policy``, ``[flights] policies``):
