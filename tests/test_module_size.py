@@ -8,12 +8,8 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "datafactory"
 MAX_MODULE_LINES = 700
 KNOWN_LONG = {
-    # the procedural scene generator: its split into modules is planned separate work
-    "scenes/procedural.py",
     # every manifest section's model in one file; over the limit before the training split
     "manifest.py",
-    # the factory's benchmarks, one function per measured thing; over before it too
-    "benchmarks/bench.py",
 }
 """Modules (relative to ``datafactory/``) allowed over the limit for now; remove one when
 it is split."""

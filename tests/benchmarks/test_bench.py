@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 
-from datafactory.benchmarks.bench import bench_manifest, print_table, run_bench
+from datafactory.benchmarks.bench import bench_manifest, run_bench
+from datafactory.benchmarks.bench_table import print_table
 
 
 def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
