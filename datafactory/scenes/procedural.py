@@ -12,272 +12,51 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-import trimesh
 
 from datafactory.errors import SceneError
 from datafactory.manifest import ProceduralConfig
-from datafactory.scenes.materials import PHOTO_KINDS, photo_material, random_material
-from datafactory.scenes.mesh import Materials, SceneMesh
+from datafactory.scenes.mesh import SceneMesh
+from datafactory.scenes.procedural_builder import CYLINDER_SECTIONS, Builder
+from datafactory.scenes.procedural_furniture import (
+    CENTRE_CLEAR_M,
+    DOOR_CLEAR_M,
+    FURNITURE_KINDS,
+    GAP_M,
+    HOME_KINDS,
+    HOME_ONLY,
+    furnish,
+)
+from datafactory.scenes.procedural_layout import Door, Layout, Rect, door_zone, generate_layout
 
-CYLINDER_SECTIONS = 16
+__all__ = [
+    "CENTRE_CLEAR_M",
+    "CYLINDER_SECTIONS",
+    "DOOR_CLEAR_M",
+    "FURNITURE_KINDS",
+    "GAP_M",
+    "HOME_KINDS",
+    "HOME_ONLY",
+    "MIN_GOING_M",
+    "OPEN",
+    "SLAB_M",
+    "STEP_GOING_M",
+    "STEP_RISE_M",
+    "Door",
+    "Layout",
+    "ProceduralConfig",
+    "Rect",
+    "Stair",
+    "build_scene",
+    "build_storeys",
+    "generate_layout",
+    "generate_scene",
+]
+
 SLAB_M = 0.05  # floor / ceiling board thickness
-DOOR_CLEAR_M = 1.0  # furniture-free depth in front of a doorway
-CENTRE_CLEAR_M = 0.5  # furniture-free half-size square at each room centre (a free camera spot)
-GAP_M = 0.05  # minimum gap between furniture and anything else
-
-
-@dataclass(frozen=True)
-class Rect:
-    """Axis-aligned rectangle in the floor plane, metres."""
-
-    x0: float
-    y0: float
-    x1: float
-    y1: float
-
-    @property
-    def centre(self) -> tuple[float, float]:
-        return ((self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2)
-
-    def overlaps(self, o: Rect) -> bool:
-        return self.x0 < o.x1 and o.x0 < self.x1 and self.y0 < o.y1 and o.y0 < self.y1
-
-    def grow(self, d: float) -> Rect:
-        return Rect(self.x0 - d, self.y0 - d, self.x1 + d, self.y1 + d)
-
-    def inside(self, o: Rect) -> bool:
-        e = 1e-9
-        return (
-            o.x0 - e <= self.x0
-            and o.y0 - e <= self.y0
-            and self.x1 <= o.x1 + e
-            and self.y1 <= o.y1 + e
-        )
-
-
-@dataclass(frozen=True)
-class Door:
-    """A doorway in the wall line ``axis`` (0: wall at x = line_m, door spans y; 1: swapped)."""
-
-    axis: int
-    line_m: float
-    centre_m: float
-    width_m: float
-    regions: tuple[int, int]
-
-
-@dataclass(frozen=True)
-class Layout:
-    """A floor plan. Regions 0..R-1 are rooms, then corridors; boundary lines run through wall middles.
-
-    rooms : room rectangles; corridors : corridor strips (vertical ones run the
-    full building depth, horizontal ones the full width, and they overlap where
-    they cross); doors : every doorway; open_edges : corridor pairs that cross.
-    """
-
-    rooms: tuple[Rect, ...]
-    room_cells: tuple[tuple[int, int], ...]
-    corridors: tuple[Rect, ...]
-    corridor_axis: tuple[int, ...]  # 0: runs along y (vertical strip), 1: along x
-    doors: tuple[Door, ...]
-    open_edges: tuple[tuple[int, int], ...]
-    height_m: float
-    size_m: tuple[float, float]
-
-
-# -- layout ----------------------------------------------------------------------
-def _intervals(
-    sizes: list[float], gaps: list[bool], corridor_m: float
-) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
-    """Room extents along one axis, and the corridor extents between them."""
-    rooms, corridors, x = [], [], 0.0
-    for i, s in enumerate(sizes):
-        rooms.append((x, x + s))
-        x += s
-        if i < len(gaps) and gaps[i]:
-            corridors.append((x, x + corridor_m))
-            x += corridor_m
-    return rooms, corridors
-
-
-def generate_layout(cfg: ProceduralConfig, rng: np.random.Generator) -> Layout:
-    """Draw a floor plan: room sizes, corridors, a spanning tree of doors plus extras."""
-    nx, ny = cfg.rooms_x, cfg.rooms_y
-    col_w = [float(w) for w in rng.uniform(*cfg.room_size_m, size=nx)]
-    row_d = [float(d) for d in rng.uniform(*cfg.room_size_m, size=ny)]
-    gap_x = [bool(g) for g in rng.random(nx - 1) < cfg.corridor_probability]
-    gap_y = [bool(g) for g in rng.random(ny - 1) < cfg.corridor_probability]
-    height = float(rng.uniform(*cfg.height_m))
-    xs, cx = _intervals(col_w, gap_x, cfg.corridor_width_m)
-    ys, cy = _intervals(row_d, gap_y, cfg.corridor_width_m)
-    size = (xs[-1][1], ys[-1][1])
-
-    rooms, cells = [], []
-    for j in range(ny):
-        for i in range(nx):
-            rooms.append(Rect(xs[i][0], ys[j][0], xs[i][1], ys[j][1]))
-            cells.append((i, j))
-    room_id = {c: k for k, c in enumerate(cells)}
-    corridors: list[Rect] = [Rect(a, 0.0, b, size[1]) for a, b in cx] + [
-        Rect(0.0, a, size[0], b) for a, b in cy
-    ]
-    corridor_axis = [0] * len(cx) + [1] * len(cy)
-    n_rooms = len(rooms)
-    vcorr = {}  # column gap index -> region id
-    k = n_rooms
-    for gi, g in enumerate(gap_x):
-        if g:
-            vcorr[gi] = k
-            k += 1
-    hcorr = {}
-    for gj, g in enumerate(gap_y):
-        if g:
-            hcorr[gj] = k
-            k += 1
-    open_edges = [(a, b) for a in vcorr.values() for b in hcorr.values()]
-
-    # candidate doors: (region a, region b, axis, line, span lo, span hi)
-    cands: list[tuple[int, int, int, float, float, float]] = []
-    for j in range(ny):
-        for i in range(nx - 1):
-            a, b = room_id[(i, j)], room_id[(i + 1, j)]
-            lo, hi = ys[j]
-            if i in vcorr:
-                cands.append((a, vcorr[i], 0, xs[i][1], lo, hi))
-                cands.append((b, vcorr[i], 0, xs[i + 1][0], lo, hi))
-            else:
-                cands.append((a, b, 0, xs[i][1], lo, hi))
-    for i in range(nx):
-        for j in range(ny - 1):
-            a, b = room_id[(i, j)], room_id[(i, j + 1)]
-            lo, hi = xs[i]
-            if j in hcorr:
-                cands.append((a, hcorr[j], 1, ys[j][1], lo, hi))
-                cands.append((b, hcorr[j], 1, ys[j + 1][0], lo, hi))
-            else:
-                cands.append((a, b, 1, ys[j][1], lo, hi))
-
-    # random spanning tree (Kruskal over a random order), corridor crossings already joined
-    parent = list(range(k))
-
-    def find(q: int) -> int:
-        while parent[q] != q:
-            parent[q] = parent[parent[q]]
-            q = parent[q]
-        return q
-
-    for a, b in open_edges:
-        parent[find(a)] = find(b)
-    order = rng.permutation(len(cands))
-    chosen = np.zeros(len(cands), bool)
-    for e in order:
-        a, b = find(cands[e][0]), find(cands[e][1])
-        if a != b:
-            parent[a] = b
-            chosen[e] = True
-    extra = rng.random(len(cands))
-    for e, (a, b, *_rest) in enumerate(cands):
-        p_extra = (
-            0.6 if max(a, b) >= n_rooms else 0.25
-        )  # corridors have doors into most rooms they touch
-        chosen[e] |= extra[e] < p_extra
-    if len({find(q) for q in range(k)}) != 1:
-        raise SceneError("internal: floor plan is not connected")  # pragma: no cover
-
-    margin = cfg.door_width_m / 2 + cfg.wall_thickness_m + 0.3
-    doors = []
-    centres = rng.random(len(cands))
-    for e in np.flatnonzero(chosen):
-        a, b, axis, line, lo, hi = cands[e]
-        c = lo + margin + float(centres[e]) * (hi - lo - 2 * margin)
-        doors.append(Door(axis, line, c, cfg.door_width_m, (a, b)))
-    return Layout(
-        tuple(rooms),
-        tuple(cells),
-        tuple(corridors),
-        tuple(corridor_axis),
-        tuple(doors),
-        tuple(open_edges),
-        height,
-        size,
-    )
-
-
-# -- geometry helpers ---------------------------------------------------------------
-class _Builder:
-    """Collects trimesh parts per material, so a material is shared by many parts."""
-
-    def __init__(
-        self, rng: np.random.Generator, red_threshold: float, photo_probability: float = 0.0
-    ) -> None:
-        self.rng = rng
-        self.red_threshold = red_threshold
-        self.photo_probability = photo_probability
-        self.materials: list[Materials] = []
-        self.parts: list[list[trimesh.Trimesh]] = []
-        self.kinds: list[str] = []
-
-    def material(self, kind: str) -> int:
-        mat = random_material(self.rng, kind, self.red_threshold)
-        if self.photo_probability > 0 and kind in PHOTO_KINDS:
-            # drawn only when photos are on, so the default draws what it always drew
-            if self.rng.random() < self.photo_probability:
-                mat = photo_material(self.rng, kind, mat)
-        self.materials.append(mat)
-        self.parts.append([])
-        self.kinds.append(kind)
-        return len(self.materials) - 1
-
-    def mark(self) -> list[int]:
-        """How many parts each material has now (for :meth:`shift_since`)."""
-        return [len(p) for p in self.parts]
-
-    def shift_since(self, mark: list[int], dz: float) -> None:
-        """Move every part added since ``mark`` up by ``dz`` metres."""
-        for i, parts in enumerate(self.parts):
-            for part in parts[mark[i] if i < len(mark) else 0 :]:
-                part.apply_translation((0.0, 0.0, dz))
-
-    def box(
-        self,
-        mat: int,
-        lo: tuple[float, float, float],
-        hi: tuple[float, float, float],
-        T: np.ndarray | None = None,
-    ) -> None:
-        lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
-        if np.any(hi_a - lo_a <= 1e-6):
-            return
-        M = trimesh.transformations.translation_matrix((lo_a + hi_a) / 2)
-        if T is not None:
-            M = T @ M
-        self.parts[mat].append(trimesh.creation.box(extents=hi_a - lo_a, transform=M))
-
-    def cylinder(self, mat: int, radius: float, z0: float, z1: float, T: np.ndarray) -> None:
-        M = T @ trimesh.transformations.translation_matrix((0, 0, (z0 + z1) / 2))
-        self.parts[mat].append(
-            trimesh.creation.cylinder(
-                radius=radius, height=z1 - z0, sections=CYLINDER_SECTIONS, transform=M
-            )
-        )
-
-    def scene(self, name: str) -> SceneMesh:
-        out = []
-        for mats, parts in zip(self.materials, self.parts, strict=True):
-            if not parts:
-                continue
-            verts, faces, off = [], [], 0
-            for p in parts:
-                verts.append(np.asarray(p.vertices, np.float64))
-                faces.append(np.asarray(p.faces, np.int64) + off)
-                off += len(p.vertices)
-            f = np.concatenate(faces).astype(np.int32)
-            out.append(SceneMesh(np.concatenate(verts), f, np.zeros(len(f), np.int32), mats, name))
-        return SceneMesh.merge(out, name=name, kind="procedural")
 
 
 def _wall_line(
-    b: _Builder,
+    b: Builder,
     mat: int,
     axis: int,
     line: float,
@@ -314,347 +93,7 @@ def _wall_line(
         put(g0, g1, door_h, height)
 
 
-def _door_zone(d: Door, depth: float) -> Rect:
-    half = d.width_m / 2 + 0.2
-    if d.axis == 0:
-        return Rect(d.line_m - depth, d.centre_m - half, d.line_m + depth, d.centre_m + half)
-    return Rect(d.centre_m - half, d.line_m - depth, d.centre_m + half, d.line_m + depth)
-
-
-def _pose(x: float, y: float, yaw: float) -> np.ndarray:
-    T = trimesh.transformations.rotation_matrix(yaw, (0, 0, 1))
-    T[:2, 3] = (x, y)
-    return T
-
-
-def _footprint(x: float, y: float, hx: float, hy: float, yaw: float) -> Rect:
-    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
-    ex, ey = c * hx + s * hy, s * hx + c * hy
-    return Rect(x - ex, y - ey, x + ex, y + ey)
-
-
-# -- furniture -------------------------------------------------------------------
-FURNITURE_KINDS = ("box", "table", "shelf", "column", "cylinder")
-_FURNITURE_P = (0.3, 0.2, 0.2, 0.1, 0.2)
-HOME_ONLY = ("chair", "sofa", "bed", "lamp", "plant")
-HOME_KINDS = FURNITURE_KINDS + HOME_ONLY
-_HOME_P = (0.08, 0.16, 0.14, 0.04, 0.06, 0.16, 0.1, 0.08, 0.08, 0.1)
-"""``furniture_set = "home"``: the basic kinds, fewer boxes and columns, and the home pieces."""
-
-
-def _place(
-    rng: np.random.Generator,
-    free: Rect,
-    blocked: list[Rect],
-    hx: float,
-    hy: float,
-    against_wall: bool,
-    any_yaw: bool,
-    tries: int = 40,
-) -> tuple[float, float, float, Rect] | None:
-    """A collision-free (x, y, yaw, footprint) in ``free``, or None."""
-    for _ in range(tries):
-        if against_wall:
-            side = int(
-                rng.integers(4)
-            )  # back (+y local) against wall: 0 bottom, 1 right, 2 top, 3 left
-            yaw = (math.pi, -math.pi / 2, 0.0, math.pi / 2)[side]
-            ex, ey = (hx, hy) if side in (0, 2) else (hy, hx)
-            if free.x1 - free.x0 < 2 * ex or free.y1 - free.y0 < 2 * ey:
-                return None
-            along = float(rng.random())
-            if side in (0, 2):
-                x = free.x0 + ex + along * (free.x1 - free.x0 - 2 * ex)
-                y = free.y0 + ey if side == 0 else free.y1 - ey
-            else:
-                y = free.y0 + ey + along * (free.y1 - free.y0 - 2 * ey)
-                x = free.x1 - ex if side == 1 else free.x0 + ex
-        else:
-            yaw = (
-                float(rng.uniform(0, 2 * math.pi))
-                if any_yaw
-                else float(rng.integers(4)) * math.pi / 2
-            )
-            x = float(rng.uniform(free.x0, free.x1))
-            y = float(rng.uniform(free.y0, free.y1))
-        fp = _footprint(x, y, hx, hy, yaw)
-        if not fp.inside(free):
-            continue
-        g = fp.grow(GAP_M)
-        if any(g.overlaps(o) for o in blocked):
-            continue
-        return x, y, yaw, fp
-    return None
-
-
-def _home_piece(
-    b: _Builder, kind: str, free: Rect, blocked: list[Rect], height: float
-) -> tuple[Rect, tuple[Rect, float] | None] | None:
-    """One chair, sofa, bed, lamp or plant (a seeded composite of boxes and cylinders)
-    placed clear of ``blocked``: its footprint, and a (top, height) others may stand on."""
-    rng = b.rng
-    if kind == "chair":
-        hx = hy = float(rng.uniform(0.2, 0.26))
-        seat, back = float(rng.uniform(0.42, 0.48)), float(rng.uniform(0.35, 0.5))
-        spot = _place(rng, free, blocked, hx, hy, False, any_yaw=True)
-        if spot is None:
-            return None
-        x, y, yaw, fp = spot
-        m = b.material(str(rng.choice(["wood", "furniture", "metal"])))
-        T = _pose(x, y, yaw)
-        leg = 0.035
-        b.box(m, (-hx, -hy, seat - 0.04), (hx, hy, seat), T)
-        b.box(m, (-hx, hy - 0.04, seat), (hx, hy, seat + back), T)
-        for sx in (-1, 1):
-            for sy in (-1, 1):
-                lx, ly = sx * (hx - leg), sy * (hy - leg)
-                b.box(m, (lx - leg, ly - leg, 0.0), (lx + leg, ly + leg, seat - 0.04), T)
-        return fp, None
-    if kind in ("sofa", "bed"):
-        if kind == "sofa":
-            hx, hy = float(rng.uniform(0.7, 1.1)), float(rng.uniform(0.4, 0.5))
-            base, top = float(rng.uniform(0.38, 0.45)), float(rng.uniform(0.75, 0.9))
-        else:
-            hx, hy = float(rng.uniform(0.45, 0.9)), float(rng.uniform(0.95, 1.05))
-            base, top = float(rng.uniform(0.45, 0.6)), float(rng.uniform(0.9, 1.1))
-        spot = _place(rng, free, blocked, hx, hy, True, any_yaw=False)
-        if spot is None:
-            return None
-        x, y, yaw, fp = spot
-        frame, cushion = (
-            b.material("wood" if kind == "bed" else "furniture"),
-            b.material("furniture"),
-        )
-        T = _pose(x, y, yaw)
-        b.box(frame, (-hx, -hy, 0.0), (hx, hy, base - 0.12), T)
-        b.box(cushion, (-hx + 0.03, -hy + 0.03, base - 0.12), (hx - 0.03, hy - 0.15, base), T)
-        b.box(frame, (-hx, hy - 0.15, 0.0), (hx, hy, top), T)  # back or headboard
-        if kind == "sofa":
-            for sx in (-1, 1):  # arms
-                x0, x1 = (hx - 0.15, hx) if sx > 0 else (-hx, -hx + 0.15)
-                b.box(frame, (x0, -hy, base - 0.12), (x1, hy - 0.15, base + 0.18), T)
-        else:  # a pillow
-            b.box(cushion, (-hx * 0.6, hy - 0.45, base), (hx * 0.6, hy - 0.17, base + 0.12), T)
-        return fp, None
-    if kind == "lamp":
-        r = float(rng.uniform(0.14, 0.22))
-        h = float(rng.uniform(1.3, min(1.8, height - 0.3)))
-        spot = _place(rng, free, blocked, r, r, False, any_yaw=False)
-        if spot is None:
-            return None
-        x, y, _, fp = spot
-        metal, shade = b.material("metal"), b.material("furniture")
-        T = _pose(x, y, 0.0)
-        b.cylinder(metal, r * 0.8, 0.0, 0.03, T)
-        b.cylinder(metal, 0.015, 0.03, h - 0.25, T)
-        b.cylinder(shade, r, h - 0.3, h, T)
-        return fp, None
-    # plant: a pot, a stem and a few leafy blocks
-    r = float(rng.uniform(0.12, 0.22))
-    spot = _place(rng, free, blocked, r * 1.6, r * 1.6, False, any_yaw=False)
-    if spot is None:
-        return None
-    x, y, _, fp = spot
-    pot, leaves = b.material(str(rng.choice(["metal", "furniture"]))), b.material("plant")
-    T = _pose(x, y, 0.0)
-    ph = float(rng.uniform(0.25, 0.4))
-    b.cylinder(pot, r, 0.0, ph, T)
-    top = ph + float(rng.uniform(0.3, 0.9))
-    b.cylinder(leaves, 0.02, ph, top, T)
-    for _ in range(int(rng.integers(3, 6))):
-        cx, cy = rng.uniform(-r, r, 2)
-        z = float(rng.uniform(ph + 0.15, top))
-        s = float(rng.uniform(0.08, 0.16))
-        b.box(leaves, (cx - s, cy - s, z - s), (cx + s, cy + s, z + s), T)
-    return fp, None
-
-
-def _shelf_contents(
-    b: _Builder, T: np.ndarray, hx: float, hy: float, bottoms: list[float], tops: np.ndarray
-) -> None:
-    """Books and boxes standing on each shelf board (local frame of the shelf)."""
-    rng = b.rng
-    for z0, z1 in zip(bottoms, tops, strict=True):
-        room = float(z1) - 0.02 - z0
-        if room < 0.12:
-            continue
-        m = b.material(str(rng.choice(["furniture", "wood"])))
-        x = -hx + 0.02
-        while x < hx - 0.08:
-            w = (
-                float(rng.uniform(0.02, 0.06))
-                if rng.random() < 0.7
-                else float(rng.uniform(0.1, 0.2))
-            )
-            if x + w > hx - 0.02:
-                break
-            if rng.random() < 0.8:
-                hgt = float(rng.uniform(0.5, 0.92)) * room
-                d = float(rng.uniform(0.6, 0.95)) * (2 * hy - 0.04)
-                b.box(m, (x, -hy + 0.02, z0), (x + w, -hy + 0.02 + d, z0 + hgt), T)
-            x += w + float(rng.uniform(0.0, 0.03))
-
-
-def _furnish(
-    b: _Builder,
-    room: Rect,
-    cfg: ProceduralConfig,
-    height: float,
-    doors: list[Door],
-    keep_out: tuple[Rect, ...] = (),
-) -> list[str]:
-    """Furniture and clutter in ``room``, clear of its doorways, its centre and ``keep_out``."""
-    rng = b.rng
-    t = cfg.wall_thickness_m / 2
-    free = Rect(room.x0 + t + 0.02, room.y0 + t + 0.02, room.x1 - t - 0.02, room.y1 - t - 0.02)
-    cx, cy = room.centre
-    blocked = [
-        Rect(cx - CENTRE_CLEAR_M, cy - CENTRE_CLEAR_M, cx + CENTRE_CLEAR_M, cy + CENTRE_CLEAR_M)
-    ]
-    blocked += [_door_zone(d, DOOR_CLEAR_M + t) for d in doors]
-    blocked += list(keep_out)
-    placed: list[str] = []
-    supports: list[tuple[Rect, float]] = []
-    home = cfg.furniture_set == "home"
-
-    n_furn = int(rng.integers(cfg.furniture_per_room[0], cfg.furniture_per_room[1] + 1))
-    for _ in range(n_furn):
-        if home:
-            kind = HOME_KINDS[int(rng.choice(len(HOME_KINDS), p=_HOME_P))]
-        else:
-            kind = FURNITURE_KINDS[int(rng.choice(len(FURNITURE_KINDS), p=_FURNITURE_P))]
-        if kind in HOME_ONLY:
-            got = _home_piece(b, kind, free, blocked, height)
-            if got is None:
-                continue
-            fp, support = got
-            if support is not None:
-                supports.append(support)
-            blocked.append(fp)
-            placed.append(kind)
-            continue
-        if kind == "box":
-            hx, hy, h = rng.uniform(0.15, 0.6), rng.uniform(0.15, 0.5), rng.uniform(0.3, 1.8)
-            wall = bool(rng.random() < 0.5)
-            spot = _place(rng, free, blocked, hx, hy, wall, any_yaw=True)
-            if spot is None:
-                continue
-            x, y, yaw, fp = spot
-            m = b.material(str(rng.choice(["furniture", "wood", "metal"])))
-            b.box(m, (-hx, -hy, 0.0), (hx, hy, h), _pose(x, y, yaw))
-            if abs(math.sin(2 * yaw)) < 1e-9 and h < 1.3:
-                supports.append((fp, h))
-        elif kind == "table":
-            hx, hy, h = rng.uniform(0.4, 0.9), rng.uniform(0.3, 0.5), rng.uniform(0.7, 0.78)
-            spot = _place(rng, free, blocked, hx, hy, False, any_yaw=False)
-            if spot is None:
-                continue
-            x, y, yaw, fp = spot
-            m = b.material(str(rng.choice(["wood", "furniture", "metal"])))
-            T = _pose(x, y, yaw)
-            top, leg = 0.04, rng.uniform(0.04, 0.07)
-            b.box(m, (-hx, -hy, h - top), (hx, hy, h), T)
-            for sx in (-1, 1):
-                for sy in (-1, 1):
-                    lx, ly = sx * (hx - 0.05 - leg / 2), sy * (hy - 0.05 - leg / 2)
-                    b.box(
-                        m,
-                        (lx - leg / 2, ly - leg / 2, 0.0),
-                        (lx + leg / 2, ly + leg / 2, h - top),
-                        T,
-                    )
-            supports.append((fp, h))
-        elif kind == "shelf":
-            hx, hy, h = (
-                rng.uniform(0.3, 0.8),
-                rng.uniform(0.12, 0.22),
-                rng.uniform(1.2, min(2.2, height - 0.2)),
-            )
-            spot = _place(rng, free, blocked, hx, hy, True, any_yaw=False)
-            if spot is None:
-                continue
-            x, y, yaw, fp = spot
-            m = b.material(str(rng.choice(["wood", "furniture", "metal"])))
-            T = _pose(x, y, yaw)
-            side = 0.025
-            for sx in (-1, 1):  # side panels
-                b.box(
-                    m,
-                    (sx * hx - side if sx > 0 else -hx, -hy, 0.0),
-                    (hx if sx > 0 else -hx + side, hy, h),
-                    T,
-                )
-            b.box(m, (-hx + side, hy - 0.01, 0.0), (hx - side, hy, h), T)  # back panel
-            b.box(m, (-hx + side, -hy, 0.0), (hx - side, hy - 0.01, 0.08), T)  # plinth
-            n_boards = int(rng.integers(2, 6))
-            boards = np.linspace(0.08, h, n_boards + 2)[1:]
-            for zb in boards:
-                b.box(m, (-hx + side, -hy, zb - 0.02), (hx - side, hy - 0.01, zb), T)
-            if home:  # books and boxes on every board but the top
-                _shelf_contents(b, T, hx - side, hy - 0.01, [0.08, *boards[:-1]], boards)
-        elif kind == "column":
-            round_ = bool(rng.random() < 0.5)
-            r = rng.uniform(0.12, 0.3)
-            spot = _place(rng, free, blocked, r, r, False, any_yaw=not round_)
-            if spot is None:
-                continue
-            x, y, yaw, fp = spot
-            m = b.material(str(rng.choice(["wall", "metal", "furniture"])))
-            if round_:
-                b.cylinder(m, r, 0.0, height, _pose(x, y, 0.0))
-            else:
-                b.box(m, (-r, -r, 0.0), (r, r, height), _pose(x, y, yaw))
-        else:  # cylinder: barrels, bins, planters
-            r, h = rng.uniform(0.15, 0.4), rng.uniform(0.3, 1.1)
-            spot = _place(rng, free, blocked, r, r, False, any_yaw=False)
-            if spot is None:
-                continue
-            x, y, yaw, fp = spot
-            m = b.material(str(rng.choice(["metal", "furniture", "wood"])))
-            b.cylinder(m, r, 0.0, h, _pose(x, y, 0.0))
-        blocked.append(fp)
-        placed.append(kind)
-
-    n_clutter = int(rng.integers(cfg.clutter_per_room[0], cfg.clutter_per_room[1] + 1))
-    on_top: dict[int, list[Rect]] = {}
-    for _ in range(n_clutter):
-        round_ = bool(rng.random() < 0.4)
-        hx, hy, h = rng.uniform(0.05, 0.2), rng.uniform(0.05, 0.2), rng.uniform(0.08, 0.45)
-        if round_:
-            hy = hx
-        if supports and rng.random() < 0.35:  # on a table or low box
-            si = int(rng.integers(len(supports)))
-            area, z0 = supports[si]
-            spot = _place(
-                rng,
-                area.grow(-0.03),
-                on_top.setdefault(si, []),
-                hx,
-                hy,
-                False,
-                any_yaw=not round_,
-                tries=10,
-            )
-            target = on_top[si]
-        else:
-            z0 = 0.0
-            spot = _place(rng, free, blocked, hx, hy, False, any_yaw=not round_)
-            target = blocked
-        if spot is None:
-            continue
-        x, y, yaw, fp = spot
-        m = b.material(str(rng.choice(["furniture", "metal", "wood"])))
-        if round_:
-            b.cylinder(m, hx, z0, z0 + h, _pose(x, y, 0.0))
-        else:
-            b.box(m, (-hx, -hy, z0), (hx, hy, z0 + h), _pose(x, y, yaw))
-        target.append(fp)
-        placed.append("clutter")
-    return placed
-
-
-# -- scene -----------------------------------------------------------------------
-def _shell(b: _Builder, layout: Layout, cfg: ProceduralConfig, top: float) -> None:
+def _shell(b: Builder, layout: Layout, cfg: ProceduralConfig, top: float) -> None:
     """The outer walls, a base slab under every floor seam and a roof slab over ``top``."""
     X, Y = layout.size_m
     shell = b.material("wall")
@@ -674,7 +113,7 @@ OPEN = Rect(0.0, 0.0, 0.0, 0.0)
 """A floor or ceiling cut of :data:`OPEN`: no slab at all (a double-height room)."""
 
 
-def _slab(b: _Builder, mat: int, r: Rect, z0: float, z1: float, cut: Rect | None) -> None:
+def _slab(b: Builder, mat: int, r: Rect, z0: float, z1: float, cut: Rect | None) -> None:
     """A slab over ``r`` from ``z0`` to ``z1``, less the rectangle ``cut`` (inside ``r``)."""
     if cut is None:
         b.box(mat, (r.x0, r.y0, z0), (r.x1, r.y1, z1))
@@ -688,7 +127,7 @@ def _slab(b: _Builder, mat: int, r: Rect, z0: float, z1: float, cut: Rect | None
 
 
 def _structure(
-    b: _Builder,
+    b: Builder,
     layout: Layout,
     cfg: ProceduralConfig,
     H: float,
@@ -758,13 +197,13 @@ def build_scene(
 ) -> SceneMesh:
     """Triangles and materials for ``layout`` (one storey); furniture and colours drawn
     from ``rng``."""
-    b = _Builder(rng, red_threshold, cfg.photo_texture_probability)
+    b = Builder(rng, red_threshold, cfg.photo_texture_probability)
     H = layout.height_m
     door_h = min(cfg.door_height_m, H - 0.15)
     _shell(b, layout, cfg, H)
     _structure(b, layout, cfg, H, door_h)
     for k, r in enumerate(layout.rooms):
-        _furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions])
+        furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions])
     return b.scene(name)
 
 
@@ -825,7 +264,7 @@ def _plan_stair(
     for k in rng.permutation(len(layout.rooms)):
         r = layout.rooms[int(k)]
         inner = Rect(r.x0 + t, r.y0 + t, r.x1 - t, r.y1 - t)
-        doors = [_door_zone(d, 0.6 + t) for d in layout.doors if int(k) in d.regions]
+        doors = [door_zone(d, 0.6 + t) for d in layout.doors if int(k) in d.regions]
         for axis in rng.permutation(2):
             along = (inner.x1 - inner.x0, inner.y1 - inner.y0)[int(axis)]
             across = (inner.y1 - inner.y0, inner.x1 - inner.x0)[int(axis)]
@@ -861,7 +300,7 @@ def _plan_stair(
     return fallback
 
 
-def _build_stair(b: _Builder, s: Stair, pitch_m: float) -> None:
+def _build_stair(b: Builder, s: Stair, pitch_m: float) -> None:
     """Solid steps (each a box from the floor) of both flights and the landing."""
     mat = b.material(str(b.rng.choice(["wood", "floor", "metal"])))
     rise = pitch_m / (2 * s.steps)
@@ -890,7 +329,7 @@ def build_storeys(
     """``storeys`` copies of ``layout`` stacked floor on floor (each with its own materials
     and furniture), a stair from each storey to the next under an opening in the slab
     above, and double-height rooms (``atrium_probability``) with an empty room over them."""
-    b = _Builder(rng, red_threshold, cfg.photo_texture_probability)
+    b = Builder(rng, red_threshold, cfg.photo_texture_probability)
     H = layout.height_m
     door_h = min(cfg.door_height_m, H - 0.15)
     pitch = H + 2 * SLAB_M  # floor to floor
@@ -925,7 +364,7 @@ def build_storeys(
             keep_out = tuple(
                 st.footprint.grow(GAP_M) for st in (below, above) if st is not None and st.room == k
             )
-            _furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions], keep_out)
+            furnish(b, r, cfg, H, [d for d in layout.doors if k in d.regions], keep_out)
         if above is not None:
             _build_stair(b, above, pitch)
         b.shift_since(mark, s * pitch)
