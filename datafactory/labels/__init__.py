@@ -15,9 +15,9 @@ from datafactory.camera import Intrinsics, Pose
 from datafactory.config.registry import LABELLERS
 from datafactory.labels.base import LabelConfig, Labeller, SampleLabels
 from datafactory.labels.base import label_sample as _label_sample
-from datafactory.labels.geometric import Geometric, GeometricReference
+from datafactory.labels.geometric import Geometric, GeometricRender
 from datafactory.labels.paint_fast import PaintFast
-from datafactory.labels.paint_reference import PaintReference
+from datafactory.labels.paint_render import PaintRender
 from datafactory.render.base import Renderer
 from datafactory.types import F32, F64
 
@@ -27,8 +27,8 @@ class Entry(NamedTuple):
     reference: type
 
 
-PAINT = Entry(PaintFast, PaintReference)
-GEOMETRIC = Entry(Geometric, GeometricReference)
+PAINT = Entry(PaintFast, PaintRender)
+GEOMETRIC = Entry(Geometric, GeometricRender)
 
 
 def labeller_for(cfg: LabelConfig, reference: bool = False) -> Labeller:

@@ -1,8 +1,9 @@
 """The geometric labellers (``[labels] method = "geometric"``): unseen from exact visibility
 (:mod:`datafactory.labels.visibility`) instead of paint, render and ΔE counting.
 
-:class:`GeometricReference` renders each valid candidate's depth and calls
-:func:`~datafactory.labels.visibility.geometric_unseen`; it is the definition.
+:class:`GeometricRender` renders each valid candidate's depth and calls
+:func:`~datafactory.labels.visibility.geometric_unseen`; it is the definition, and the
+geometric labeller that can store the candidate images (``store_candidate_rgb``).
 :class:`Geometric` gives the same pixels (bit for bit at ``geometric_stride = 1``) with
 less work: the candidates share the capture's orientation, so their rays are one
 direction table and go to the backend in few casts (``cast_t_shared``, distances
@@ -43,7 +44,7 @@ BVH built per call: ~10% less traversal on the bench scenes."""
 
 
 @dataclass(frozen=True)
-class GeometricReference:
+class GeometricRender:
     """One depth render and :func:`geometric_unseen` per valid candidate (the definition)."""
 
     stores_candidate_rgb: bool = True

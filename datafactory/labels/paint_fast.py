@@ -1,6 +1,6 @@
 """The fast paint labeller: the reference's unseen pixels from one batched query per sample.
 
-:class:`~datafactory.labels.paint_reference.PaintReference` renders every valid candidate
+:class:`~datafactory.labels.paint_render.PaintRender` renders every valid candidate
 in full (scene cast, procedural albedo and shading of all 50k pixels, paint cast,
 compositing) and converts every pixel to CIELAB. A pixel is *unseen* when its ray hits
 the scene, it is not painted, and its shaded colour is more than the ΔE threshold from

@@ -1,7 +1,9 @@
-"""The REFERENCE paint labeller: :func:`~datafactory.stages.paint.paint`, one full
+"""The paint labeller by full renders: :func:`~datafactory.stages.paint.paint`, one full
 render per valid candidate and :func:`~datafactory.stages.count.count_unseen` (a full
-sRGB -> CIELAB conversion) of every candidate image. Faster labellers are checked
-against it; it is also the one that stores the candidate images.
+sRGB -> CIELAB conversion) of every candidate image. It is the paint method's
+definition, the reference :class:`~datafactory.labels.paint_fast.PaintFast` is tested
+against, and a feature: the one paint labeller that can store the candidate images
+(``[labels] store_candidate_rgb = true`` selects it).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from datafactory.types import F32
 
 
 @dataclass(frozen=True)
-class PaintReference:
+class PaintRender:
     """Paint, render every valid candidate, count pixels far (ΔE) from paint red."""
 
     stores_candidate_rgb: bool = True
