@@ -33,3 +33,8 @@ class RunLockedError(DatafactoryError):
 
 class OutDirError(DatafactoryError):
     """An output directory datafactory must not write into (or delete from)."""
+
+
+class ModelFileError(ShardError):
+    """A model file (``model.pt``, ``*.safetensors``) that is missing, truncated, foreign or
+    does not fit the net it is read into: names the file and what is wrong with it."""

@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 import typer
 
 from datafactory.cli.common import DirArg, domain_errors
+from datafactory.config.train import SizeName
 from datafactory.train.settings import train_config
 
 __all__ = ["register", "train_config"]
@@ -37,9 +38,7 @@ def train(
         ),
     ] = None,
     epochs: Annotated[int | None, typer.Option(help="Override \\[train] epochs.")] = None,
-    size: Annotated[
-        Literal["paper", "lite", "lite-half"] | None, typer.Option(help="Override \\[train] size.")
-    ] = None,
+    size: Annotated[SizeName | None, typer.Option(help="Override \\[train] size.")] = None,
     stages: Annotated[
         Literal["depth", "pixel", "both", "end-to-end"] | None,
         typer.Option(help="Override \\[train] stages."),

@@ -6,6 +6,14 @@ the depth range and the weights), which :class:`datafactory.train.policy.ModelPo
 and ``[train] depth_weights`` / ``pixel_weights`` read. Both load with
 ``weights_only=True``: plain containers and tensors, no pickled code.
 
+``OUT/model.safetensors`` holds the same as ``model.pt`` in the safetensors format, the one
+to hand to others (``models/NAME.safetensors``): its tensors are the two nets' weights,
+named ``depth_net.<key>`` and ``pixel_net.<key>``; its metadata holds ``format``
+(:data:`MODEL_FORMAT`) and ``record``, the JSON of everything else ``model.pt`` holds (the
+size, the input and camera sizes, the depth range, which heads were trained, the epoch, the
+resolved ``[train]``). Reading it parses a header and copies tensors: no code runs. A file
+that cannot be read, or is not ours, is one :class:`~datafactory.errors.ModelFileError`.
+
 A resume (:func:`resume`) loads the weights, the optimisers' momentum and the RNG state of
 the last finished epoch, so on the CPU (with the same thread count) it continues
 bit-identically; only :data:`RESUMABLE_CHANGES` may differ from the checkpoint's
@@ -14,6 +22,7 @@ bit-identically; only :data:`RESUMABLE_CHANGES` may differ from the checkpoint's
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -22,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 import torch
 
-from datafactory.errors import ManifestError, ShardError
+from datafactory.errors import ManifestError, ModelFileError, ShardError
 from datafactory.io.atomic import tmp_name
 from datafactory.train.config import TrainSection
 
@@ -34,6 +43,10 @@ CHECKPOINT = Path("checkpoints") / "last.pt"
 """The latest epoch, everything a resume needs (relative to the training OUT)."""
 MODEL = Path("model.pt")
 """The latest epoch's weights, for inference (relative to the training OUT)."""
+MODEL_SAFETENSORS = Path("model.safetensors")
+"""The same as :data:`MODEL`, as safetensors (relative to the training OUT)."""
+SAFETENSORS_SUFFIX = ".safetensors"
+NETS = ("depth_net", "pixel_net")
 RESUMABLE_CHANGES = frozenset({"epochs", "num_workers", "device", "cache_in_memory", "test_flip"})
 """[train] settings a resume may change (the rest must equal the checkpoint's)."""
 
@@ -54,23 +67,125 @@ def save_atomic(obj: dict[str, Any], path: Path) -> None:
 
 
 def load_file(path: str | Path) -> dict[str, Any]:
-    """A checkpoint or model file (``OUT`` of ``datafactory train`` means its model.pt)."""
+    """A checkpoint or model file: ``.pt`` (``torch.load(weights_only=True)``) or
+    ``.safetensors`` (:func:`read_model_file`); a train OUT folder means its model.pt (its
+    model.safetensors where it has no model.pt)."""
     p = Path(path)
     if p.is_dir():
-        p = p / "model.pt"
+        p = (
+            p / MODEL
+            if (p / MODEL).is_file() or not (p / MODEL_SAFETENSORS).is_file()
+            else p / MODEL_SAFETENSORS
+        )
     if not p.is_file():
-        raise ShardError(f"{path}: no such model file (a train OUT's model.pt, or a .pt file)")
+        raise ModelFileError(
+            f"{path}: no such model file (a train OUT's model.pt, a .pt or .safetensors file)"
+        )
+    if p.suffix == SAFETENSORS_SUFFIX:
+        return read_model_file(p)
     try:
         obj = torch.load(p, map_location="cpu", weights_only=True)
-    except Exception as exc:  # a foreign or truncated file: say which
-        raise ShardError(f"{p}: not a datafactory model file ({type(exc).__name__})") from None
+    except Exception as exc:  # a foreign, truncated or code-carrying pickle: say which
+        raise ModelFileError(
+            f"{p}: not a datafactory model file (torch.load with weights_only=True: "
+            f"{type(exc).__name__}: {_first_line(exc)})"
+        ) from None
     return check_record(obj, p)
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [""])[0][:160]
+
+
+def save_safetensors(record: Mapping[str, Any], path: Path) -> None:
+    """Write a :func:`model_file` record as safetensors (see the module's docstring),
+    atomically."""
+    from safetensors.torch import save
+
+    tensors = {
+        f"{net}.{k}": v.detach().cpu().contiguous()
+        for net in NETS
+        if record.get(net) is not None
+        for k, v in record[net].items()
+    }
+    rest = {k: v for k, v in record.items() if k not in NETS and k != "format"}
+    rest["nets"] = [net for net in NETS if record.get(net) is not None]
+    data = save(tensors, metadata={"format": MODEL_FORMAT, "record": json.dumps(rest)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_name(path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def read_model_file(path: str | Path) -> dict[str, Any]:
+    """A ``.safetensors`` model file read back as :func:`model_file`'s record, or one
+    :class:`~datafactory.errors.ModelFileError` line: missing, truncated or corrupt, not
+    ours (no ``format`` = :data:`MODEL_FORMAT` in its metadata), or its tensors not the
+    nets its record names."""
+    p = Path(path)
+    if not p.is_file():
+        raise ModelFileError(f"{p}: no such model file")
+    try:
+        from safetensors import safe_open
+    except ImportError as exc:
+        raise ModelFileError(
+            f"{p}: reading it needs safetensors: pip install 'datafactory[train]' ({exc})"
+        ) from None
+    try:
+        with safe_open(str(p), framework="pt", device="cpu") as f:
+            meta = f.metadata() or {}
+            keys = list(f.keys())
+            if meta.get("format") != MODEL_FORMAT:
+                raise ModelFileError(
+                    f"{p}: a safetensors file, but not a datafactory model: its metadata has "
+                    f"no format = {MODEL_FORMAT!r} ({len(keys)} tensors, e.g. {keys[:1]})"
+                )
+            tensors = {k: f.get_tensor(k) for k in keys}
+    except ModelFileError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - the reader's own error, for any bad file
+        raise ModelFileError(
+            f"{p}: not a readable safetensors file (truncated or corrupt): "
+            f"{type(exc).__name__}: {_first_line(exc)}"
+        ) from None
+    return _record_of(p, meta, tensors)
+
+
+def _record_of(p: Path, meta: Mapping[str, str], tensors: dict[str, Any]) -> dict[str, Any]:
+    try:
+        rec = json.loads(meta.get("record", ""))
+    except json.JSONDecodeError as exc:
+        raise ModelFileError(f"{p}: its metadata 'record' is not JSON ({exc})") from None
+    if not isinstance(rec, dict):
+        raise ModelFileError(f"{p}: its metadata 'record' is not a JSON object")
+    nets = rec.pop("nets", [])
+    out: dict[str, Any] = {"format": MODEL_FORMAT, **rec}
+    for net in NETS:
+        state = {k[len(net) + 1 :]: v for k, v in tensors.items() if k.startswith(f"{net}.")}
+        if (net in nets) != bool(state):
+            raise ModelFileError(
+                f"{p}: its record {'names' if net in nets else 'does not name'} a {net}, "
+                f"and it holds {len(state)} {net}.* tensors"
+            )
+        out[net] = state or None
+    stray = [k for k in tensors if not k.startswith(tuple(f"{n}." for n in NETS))]
+    if stray:
+        raise ModelFileError(f"{p}: tensors of no net of ours, e.g. {stray[0]!r}")
+    return out
 
 
 def check_record(obj: Any, path: str | Path) -> dict[str, Any]:
     """``obj`` if it is one of our model or checkpoint files, else one clear error."""
     if not isinstance(obj, dict) or obj.get("format") != MODEL_FORMAT:
-        raise ShardError(f"{path}: not a datafactory model file (format {MODEL_FORMAT} expected)")
+        raise ModelFileError(
+            f"{path}: not a datafactory model file (format {MODEL_FORMAT} expected)"
+        )
     return obj
 
 
@@ -123,7 +238,8 @@ class Epoch:
 def save_epoch(
     out: Path, state: Epoch, cfg: TrainSection, dataset_hash: str, cam_wh: tuple[int, int]
 ) -> None:
-    """Write ``OUT/checkpoints/last.pt`` and ``OUT/model.pt`` for ``state``."""
+    """Write ``OUT/checkpoints/last.pt``, ``OUT/model.pt`` and ``OUT/model.safetensors``
+    for ``state``."""
     record = {
         "format": MODEL_FORMAT,
         "epoch": state.epoch,
@@ -136,7 +252,9 @@ def save_epoch(
         "history": state.history,
     }
     save_atomic(record, out / CHECKPOINT)
-    save_atomic(model_file(state.model, cfg, cam_wh, state.epoch, state.blocked_head), out / MODEL)
+    rec = model_file(state.model, cfg, cam_wh, state.epoch, state.blocked_head)
+    save_atomic(rec, out / MODEL)
+    save_safetensors(rec, out / MODEL_SAFETENSORS)
 
 
 def prepare_out(out: Path, resume: bool) -> Path | None:

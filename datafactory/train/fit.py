@@ -64,16 +64,56 @@ def make_optimiser(params: Any, cfg: TrainSection) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
+def param_groups(net: nn.Module, encoder: nn.Module, cfg: TrainSection) -> Any:
+    """``net``'s parameters for its optimiser: all of them in one group, or, with
+    ``[train] encoder_lr_scale`` below 1, ``encoder``'s (the depth net's encoder, a part
+    of ``net``) in a group of their own whose ``lr_scale`` :func:`set_lr` applies."""
+    if cfg.encoder_lr_scale == 1.0:
+        return net.parameters()  # one group: optimiser states as before the setting
+    enc = {id(p) for p in encoder.parameters()}
+    scale = cfg.encoder_lr_scale
+    return [
+        {"params": [p for p in net.parameters() if id(p) in enc], "lr": cfg.lr * scale},
+        {"params": [p for p in net.parameters() if id(p) not in enc], "lr": cfg.lr},
+    ]
+
+
 def optimisers(model: GoToNet, cfg: TrainSection) -> dict[str, torch.optim.Optimizer]:
-    """:data:`Optimisers` for ``cfg.stages``."""
+    """:data:`Optimisers` for ``cfg.stages`` (the encoder's parameters in their own group
+    under ``encoder_lr_scale``, :func:`param_groups`)."""
+    enc = model.depth_net.encoder
     if cfg.end_to_end:
-        return {"all": make_optimiser(model.parameters(), cfg)}
+        return {"all": _scaled(make_optimiser(param_groups(model, enc, cfg), cfg), cfg)}
     opts = {}
     if cfg.trains_depth:
-        opts["depth"] = make_optimiser(model.depth_net.parameters(), cfg)
+        opts["depth"] = _scaled(make_optimiser(param_groups(model.depth_net, enc, cfg), cfg), cfg)
     if cfg.trains_pixels:
         opts["pixel"] = make_optimiser(model.pixel_net.parameters(), cfg)
     return opts
+
+
+def _scaled(opt: torch.optim.Optimizer, cfg: TrainSection) -> torch.optim.Optimizer:
+    """Mark the encoder's group (the first of two) with its ``lr_scale``."""
+    if len(opt.param_groups) == 2:
+        opt.param_groups[0]["lr_scale"] = cfg.encoder_lr_scale
+    return opt
+
+
+def encoder_frozen(cfg: TrainSection, epoch: int) -> bool:
+    """Whether the depth net's encoder is frozen in 1-based ``epoch``: the warm-up of
+    ``[train] encoder_frozen_epochs``."""
+    return epoch <= cfg.encoder_frozen_epochs
+
+
+def freeze_encoder(model: GoToNet, frozen: bool) -> None:
+    """Freeze (no gradients, so no optimiser step, weight decay or momentum moves it; batch
+    norms in eval mode, so their running statistics stay) or unfreeze the depth net's
+    encoder. Unfreezing leaves its mode to the caller's ``train()``."""
+    enc = model.depth_net.encoder
+    for p in enc.parameters():
+        p.requires_grad_(not frozen)
+    if frozen:
+        enc.eval()
 
 
 def lr_at(cfg: TrainSection, step: int, total: int) -> float:
@@ -204,10 +244,12 @@ def train_step(
     return res
 
 
-def _set_lr(opts: Optimisers, rate: float) -> None:
+def set_lr(opts: Optimisers, rate: float) -> None:
+    """The schedule's ``rate`` into every parameter group, times the group's ``lr_scale``
+    (the encoder's ``encoder_lr_scale``; 1 for the rest)."""
     for opt in opts.values():
         for group in opt.param_groups:
-            group["lr"] = rate
+            group["lr"] = rate * group.get("lr_scale", 1.0)
 
 
 def _batch_step(
@@ -248,16 +290,19 @@ def train_epoch(
 ) -> EpochLosses:
     """One pass over ``loader`` (:func:`train_step` each, at the
     schedule's rate); the mean of each loss. With ``once``, the pixel net reads its crops
-    of the predictions made before the run."""
+    of the predictions made before the run. The depth net's encoder is frozen in the
+    warm-up epochs (:func:`encoder_frozen`), fine-tuned after."""
     model.train()
     if not ({"depth", "all"} & set(opts)):
         model.depth_net.eval()  # a loaded depth net that only feeds the pixel net
     if not ({"pixel", "all"} & set(opts)):
         model.pixel_net.eval()
+    if {"depth", "all"} & set(opts):
+        freeze_encoder(model, encoder_frozen(cfg, epoch))
     losses: dict[str, list[float]] = {"depth": [], "pixel": [], "blocked": []}
     steps = len(loader)
     for step, batch in enumerate(loader, 1):
-        _set_lr(opts, lr_at(cfg, (epoch - 1) * steps + step - 1, steps * cfg.epochs))
+        set_lr(opts, lr_at(cfg, (epoch - 1) * steps + step - 1, steps * cfg.epochs))
         for k, v in _batch_step(model, batch, cfg, opts, device, once).items():
             losses[k].append(v)
         if progress is not None:

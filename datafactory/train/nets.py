@@ -14,8 +14,12 @@ section of the paper).
 
 Sizes (:data:`SIZES`): ``paper`` is 224 x 224 input, VGG16 widths and a DenseNet-161
 encoder; ``lite`` is 112 x 112 with half of VGG's widths and a small DenseNet (growth
-16, blocks 2-4-6-4), to train in minutes per epoch on two CPU cores. No pretrained weights
-are downloaded (none can be here): the networks start from a seeded initialisation, or
+16, blocks 2-4-6-4), to train in minutes per epoch on two CPU cores; ``lite-half`` runs
+``lite``'s pixel net on the 56 x 56 predicted depth. ``efficientnet-lite0`` (224 x 224) and
+``efficientnet-lite0-112`` put an ImageNet-pretrained EfficientNet-Lite0 under the same
+decoder (:mod:`datafactory.train.encoders`) beside ``lite-half``'s pixel net on the
+depth net's own output (its ImageNet weights ship in a wheel). Nothing is downloaded
+(nothing can be here): the networks start from a seeded initialisation, or
 from a local file (``[train] depth_weights`` / ``pixel_weights``: a model file of ours, or
 a torchvision DenseNet-161 / VGG16 state dict, :mod:`datafactory.train.pretrained`).
 
@@ -27,7 +31,7 @@ every depth is clipped to [depth_min_m, depth_max_m].
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -37,6 +41,9 @@ from torch import Tensor, nn
 from datafactory.camera import Intrinsics
 from datafactory.stages.candidates import candidate_pixels
 from datafactory.train.transforms import MIRROR
+
+if TYPE_CHECKING:
+    from datafactory.train.encoders import EfficientLiteDepthNet
 
 
 @dataclass(frozen=True)
@@ -66,6 +73,10 @@ class NetSize:
     dense_blocks: tuple[int, int, int, int]
     decoder_width: float = 0.5
     pixel_wh: tuple[int, int] | None = None
+    encoder: str = "densenet"
+    """The depth net's encoder: ``densenet`` (the ``dense_*`` fields), or
+    ``efficientnet-lite0`` (ImageNet-pretrained, :mod:`datafactory.train.encoders`; the
+    ``dense_*`` fields unused, ``decoder_width`` a fraction of its 320 channels)."""
 
     @property
     def gradients_wh(self) -> tuple[int, int]:
@@ -76,6 +87,8 @@ class NetSize:
         """What fixes ``net``'s (``"depth_net"`` or ``"pixel_net"``) tensors: sizes that agree
         here can exchange that net's weights (``lite`` and ``lite-half`` share a depth net)."""
         if net == "depth_net":
+            if self.encoder != "densenet":
+                return (self.encoder, self.decoder_width)
             return (self.dense_init, self.dense_growth, self.dense_blocks, self.decoder_width)
         return (self.vgg_widths, self.new_widths, self.head_grid, self.pixel_pools)
 
@@ -105,6 +118,32 @@ SIZES: dict[str, NetSize] = {
         (2, 4, 6, 4),
         pixel_wh=(56, 56),
     ),  # lite, its pixel net on the depth net's own 56 x 56 output: about 4x cheaper
+    "efficientnet-lite0": NetSize(
+        "efficientnet-lite0",
+        (224, 224),
+        (32, 32, 64, 64, 128),
+        (128, 32),
+        7,
+        0,
+        0,
+        (0, 0, 0, 0),
+        decoder_width=1.0,
+        pixel_wh=(112, 112),
+        encoder="efficientnet-lite0",
+    ),  # ImageNet EfficientNet-Lite0 at its own 224 x 224; lite-half's pixel net on 112 x 112
+    "efficientnet-lite0-112": NetSize(
+        "efficientnet-lite0-112",
+        (112, 112),
+        (32, 32, 64, 64, 128),
+        (128, 32),
+        7,
+        0,
+        0,
+        (0, 0, 0, 0),
+        decoder_width=1.0,
+        pixel_wh=(56, 56),
+        encoder="efficientnet-lite0",
+    ),  # lite-half with the pretrained depth net: only the encoder differs
 }
 
 
@@ -264,7 +303,10 @@ class DenseNetEncoder(nn.Module):
         return feats
 
 
-class _UpBlock(nn.Module):
+class UpBlock(nn.Module):
+    """DenseDepth's upsampling block: bilinear up to the skip's size, concatenate the skip,
+    two 3 x 3 convolutions with leaky ReLU (0.2)."""
+
     def __init__(self, c_in: int, c_out: int) -> None:
         super().__init__()
         self.conv_a = nn.Conv2d(c_in, c_out, 3, padding=1)
@@ -286,10 +328,10 @@ class DepthNet(nn.Module):
         f = int(c_enc * size.decoder_width)
         skips = self.encoder.channels  # [stem, pool0, transition1, transition2]
         self.conv2 = nn.Conv2d(c_enc, f, 1)
-        self.up1 = _UpBlock(f + skips[3], f // 2)
-        self.up2 = _UpBlock(f // 2 + skips[2], f // 4)
-        self.up3 = _UpBlock(f // 4 + skips[1], f // 8)
-        self.up4 = _UpBlock(f // 8 + skips[0], f // 16)
+        self.up1 = UpBlock(f + skips[3], f // 2)
+        self.up2 = UpBlock(f // 2 + skips[2], f // 4)
+        self.up3 = UpBlock(f // 4 + skips[1], f // 8)
+        self.up4 = UpBlock(f // 8 + skips[0], f // 16)
         self.conv3 = nn.Conv2d(f // 16, 1, 3, padding=1)
 
     def forward(self, rgb: Tensor) -> Tensor:
@@ -463,6 +505,19 @@ def load_pixel_state(net: PixelNet, state: dict[str, Tensor]) -> bool:
     return has_blocked
 
 
+def depth_net_for(size: NetSize) -> DepthNet | EfficientLiteDepthNet:
+    """``size``'s depth net, at its seeded initialisation (the ImageNet encoder's weights
+    are loaded by :func:`datafactory.train.build.load_weights`, not here: a model file
+    brings its own)."""
+    if size.encoder == "densenet":
+        return DepthNet(size)
+    if size.encoder == "efficientnet-lite0":
+        from datafactory.train.encoders import EfficientLiteDepthNet  # timm, only for it
+
+        return EfficientLiteDepthNet(size)
+    raise ValueError(f"size {size.name!r}: unknown encoder {size.encoder!r}")
+
+
 class GoToNet(nn.Module):
     """The whole model: RGB (or a depth image) -> Goto and Lookat in [-1, 1] and the
     blocked logit (:class:`PixelOut`).
@@ -475,7 +530,7 @@ class GoToNet(nn.Module):
         super().__init__()
         self.size = size
         self.depth_min_m, self.depth_max_m = depth_min_m, depth_max_m
-        self.depth_net = DepthNet(size)
+        self.depth_net = depth_net_for(size)
         self.pixel_net = PixelNet(size)
 
     def channels_last(self) -> GoToNet:

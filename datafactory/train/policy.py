@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 
-from datafactory.errors import ShardError
+from datafactory.errors import ModelFileError, ShardError
 from datafactory.train.checkpoint import load_file
 from datafactory.train.nets import (
     SIZES,
@@ -49,18 +49,36 @@ class _Obs(Protocol):
 
 
 def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[GoToNet, dict]:
-    """GoToNet from ``OUT/model.pt``, a train OUT folder, or a ``checkpoints/last.pt``, in
-    eval mode; and the file's record (size, input size, which nets it holds, and
-    ``has["blocked_head"]``: whether its blocked head was trained; a file written before
-    the head has none)."""
+    """GoToNet from ``OUT/model.pt``, a train OUT folder, a ``checkpoints/last.pt`` or a
+    ``.safetensors`` model file (no code runs to read any of them), in eval mode; and the
+    file's record (size, input size, which nets it holds, and ``has["blocked_head"]``:
+    whether its blocked head was trained; a file written before the head has none).
+
+    Raises
+    ------
+    ModelFileError
+        The file is missing, truncated, not ours, or its weights do not fit its size.
+    """
     rec = load_file(path)
     train = rec.get("train") or {}
     size = rec.get("size", train.get("size"))
     if size not in SIZES:
-        raise ShardError(f"{path}: unknown model size {size!r}; known: {', '.join(SIZES)}")
+        raise ModelFileError(f"{path}: unknown model size {size!r}; known: {', '.join(SIZES)}")
     lo = float(rec.get("depth_min_m", train.get("depth_min_m", 0.1)))
     hi = float(rec.get("depth_max_m", train.get("depth_max_m", 10.0)))
     model = GoToNet(SIZES[size], lo, hi)
+    try:
+        has = _load_nets(model, rec, train)
+    except RuntimeError as exc:  # load_state_dict: missing, unexpected or misshapen tensors
+        first = (str(exc).strip().splitlines() or [""])[0][:160]
+        raise ModelFileError(f"{path}: its weights do not fit size {size!r}: {first}") from None
+    model.to(device).channels_last().eval()
+    flip = bool(train.get("test_flip", False))
+    return model, {"size": size, "has": has, "epoch": rec.get("epoch"), "test_flip": flip}
+
+
+def _load_nets(model: GoToNet, rec: dict, train: dict) -> dict[str, bool]:
+    """Load a model file's or checkpoint's nets into ``model``; which it holds."""
     if "model" in rec:  # a full checkpoint: both nets, as trained so far
         state = rec["model"]
         model.depth_net.load_state_dict(
@@ -76,17 +94,15 @@ def load_model(path: str | Path, device: torch.device | str = "cpu") -> tuple[Go
         }
         has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
         has["candidate_head"] = has["pixel_net"] and float(train.get("candidate_weight", 0.0)) > 0
-    else:
-        has = {"depth_net": rec.get("depth_net") is not None}
-        if has["depth_net"]:
-            model.depth_net.load_state_dict(rec["depth_net"])
-        has["pixel_net"] = rec.get("pixel_net") is not None
-        in_file = has["pixel_net"] and load_pixel_state(model.pixel_net, rec["pixel_net"])
-        has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
-        has["candidate_head"] = has["pixel_net"] and bool(rec.get("candidate_head", False))
-    model.to(device).channels_last().eval()
-    flip = bool(train.get("test_flip", False))
-    return model, {"size": size, "has": has, "epoch": rec.get("epoch"), "test_flip": flip}
+        return has
+    has = {"depth_net": rec.get("depth_net") is not None}
+    if has["depth_net"]:
+        model.depth_net.load_state_dict(rec["depth_net"])
+    has["pixel_net"] = rec.get("pixel_net") is not None
+    in_file = has["pixel_net"] and load_pixel_state(model.pixel_net, rec["pixel_net"])
+    has["blocked_head"] = in_file and bool(rec.get("blocked_head", False))
+    has["candidate_head"] = has["pixel_net"] and bool(rec.get("candidate_head", False))
+    return has
 
 
 class ModelPolicy:
@@ -94,7 +110,8 @@ class ModelPolicy:
 
     Parameters
     ----------
-    path : ``OUT/model.pt`` of ``datafactory train`` (or its OUT folder, or a checkpoint).
+    path : ``OUT/model.pt`` of ``datafactory train`` (or its OUT folder, a checkpoint, or
+        a ``.safetensors`` model file such as ``OUT/model.safetensors``).
     depth : ``"predicted"``: RGB -> depth net -> gradients -> pixels (the paper's
         inference, RGB only); ``"gt"``: the observation's depth (a depth camera) feeds the
         gradients instead.
