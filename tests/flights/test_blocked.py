@@ -174,7 +174,7 @@ def test_a_flight_still_blocked_after_a_full_circle_ends_as_blocked(tmp_path, mo
     from datafactory.manifest import parse_manifest
     from datafactory.pipeline import make_plan, prepare_scenes
 
-    monkeypatch.setitem(pol.POLICIES, "walled", lambda man, r, rng, mode: Walled())
+    monkeypatch.setitem(pol.POLICIES, "walled", lambda man, r, rng, mode, parts: Walled())
     tiny = {
         "run": {"seed": 1},
         "scenes": {"count": 1, "procedural": {"rooms_x": 1, "rooms_y": 2}},

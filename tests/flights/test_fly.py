@@ -92,7 +92,7 @@ class Still:
 
 
 def test_a_new_policy_is_one_registry_line(plan_of, monkeypatch):
-    monkeypatch.setitem(pol.POLICIES, "still", lambda man, r, rng, mode: Still())
+    monkeypatch.setitem(pol.POLICIES, "still", lambda man, r, rng, mode, parts: Still())
     f = fly_one(plan_of(max_steps=5, stall_voxels=0), "3d", "still", 0)
     assert f.summary["steps"] == 5 and np.isnan(f.goto).all()
     np.testing.assert_allclose(f.poses[:, :3, 3], np.broadcast_to(f.poses[0, :3, 3], (6, 3)))
