@@ -228,4 +228,3 @@ class Renderer(Protocol):
         (against the triangles where ``faces`` is true, when given): the same t as
         :meth:`render_depth` of each view."""
         ...
-
