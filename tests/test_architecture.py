@@ -120,6 +120,7 @@ def test_no_backend_is_probed():
     allowed = {
         ("config/registry.py", "getattr(importlib.import_module(module), attr)"),  # a spec
         ("manifest.py", "getattr(self, key)"),
+        ("config/scenes.py", "getattr(self, key)"),
     }
     found = set()
     for f in sorted(PKG.rglob("*.py")):

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from datafactory.cli import app
-from datafactory.manifest import Manifest, load_manifest
+from datafactory.manifest import Manifest, load_manifest, parse_manifest
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -187,28 +188,44 @@ def test_the_2d_fallback_setting_enters_the_hash_only_for_2d_labels():
     assert three.hash() == _image_fallback(three).hash()  # no effect in 3D, no new hash
 
 
-def test_the_hash_rules_come_from_the_models_defaults():
-    """A setting added after the first release stays out of the hash at its model's
-    default (``[render] backend`` at the first release's ``raycast``), set or not."""
-    from datafactory.manifest import (
-        ADDED_AFTER_FIRST_RELEASE,
-        FIRST_RELEASE_NOT_DEFAULT,
-        HASH_OMITTED_AT_DEFAULT,
-        Manifest,
-        parse_manifest,
-    )
+def test_a_setting_since_version_1_at_its_first_value_keeps_the_hash():
+    """Every setting version 2 added (or whose default it changed), set to the value that
+    makes version 1's data, keeps the hash of version 1's data; that value is its model's
+    default but for the settings whose default is not version 1's data."""
+    from datafactory.config.migration import MANIFEST_VERSION, SINCE_VERSION_1
 
+    assert MANIFEST_VERSION == 2
     defaults = Manifest().resolved()
-    assert set(HASH_OMITTED_AT_DEFAULT) == set(ADDED_AFTER_FIRST_RELEASE)
     first = parse_manifest({"render": {"backend": "raycast"}})
-    for (section, key), value in HASH_OMITTED_AT_DEFAULT.items():
+    not_default = set()
+    for s in SINCE_VERSION_1:
         table = defaults
-        for part in section.split("."):
+        for part in s.section.split("."):
             table = table[part]
-        assert value == FIRST_RELEASE_NOT_DEFAULT.get((section, key), table[key])
+        if s.first != table[s.key]:
+            not_default.add(f"{s.section}.{s.key}")
+        if s.first is None and s.key == "noise":
+            continue  # every model off, whatever its settings
         data: dict = {"render": {"backend": "raycast"}}
         inner = data
-        for part in section.split("."):
+        for part in s.section.split("."):
             inner = inner.setdefault(part, {})
-        inner[key] = value
-        assert parse_manifest(data).hash() == first.hash(), (section, key)
+        inner[s.key] = s.first
+        assert parse_manifest(data).hash() == first.hash(), (s.section, s.key)
+    assert not_default == {
+        "render.backend",  # raster since it was added
+        "scenes.appearance",  # the importer of textures
+        "scenes.up_axis",  # glTF y-up
+        "labels.fallback_2d",  # the centre row of 2D labels
+        "camera.noise",  # a table: off is "every model off"
+    }
+
+
+def test_the_migration_leaves_its_input_alone():
+    from datafactory.config.migration import as_version_1
+
+    data = Manifest().resolved()
+    before = json.dumps(data, sort_keys=True)
+    out = as_version_1(data)
+    assert json.dumps(data, sort_keys=True) == before
+    assert "storeys" not in out["scenes"]["procedural"] and out["scenes"]["up_axis"] == "z"

@@ -7,10 +7,7 @@ from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "datafactory"
 MAX_MODULE_LINES = 700
-KNOWN_LONG = {
-    # every manifest section's model in one file; over the limit before the training split
-    "manifest.py",
-}
+KNOWN_LONG: set[str] = set()
 """Modules (relative to ``datafactory/``) allowed over the limit for now; remove one when
 it is split."""
 
