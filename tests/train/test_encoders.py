@@ -3,6 +3,7 @@ tensor, classifies photographs as ImageNet does, and trains under the freeze sch
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -266,3 +267,39 @@ def test_the_defaults_train_every_size_as_before():
     assert all(len(o.param_groups) == 1 for o in opts.values())
     train_epoch(model, [_batch(2)], cfg, opts, torch.device("cpu"), 1)  # type: ignore[arg-type]
     assert all(p.requires_grad for p in model.parameters())
+
+
+def test_a_tiny_run_starts_from_imagenet_writes_safetensors_and_resumes(tmp_path, state):
+    """``datafactory train`` at ``efficientnet-lite0-112`` on a fake run: train.json says
+    where the encoder started, the encoder stays frozen through the warm-up epoch, the
+    model file flies as a policy, and a resume loads the two-group optimiser."""
+    from fakes import make_fake_run
+
+    from datafactory.train.checkpoint import MODEL_SAFETENSORS
+    from datafactory.train.policy import ModelPolicy
+    from datafactory.train.trainer import train
+
+    run = make_fake_run(tmp_path / "run", scenes=3, per_scene=4)
+    kw = {
+        "size": "efficientnet-lite0-112",
+        "optimizer": "adam",
+        "lr": 1e-3,
+        "batch_size": 4,
+        "threads": 2,
+        "device": "cpu",
+        "val_fraction": 0.34,
+        "encoder_frozen_epochs": 1,
+        "encoder_lr_scale": 0.1,
+    }
+    out = tmp_path / "out"
+    train(run, out, TrainSection.model_validate({**kw, "epochs": 1}))
+    info = json.loads((out / "train.json").read_text())
+    assert info["weights_loaded"] == {"depth_net": IMAGENET_LITE0}
+    pol = ModelPolicy(out / MODEL_SAFETENSORS)
+    enc = pol.model.depth_net.encoder.body.state_dict()
+    for src, dst in lite0_key_map(list(state)).items():  # frozen in epoch 1
+        assert torch.equal(enc[dst].cpu(), state[src]), src
+    m = train(run, out, TrainSection.model_validate({**kw, "epochs": 2}), resume=True)
+    assert [r["epoch"] for r in m["history"]] == [1, 2]
+    enc2 = ModelPolicy(out / MODEL_SAFETENSORS).model.depth_net.encoder.body.state_dict()
+    assert any(not torch.equal(enc[k], enc2[k]) for k in enc)  # fine-tuned in epoch 2
