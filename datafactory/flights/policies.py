@@ -535,9 +535,40 @@ def model_spec(name: str) -> tuple[str, str] | None:
     return None
 
 
+SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
+"""The repository's ``models/`` folder: ``model:NAME`` flies ``models/NAME.safetensors``."""
+MODEL_SUFFIX = ".safetensors"
+
+
+def shipped_models(folder: Path | None = None) -> list[str]:
+    """The names of the models shipped in ``folder`` (default :data:`SHIPPED_MODELS`:
+    ``NAME.safetensors``), sorted."""
+    folder = SHIPPED_MODELS if folder is None else folder
+    return sorted(p.stem for p in folder.glob(f"*{MODEL_SUFFIX}")) if folder.is_dir() else []
+
+
+def model_path(path: str, where: str, name: str, folder: Path | None = None) -> Path:
+    """The file or folder a model policy's PATH names: a path that exists, else a bare
+    name (no folder, no suffix) of a shipped model, ``folder/NAME.safetensors`` (default
+    :data:`SHIPPED_MODELS`)."""
+    folder = SHIPPED_MODELS if folder is None else folder
+    p = Path(path).expanduser()
+    if p.exists() or Path(path).name != path or Path(path).suffix:
+        return p
+    shipped = folder / f"{path}{MODEL_SUFFIX}"
+    if shipped.is_file():
+        return shipped
+    names = shipped_models(folder)
+    raise PolicyError(
+        f"{where} {name!r}: no checkpoint file or folder {str(p)!r}, and no shipped model "
+        f"{path!r} ({shipped}); shipped: {', '.join(names) if names else 'none yet'}"
+    )
+
+
 def resolve_policy(name: str, where: str = "--policy") -> str:
     """A policy name checked before any flight starts; a model's path made absolute (a
-    worker elsewhere must find it).
+    worker elsewhere must find it), a shipped model's name made its file's path
+    (:func:`model_path`).
 
     Raises
     ------
@@ -552,7 +583,7 @@ def resolve_policy(name: str, where: str = "--policy") -> str:
             raise PolicyError(f"{where} {name!r}: unknown policy; accepted: {accepted}")
         return name
     path, depth = spec
-    p = Path(path).expanduser()
+    p = model_path(path, where, name)
     if not p.exists():  # a checkpoint file, or a train OUT folder that holds model.pt
         raise PolicyError(f"{where} {name!r}: no checkpoint file or folder {str(p)!r}")
     prefix = next(k for k, v in MODEL_PREFIXES.items() if v == depth)
