@@ -20,7 +20,7 @@ import numpy as np
 from datafactory.camera import Intrinsics, Pose
 from datafactory.errors import SceneError, ShardError
 from datafactory.io.atomic import remove_stale_tmp
-from datafactory.io.card import scene_split, write_card
+from datafactory.io.card import write_card
 from datafactory.io.dataset import Dataset
 from datafactory.io.location import (
     Location,
@@ -32,6 +32,7 @@ from datafactory.io.location import (
 from datafactory.io.rundir import RunDir
 from datafactory.io.schema import group_attrs
 from datafactory.io.shard import checksum_problems, read_manifest, write_shard
+from datafactory.io.split import scene_split
 from datafactory.labels import LabelConfig
 from datafactory.labels.capture import label_capture
 from datafactory.manifest import Manifest

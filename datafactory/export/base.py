@@ -23,10 +23,10 @@ import numpy as np
 
 from datafactory.errors import ShardError
 from datafactory.io.atomic import write_json
-from datafactory.io.card import split_of
 from datafactory.io.location import Location, as_location, write_bytes_atomic
 from datafactory.io.rundir import RunDir
 from datafactory.io.shard import open_group, read_array, read_manifest
+from datafactory.io.split import split_of
 
 DONE = ".done"
 """The folder of the per-shard completion markers (hidden: HF ``datasets`` skips it)."""

@@ -8,7 +8,8 @@ how to load it, a preview. It lists only the shards the index lists, so nothing 
 incomplete; both files are written atomically (one PUT on an object store).
 
 The scene split, the run index's ``"split": {"train": [...], "validation": [...]}``, is
-:func:`scene_split`: seeded by the run seed, so every run of a manifest splits the same.
+:func:`datafactory.io.split.scene_split` (re-exported here): seeded by the run seed, so
+every run of a manifest splits the same, and training uses it.
 """
 
 from __future__ import annotations
@@ -20,15 +21,14 @@ import numpy as np
 from datafactory.io.location import Location, is_remote, write_bytes_atomic
 from datafactory.io.rundir import INDEX
 from datafactory.io.schema import ARRAYS, SCHEMA, ArraySpec
-from datafactory.seeding import Stage, rng_for
+from datafactory.io.split import SPLIT_SAMPLE as SPLIT_SAMPLE
+from datafactory.io.split import VALIDATION_FRACTION as VALIDATION_FRACTION
+from datafactory.io.split import scene_split as scene_split
+from datafactory.io.split import split_of
+from datafactory.seeding import Stage
 
 CARD = "README.md"
 PREVIEW = "preview.png"
-VALIDATION_FRACTION = 0.15
-"""Share of the scenes (rounded, at least one, never all) the split puts in validation."""
-SPLIT_SAMPLE = 3
-"""The sample id of the scene split's draw in its ``(Stage.SCENE, 0, SPLIT_SAMPLE)`` spawn key
-(1 is a shard's scene draw, 2 a scene check)."""
 PREVIEW_SAMPLES = 4
 PREVIEW_PX = 192
 EXTRA_FEATURES = {
@@ -37,27 +37,6 @@ EXTRA_FEATURES = {
     "index": {"dtype": "int32", "_type": "Value"},
 }
 """Columns an export adds before the arrays: ``shard-NNNNN/IIIIII``, the shard, the sample in it."""
-
-
-def scene_split(seed: int, scene_ids: list[int]) -> dict[str, list[int]] | None:
-    """``{"train": [...], "validation": [...]}`` (sorted scene ids): a seeded permutation of
-    the scenes, the first round(:data:`VALIDATION_FRACTION` x n) (at least 1) in validation;
-    None for fewer than 2 scenes (no split by scene is possible)."""
-    ids = sorted(int(s) for s in scene_ids)
-    if len(ids) < 2:
-        return None
-    n_val = min(len(ids) - 1, max(1, int(round(VALIDATION_FRACTION * len(ids)))))
-    perm = rng_for(seed, Stage.SCENE, 0, SPLIT_SAMPLE).permutation(np.asarray(ids))
-    return {
-        "train": sorted(int(s) for s in perm[n_val:]),
-        "validation": sorted(int(s) for s in perm[:n_val]),
-    }
-
-
-def split_of(index: dict, scene_id: int) -> str:
-    """The split (``train``/``validation``) a scene's samples belong to (all: ``train``)."""
-    split = index.get("split") or {}
-    return "validation" if int(scene_id) in split.get("validation", []) else "train"
 
 
 # -- features, as Hugging Face datasets names them (the Parquet export's columns) ----------

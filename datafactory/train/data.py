@@ -25,6 +25,7 @@ from datafactory.errors import ShardError
 from datafactory.io.location import Location
 from datafactory.io.rundir import INDEX, RunDir
 from datafactory.io.shard import open_group, read_array
+from datafactory.io.split import draw_split, recorded_split
 from datafactory.labels.weighting import weights
 from datafactory.train.draws import Slot, augment_rng, train_rng
 from datafactory.train.transforms import (
@@ -103,25 +104,12 @@ def blocked_flags(run_dir: str | Path | Location) -> np.ndarray:
 def run_split(
     index: dict, scenes: np.ndarray, val_fraction: float, seed: int
 ) -> tuple[list[int], list[int], str]:
-    """(train scene ids, validation scene ids, where the split came from): the run's own
-    seeded split (the run index's ``"split": {"train": [...], "validation": [...]}``,
-    scene ids) when it has one, else :func:`split_scenes`."""
-    split = index.get("split")
-    if isinstance(split, dict) and "train" in split and "validation" in split:
-        present = set(int(s) for s in np.unique(scenes))
-        train = sorted(int(s) for s in split["train"] if int(s) in present)
-        val = sorted(int(s) for s in split["validation"] if int(s) in present)
-        if set(train) & set(val):
-            raise ShardError(
-                f"{INDEX} split: scenes {sorted(set(train) & set(val))} are in both "
-                "train and validation"
-            )
-        if not train or not val:
-            raise ShardError(
-                f"{INDEX} split: {len(train)} train and {len(val)} validation scenes "
-                "have samples; both need at least one"
-            )
-        return train, val, f"{INDEX} split"
+    """(train scene ids, validation scene ids, where the split came from): the dataset's
+    own split, the one its card shows, where the run index records it
+    (:func:`datafactory.io.split.recorded_split`), else :func:`split_scenes`."""
+    recorded = recorded_split(index, scenes)
+    if recorded is not None:
+        return *recorded, f"{INDEX} split"
     train, val = split_scenes(scenes, val_fraction, seed)
     return train, val, f"seeded by [train] seed, val_fraction = {val_fraction}"
 
@@ -136,21 +124,13 @@ def subset(indices: np.ndarray, n: int | None, seed: int) -> np.ndarray:
 
 
 def split_scenes(scenes: np.ndarray, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """(train scene ids, validation scene ids), both sorted: round(val_fraction x n) of the
-    n distinct scenes (at least 1, at most n - 1), drawn from ``seed``'s
+    """(train scene ids, validation scene ids), both sorted, of a run whose index records no
+    split: :func:`datafactory.io.split.draw_split` (the function that drew the dataset's)
+    with ``val_fraction`` of the distinct scenes, from ``seed``'s
     (:mod:`datafactory.train.draws`)."""
-    uniq = np.unique(np.asarray(scenes))
-    if len(uniq) < 2:
-        raise ShardError(
-            f"the run has {len(uniq)} scene(s): a split by scene needs at least 2 "
-            "(set [scenes] count >= 2; 20 or more gives a meaningful validation set)"
-        )
-    n_val = min(len(uniq) - 1, max(1, int(round(val_fraction * len(uniq)))))
-    rng = train_rng(seed, Slot.SPLIT)
-    perm = rng.permutation(uniq)
-    val = sorted(int(s) for s in perm[:n_val])
-    train = sorted(int(s) for s in perm[n_val:])
-    return train, val
+    return draw_split(
+        np.asarray(scenes).ravel().tolist(), val_fraction, train_rng(seed, Slot.SPLIT)
+    )
 
 
 def split_by_scene(
