@@ -1,9 +1,9 @@
 """Every checked-in manifest and every golden manifest keeps its hash.
 
 The hashes below were computed with the code that special-cased the first release's
-settings inside ``Manifest.hash``, before any change to how the hash is made; an OUT made
-from any of these manifests by an earlier version resumes only while they hold
-(docs/upgrading.md).
+settings inside ``Manifest.hash``, before those cases became the manifest's version and its
+one migration (:mod:`datafactory.config.migration`); an OUT made from any of these
+manifests by an earlier version resumes only while they hold (docs/upgrading.md).
 """
 
 from __future__ import annotations
