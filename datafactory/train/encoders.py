@@ -16,7 +16,11 @@ converted for: timm's is maintained, has a ``features_only`` mode that returns e
 skip features DenseDepth needs, and runs channels-last; the other package's README says its
 conversion "has not been thoroughly tested" and its forward pass prints shapes at every
 call (``local_pooling``). The file's names differ only in spelling (``_blocks.7._bn1`` is
-timm's ``blocks.3.2.bn2``).
+timm's ``blocks.3.2.bn2``). Measured against that class (its wheel unpacked beside, not
+installed): the mapped weights in timm's ``tf_efficientnet_lite0``, which pads as
+TensorFlow does, give its logits exactly (largest difference 0.0 on two photographs);
+``efficientnet_lite0``, used here, pads symmetrically (PyTorch's convolution, fixed shapes,
+no per-call padding) and its logits differ by up to 1.5 from them, with the same top-1.
 
 Input normalisation (:data:`ENCODER_MEAN`, :data:`ENCODER_STD`): TensorFlow's
 EfficientNet-Lite was trained on (x - 127) / 128 of 8-bit RGB, so on RGB in [0, 1] the mean

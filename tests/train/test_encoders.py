@@ -75,6 +75,15 @@ def test_every_tensor_maps_to_exactly_one_target_of_the_same_shape(state, head):
         assert torch.equal(after[dst], state[src]), (src, dst)
 
 
+def test_the_mapping_fits_timms_tensorflow_padded_variant_too(state):
+    """``tf_efficientnet_lite0`` (TF's padding; it reproduces the converted class's
+    logits) has the same tensors: the choice between the two is the padding alone."""
+    import timm
+
+    tf_net = timm.create_model("tf_efficientnet_lite0", pretrained=False)
+    assert sorted(load_lite0(tf_net, state, "f", head=True)) == sorted(tf_net.state_dict())
+
+
 def test_left_out_are_only_the_classifier_heads_tensors(state):
     left = sorted(set(state) - set(lite0_key_map(list(state))))
     assert left and all(k.startswith(HEAD_KEYS) for k in left)

@@ -216,7 +216,10 @@ def test_lite_half_trains_its_pixel_net_on_lites_depth_net_and_refuses_lites_pix
         assert torch.equal(v, half["depth_net"][k]), k
     assert ModelPolicy(tmp_path / "h" / "model.pt").depth == "predicted"
     bad = c.model_copy(update={"pixel_weights": str(out / "model.pt")})
-    with pytest.raises(DatafactoryError, match="need a pixel_net of size 'lite-half'$"):
+    with pytest.raises(
+        DatafactoryError,
+        match="need a pixel_net of size 'lite-half' or 'efficientnet-lite0' or 'efficientnet-lite0-112'$",
+    ):
         train(fake_run, tmp_path / "z", bad)
 
 
