@@ -164,3 +164,22 @@ def test_a_pickle_that_would_run_code_is_refused_and_runs_nothing(tmp_path):
 def test_a_missing_file_is_one_line(tmp_path):
     with pytest.raises(ModelFileError, match="no such model file"):
         load_model(tmp_path / "nothing.safetensors")
+
+
+def test_depth_and_pixel_weights_read_a_safetensors_model_file(tmp_path, lite_model):
+    """``[train] depth_weights`` / ``pixel_weights`` take a ``.safetensors`` file as they
+    take a ``model.pt``: its nets land unchanged."""
+    from datafactory.train.build import build_model
+
+    model, cfg = lite_model
+    _, st = _write_both(tmp_path, model, cfg)
+    built = build_model(
+        TrainSection(size="lite-half", depth_weights=str(st), pixel_weights=str(st))
+    )
+    for ours, theirs in ((built.depth_net, model.depth_net), (built.pixel_net, model.pixel_net)):
+        a, b = ours.state_dict(), theirs.state_dict()
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(st.read_bytes()[:100])
+    with pytest.raises(ModelFileError, match="truncated or corrupt"):
+        build_model(TrainSection(size="lite-half", depth_weights=str(bad)))
