@@ -21,13 +21,8 @@ from datafactory.train.checkpoint import (
 from datafactory.train.config import TrainSection
 from datafactory.train.draws import torch_seed
 from datafactory.train.nets import SIZES, DepthNet, GoToNet, load_pixel_state
-from datafactory.train.pretrained import (
-    WeightsError,
-    is_state_dict,
-    load_densenet161,
-    load_vgg16,
-    read_state_file,
-)
+from datafactory.train.pretrained import load_densenet161, load_vgg16
+from datafactory.train.statefile import WeightsError, is_state_dict, read_state_file
 
 NetKey = Literal["depth_net", "pixel_net"]
 

@@ -33,7 +33,7 @@ from datafactory.train.encoders import (  # noqa: E402
 )
 from datafactory.train.fit import optimisers, train_epoch  # noqa: E402
 from datafactory.train.nets import SIZES, GoToNet  # noqa: E402
-from datafactory.train.pretrained import WeightsError  # noqa: E402
+from datafactory.train.statefile import WeightsError  # noqa: E402
 
 LITE0_SIZES = ("efficientnet-lite0", "efficientnet-lite0-112")
 

@@ -18,13 +18,12 @@ from typer.testing import CliRunner  # noqa: E402
 from datafactory.errors import DatafactoryError  # noqa: E402
 from datafactory.train.nets import SIZES, DepthNet, PixelNet  # noqa: E402
 from datafactory.train.pretrained import (  # noqa: E402
-    WeightsError,
     densenet_key_map,
     load_densenet161,
     load_vgg16,
-    read_state_file,
     vgg16_key_map,
 )
+from datafactory.train.statefile import WeightsError, read_state_file  # noqa: E402
 
 
 @pytest.fixture(scope="module")

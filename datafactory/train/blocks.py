@@ -1,0 +1,81 @@
+"""What both depth nets are built from: a size's numbers (:class:`NetSize`) and
+DenseDepth's upsampling block (:class:`UpBlock`), below :mod:`datafactory.train.nets` and
+:mod:`datafactory.train.encoders` (which each build a depth net from them)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F  # noqa: N812 - the usual name
+from torch import Tensor, nn
+
+
+@dataclass(frozen=True)
+class NetSize:
+    """One size of both networks.
+
+    input_wh : (W, H) pixels of the network input (the capture is rescaled to it).
+    vgg_widths : output channels of the five VGG16-shaped CBR layers (conv1_1, conv1_2,
+        conv2_1, conv2_2, conv3_1); new_widths : channels of the two new CBR layers (the
+        second narrower: the head's fan-in g x g x n2 sets how large an SGD step it takes).
+    head_grid : the last map is average-pooled to head_grid x head_grid before the head.
+    densenet : (initial features, growth rate, layers per dense block).
+    pixel_wh : (W, H) of the gradient maps the pixel net reads; None = ``input_wh``. At
+        the depth net's own output size (half the input) the pixel net runs on a quarter
+        of the pixels, and leaves out its last pooling so that its last map keeps the
+        same size: the predicted depth has no more detail than that, and resampling it up
+        first only multiplies the convolutions (measured in BENCHMARKS.md).
+    """
+
+    name: str
+    input_wh: tuple[int, int]
+    vgg_widths: tuple[int, int, int, int, int]
+    new_widths: tuple[int, int]
+    head_grid: int
+    dense_init: int
+    dense_growth: int
+    dense_blocks: tuple[int, int, int, int]
+    decoder_width: float = 0.5
+    pixel_wh: tuple[int, int] | None = None
+    encoder: str = "densenet"
+    """The depth net's encoder: ``densenet`` (the ``dense_*`` fields), or
+    ``efficientnet-lite0`` (ImageNet-pretrained, :mod:`datafactory.train.encoders`; the
+    ``dense_*`` fields unused, ``decoder_width`` a fraction of its 320 channels)."""
+
+    @property
+    def gradients_wh(self) -> tuple[int, int]:
+        """(W, H) of the pixel net's input gradient maps."""
+        return self.pixel_wh or self.input_wh
+
+    def net_shape(self, net: str) -> tuple:
+        """What fixes ``net``'s (``"depth_net"`` or ``"pixel_net"``) tensors: sizes that agree
+        here can exchange that net's weights (``lite`` and ``lite-half`` share a depth net)."""
+        if net == "depth_net":
+            if self.encoder != "densenet":
+                return (self.encoder, self.decoder_width)
+            return (self.dense_init, self.dense_growth, self.dense_blocks, self.decoder_width)
+        return (self.vgg_widths, self.new_widths, self.head_grid, self.pixel_pools)
+
+    @property
+    def pixel_pools(self) -> int:
+        """Pooling layers of the pixel net: 4 at the input size, one fewer per halving."""
+        w = self.gradients_wh[0]
+        halvings = round(np.log2(self.input_wh[0] / w))
+        return 4 - halvings
+
+
+class UpBlock(nn.Module):
+    """DenseDepth's upsampling block: bilinear up to the skip's size, concatenate the skip,
+    two 3 x 3 convolutions with leaky ReLU (0.2)."""
+
+    def __init__(self, c_in: int, c_out: int) -> None:
+        super().__init__()
+        self.conv_a = nn.Conv2d(c_in, c_out, 3, padding=1)
+        self.conv_b = nn.Conv2d(c_out, c_out, 3, padding=1)
+
+    def forward(self, x: Tensor, skip: Tensor) -> Tensor:
+        up = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
+        h = F.leaky_relu(self.conv_a(torch.cat([up, skip], dim=1)), 0.2)
+        return F.leaky_relu(self.conv_b(h), 0.2)
