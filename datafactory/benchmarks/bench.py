@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import functools
 import json
-import platform
 import shutil
 import statistics
 import tempfile
@@ -38,6 +37,7 @@ from datafactory.benchmarks.bench_table import print_table
 from datafactory.config import derive
 from datafactory.labels import LabelConfig, label_sample
 from datafactory.manifest import Manifest
+from datafactory.version import machine_info
 
 SHARDS = 8
 SAMPLES_PER_SHARD = 8
@@ -72,30 +72,10 @@ def with_backend(man: Manifest, backend: str) -> Manifest:
 
 
 def machine() -> dict:
+    """This machine (:func:`~datafactory.version.machine_info`) and its load now."""
     import os
 
-    cpu = "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        import psutil
-
-        ram_gib = psutil.virtual_memory().total / 2**30
-        load = os.getloadavg()
-    except (ImportError, OSError):
-        ram_gib, load = float("nan"), (float("nan"),) * 3
-    return {
-        "nproc": os.cpu_count(),
-        "cpu": cpu,
-        "ram_gib": round(ram_gib, 1),
-        "python": platform.python_version(),
-        "loadavg_at_start": [round(x, 2) for x in load],
-    }
+    return {**machine_info(), "loadavg_at_start": [round(x, 2) for x in os.getloadavg()]}
 
 
 T = TypeVar("T")

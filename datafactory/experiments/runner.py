@@ -36,6 +36,7 @@ from datafactory.errors import DatafactoryError
 from datafactory.experiments.figures import figure_value, flight_rows, pooled_flights
 from datafactory.experiments.plan import Command, Plan, fill, make_plan, to_toml
 from datafactory.experiments.recipe import RESULTS_FILE, Recipe, RecipeError, recipe_dir
+from datafactory.version import machine_info
 
 RESULTS_FORMAT = 1
 MARKER = ".datafactory-experiment"
@@ -47,27 +48,7 @@ Say = Callable[[str], None]
 def machine(load_start: tuple[float, ...] | None = None) -> dict:
     """This machine: cores, CPU model, RAM, Python and the load average (1, 5, 15 min) now,
     as ``load_end``, beside ``load_start`` when given."""
-    cpu = "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        import psutil
-
-        ram_gib: float | None = round(psutil.virtual_memory().total / 2**30, 1)
-    except ImportError:  # pragma: no cover - psutil is a dependency
-        ram_gib = None
-    out: dict = {
-        "nproc": os.cpu_count(),
-        "cpu": cpu,
-        "ram_gib": ram_gib,
-        "python": platform.python_version(),
-        "platform": platform.platform(terse=True),
-    }
+    out = {**machine_info(), "platform": platform.platform(terse=True)}
     now = [round(x, 2) for x in os.getloadavg()]
     if load_start is not None:
         out["load_start"] = [round(x, 2) for x in load_start]

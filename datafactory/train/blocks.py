@@ -79,3 +79,33 @@ class UpBlock(nn.Module):
         up = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
         h = F.leaky_relu(self.conv_a(torch.cat([up, skip], dim=1)), 0.2)
         return F.leaky_relu(self.conv_b(h), 0.2)
+
+
+class DenseDepthNet(nn.Module):
+    """DenseDepth's decoder on an encoder a subclass sets (``self.encoder``: RGB -> five
+    feature maps, the deepest last): a 1 x 1 convolution to ``width`` x its channels, four
+    :class:`UpBlock` s that each halve the width with the shallower maps as skips, a 3 x 3
+    convolution to one channel. The decoder's tensors sit on the net itself (``conv2``,
+    ``up1`` .. ``up4``, ``conv3``), the names every model file of ours uses."""
+
+    encoder: nn.Module
+
+    def build_decoder(self, c_enc: int, skips: list[int] | tuple[int, ...], width: float) -> None:
+        """The decoder for a deepest map of ``c_enc`` channels and ``skips`` (the four
+        shallower maps' channels, shallowest first)."""
+        f = int(c_enc * width)
+        self.conv2 = nn.Conv2d(c_enc, f, 1)
+        self.up1 = UpBlock(f + skips[3], f // 2)
+        self.up2 = UpBlock(f // 2 + skips[2], f // 4)
+        self.up3 = UpBlock(f // 4 + skips[1], f // 8)
+        self.up4 = UpBlock(f // 8 + skips[0], f // 16)
+        self.conv3 = nn.Conv2d(f // 16, 1, 3, padding=1)
+
+    def forward(self, rgb: Tensor) -> Tensor:
+        x0, x1, x2, x3, x4 = self.encoder(rgb)
+        h = self.conv2(x4)
+        h = self.up1(h, x3)
+        h = self.up2(h, x2)
+        h = self.up3(h, x1)
+        h = self.up4(h, x0)
+        return self.conv3(h)

@@ -39,7 +39,7 @@ from torch import Tensor, nn
 
 from datafactory.camera import Intrinsics
 from datafactory.stages.candidates import candidate_pixels
-from datafactory.train.blocks import NetSize, UpBlock
+from datafactory.train.blocks import DenseDepthNet, NetSize
 from datafactory.train.transforms import MIRROR
 
 if TYPE_CHECKING:
@@ -249,30 +249,16 @@ class DenseNetEncoder(nn.Module):
         return feats
 
 
-class DepthNet(nn.Module):
+class DepthNet(DenseDepthNet):
     """RGB (B, 3, H, W) in [0, 1] -> (B, 1, H/2, W/2) 1000 / depth[cm] (DenseDepth)."""
+
+    encoder: DenseNetEncoder
 
     def __init__(self, size: NetSize) -> None:
         super().__init__()
         self.encoder = DenseNetEncoder(size.dense_init, size.dense_growth, size.dense_blocks)
-        c_enc = self.encoder.out_channels
-        f = int(c_enc * size.decoder_width)
-        skips = self.encoder.channels  # [stem, pool0, transition1, transition2]
-        self.conv2 = nn.Conv2d(c_enc, f, 1)
-        self.up1 = UpBlock(f + skips[3], f // 2)
-        self.up2 = UpBlock(f // 2 + skips[2], f // 4)
-        self.up3 = UpBlock(f // 4 + skips[1], f // 8)
-        self.up4 = UpBlock(f // 8 + skips[0], f // 16)
-        self.conv3 = nn.Conv2d(f // 16, 1, 3, padding=1)
-
-    def forward(self, rgb: Tensor) -> Tensor:
-        x0, x1, x2, x3, x4 = self.encoder(rgb)
-        h = self.conv2(x4)
-        h = self.up1(h, x3)
-        h = self.up2(h, x2)
-        h = self.up3(h, x1)
-        h = self.up4(h, x0)
-        return self.conv3(h)
+        # skips: [stem, pool0, transition1, transition2]
+        self.build_decoder(self.encoder.out_channels, self.encoder.channels, size.decoder_width)
 
 
 # ---------------------------------------------------------------------------- gradients
