@@ -35,6 +35,7 @@ from datafactory.render.shading import (
     hits_of,
 )
 from datafactory.render.zbuffer import closed_solids, draw, resolve
+from datafactory.render.zcover import cover
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.types import F32, F64, I64, Bool
 
@@ -77,6 +78,23 @@ class RasterOverlay:
         """(G, H*W) float32 distance to the nearest painted triangle, inf = none."""
         z, _ = _draw(self._verts, self._faces, views, dirs32, threads)
         return z.astype(np.float32)
+
+    def covers(self, views: Views, dirs32: F64, limit: F32, threads: int) -> Bool:
+        """(G, H*W) bool: ``draw_t(...) <= limit`` ((G, H*W) float32, -inf = not asked),
+        without the paint's z-buffer (:func:`~datafactory.render.zcover.cover`)."""
+        intr = views.intr
+        return cover(
+            self._verts,
+            self._faces,
+            _as_f32_f64(views.origins),
+            np.ascontiguousarray(views.R, np.float64),
+            dirs32,
+            intr.width,
+            intr.height,
+            (intr.fx, intr.fy, intr.cx, intr.cy),
+            limit,
+            threads,
+        )
 
 
 def _draw(
@@ -226,15 +244,17 @@ class RasterRenderer:
 
     def unpainted_hits(self, overlay: PaintOverlay, views: Views) -> tuple[I64, Hits]:
         """Pixel rays of ``views`` that hit the scene where paint does not win, composited
-        exactly as :meth:`render` does: the scene's and the paint's z-buffers (or the scene
-        by the ray caster, :data:`SCENE_RAYS_ABOVE`) of every view, then
-        :func:`~datafactory.render.base.paint_wins`."""
+        exactly as :meth:`render` does: the scene's z-buffer (or the scene by the ray
+        caster, :data:`SCENE_RAYS_ABOVE`) of every view, then where some painted triangle
+        is within :func:`~datafactory.render.base.paint_wins`'s limit
+        (:meth:`RasterOverlay.covers`, the paint's z-buffer's answer)."""
+        assert isinstance(overlay, RasterOverlay), "an overlay of this backend"
         dirs32 = _as_f32_f64(views.dirs)
         n = len(dirs32)
-        tp = self._paint_t(overlay, views, dirs32)
         tol_m, tol_rel = self.paint_tol_m, self.paint_tol_rel
         index, parts = [], []
         if self._scene_by_rays:
+            tp = self._paint_t(overlay, views, dirs32)
             for g, o in enumerate(views.origins):
                 h = self._exact.cast(o, views.dirs)
                 t = h.t_m
@@ -247,13 +267,19 @@ class RasterRenderer:
             bf = self._backface(views)
             z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf)
             t = z.astype(np.float32)
-            keep = np.isfinite(t) & (t > 0) & ~paint_wins(t, tp, tol_m, tol_rel)
+            hit = np.isfinite(t) & (t > 0)
+            # paint_wins's limit, where the scene is hit (elsewhere nothing is asked)
+            limit = np.where(hit, t + tol_m + tol_rel * t, -np.inf).astype(np.float32)
+            keep = hit & ~overlay.covers(views, dirs32, limit, self.threads)
+            d32 = dirs32.astype(np.float32)
             for g in range(len(views)):
                 pix = np.flatnonzero(keep[g])
-                prim = np.full(n, -1, np.int64)
-                prim[pix] = ids[g, pix]
+                prim = ids[g, pix]
+                tg, bary = resolve(
+                    self._verts, self._faces, _as_f32_f64(views.origins[g]), dirs32[pix], prim
+                )
                 index.append(g * n + pix)
-                parts.append(self._resolved(views, dirs32, g, prim, pix))
+                parts.append(hits_of(tg, prim, bary, d32[pix], self._face_normals))
         if not parts:
             return np.zeros(0, np.int64), Hits.concat([])
         return np.concatenate(index), Hits.concat(parts)

@@ -442,6 +442,9 @@ def warm_up() -> None:
                 verts, faces, origins, np.eye(3), dirs, 2, 2, (1.0, 1.0, 0.5, 0.5), threads, cull
             )
     resolve(verts, faces, np.zeros(3), dirs, ids[0])
+    from datafactory.render import zcover  # it builds on this module's kernels
+
+    zcover.warm_up()
 
 
 def closed_solids(
