@@ -14,6 +14,9 @@ every figure reported is the median over the repeats.
   of 2 single-threaded workers (cluster start and imports outside the clock, scenes
   built beforehand), the scaling efficiency sps(2) / (2 sps(1)), and a full
   ``run_dataset(workers=2)`` with the cluster start inside the clock.
+- The yardstick (:mod:`~datafactory.benchmarks.yardstick`): one single-thread ray-cast
+  RGB-D frame of the first scene, timed before and after the rest, so that every cost also
+  reads in frames (``frames_per_sample``: worker-seconds a sample, in frames).
 - Peak RSS per worker (``ru_maxrss``, recorded in every shard manifest), first and
   last shard per worker, to show it does not grow with samples; bytes per sample.
 """
@@ -34,6 +37,8 @@ from typing import TypeVar, cast
 import numpy as np
 
 from datafactory.benchmarks.bench_table import print_table
+from datafactory.benchmarks.yardstick import frames_per_sample, yardstick_times
+from datafactory.benchmarks.yardstick import summary as yard_summary
 from datafactory.config import derive
 from datafactory.labels import LabelConfig, label_sample
 from datafactory.manifest import Manifest
@@ -477,9 +482,11 @@ def _backend_figures(
 ) -> dict:
     """Stage costs, throughput on 1 and 2 workers and the end-to-end run, for ``man``'s
     backend (medians over ``repeats``)."""
+    from datafactory.render import prepare_backend
     from datafactory.run import plan_run
 
     b = man.render.backend
+    prepare_backend(b)  # compiled kernels loaded outside the clock, as the workers do
     stages: list[dict] = []
     for rep in range(repeats):
         log(f"{b}: stage costs, repeat {rep + 1}/{repeats}")
@@ -496,6 +503,15 @@ def _backend_figures(
     e2e = end_to_end(man, root, scenes, 2, repeats)
     med["write"] = statistics.median(r["write_s_per_sample"] for r in tp[2]["runs"])
     return {"med": med, "tp": tp, "e2e": e2e}
+
+
+def _frames(tp: dict, e2e: float, frame_s: float) -> dict[str, float]:
+    """Worker-seconds a sample takes, in yardstick frames (:mod:`.yardstick`)."""
+    return {
+        "workers_1": frames_per_sample(tp[1]["samples_per_s"], 1, frame_s),
+        "workers_2": frames_per_sample(tp[2]["samples_per_s"], 2, frame_s),
+        "run_dataset_workers_2": frames_per_sample(e2e, 2, frame_s),
+    }
 
 
 def run_bench(
@@ -522,11 +538,17 @@ def run_bench(
         scenes = scenes_out / "scenes"
         backends = tuple(backends or (man.render.backend,))
         primary = man.render.backend if man.render.backend in backends else backends[0]
+        log("the yardstick frame")
+        yard = [yardstick_times(plan_run(man, root / "stages"))]
         per: dict[str, dict] = {}
         for b in backends:
             per[b] = _backend_figures(
                 with_backend(man, b), root, scenes, repeats, stage_samples, log
             )
+        log("the yardstick frame, again")
+        yard.append(yardstick_times(plan_run(man, root / "stages")))
+        ys = yard_summary(yard)
+        frame_s = ys["seconds"]
         man = with_backend(man, primary)
         med, tp, e2e = per[primary]["med"], per[primary]["tp"], per[primary]["e2e"]
         log("adaptive geometric labeller against the exact one")
@@ -552,8 +574,10 @@ def run_bench(
                 "stage_samples": stage_samples,
             },
             "machine": machine(),
+            "yardstick": ys,
             "seconds_per_sample": med,
             "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},
+            "frames_per_sample": _frames(tp, e2e, frame_s),
             "scaling_efficiency_1_to_2": s2 / (2.0 * s1),
             "geometric_speedup_vs_paint": (fast / geo) if geo else None,
             "geometric_exact_speedup_vs_paint": (fast / geo_x) if geo_x else None,
@@ -577,6 +601,7 @@ def run_bench(
                         "workers_2": f["tp"][2]["samples_per_s"],
                         "run_dataset_workers_2": f["e2e"],
                     },
+                    "frames_per_sample": _frames(f["tp"], f["e2e"], frame_s),
                 }
                 for b, f in per.items()
             },

@@ -1,6 +1,6 @@
 """The table ``datafactory bench`` prints from its results (:func:`print_table`): every
-figure of :func:`datafactory.benchmarks.bench.run_bench`'s dict, and the backends side by
-side."""
+figure of :func:`datafactory.benchmarks.bench.run_bench`'s dict (a stage's cost also in
+yardstick frames), and the backends side by side."""
 
 from __future__ import annotations
 
@@ -33,16 +33,24 @@ def print_table(res: dict) -> None:
     )
     t.add_column("figure")
     t.add_column("value", justify="right")
+    t.add_column("frames", justify="right")
     sec = res["seconds_per_sample"]
+    frame_s = res["yardstick"]["seconds"]
+    t.add_row("yardstick: a 1-thread ray-cast RGB-D frame, ms", f"{1e3 * frame_s:.1f}", "1")
     for key, name in STAGE_ROWS:
         v = sec.get(key)
-        t.add_row(f"{name}, ms/sample", "not yet available" if v is None else f"{1e3 * v:.1f}")
-    sps = res["samples_per_s"]
-    t.add_row("samples/s, 1 worker", f"{sps['workers_1']:.2f}")
-    t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}")
+        t.add_row(
+            f"{name}, ms/sample",
+            "not yet available" if v is None else f"{1e3 * v:.1f}",
+            "" if v is None else f"{v / frame_s:.2f}",
+        )
+    sps, fps = res["samples_per_s"], res["frames_per_sample"]
+    t.add_row("samples/s, 1 worker", f"{sps['workers_1']:.2f}", f"{fps['workers_1']:.2f}")
+    t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}", f"{fps['workers_2']:.2f}")
     t.add_row(
         "samples/s, run_dataset(workers=2) incl. cluster start",
         f"{sps['run_dataset_workers_2']:.2f}",
+        f"{fps['run_dataset_workers_2']:.2f}",
     )
     t.add_row("scaling efficiency 1 -> 2 workers", f"{res['scaling_efficiency_1_to_2']:.2f}")
     for key, name in (
@@ -154,4 +162,7 @@ def _backend_table(per: dict, workload: dict):  # a rich Table
     ):
         vals = [per[b]["samples_per_s"][key] for b in names]
         t.add_row(name, *[f"{v:.2f}" for v in vals], ratio(vals, False))
+        if all("frames_per_sample" in per[b] for b in names):
+            frames = [per[b]["frames_per_sample"][key] for b in names]
+            t.add_row(f"  frames a sample ({key})", *[f"{v:.2f}" for v in frames], "")
     return t

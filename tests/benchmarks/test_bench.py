@@ -56,6 +56,12 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
     sps = res["samples_per_s"]
     assert all(v > 0 for v in (sps["workers_1"], sps["workers_2"], sps["run_dataset_workers_2"]))
     assert math.isfinite(res["scaling_efficiency_1_to_2"])
+    frame_s = res["yardstick"]["seconds"]
+    assert frame_s > 0 and res["yardstick"]["frames"] == 48  # two rounds
+    fps = res["frames_per_sample"]  # worker-seconds a sample, in yardstick frames
+    assert fps["workers_2"] == 2 / sps["workers_2"] / frame_s
+    assert fps["workers_1"] == 1 / sps["workers_1"] / frame_s
+    assert all(set(f["frames_per_sample"]) == set(fps) for f in res["backends"].values())
     assert res["bytes_per_sample"] > 48 * 48 * 3
     assert all(v > 0 for v in res["peak_rss_mib_per_worker"].values())
     ada = res["geometric_adaptive"]
