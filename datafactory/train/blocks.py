@@ -11,6 +11,10 @@ import torch
 import torch.nn.functional as F  # noqa: N812 - the usual name
 from torch import Tensor, nn
 
+RGB_FEATURE = 3
+"""Which of the encoder's five features (strides 2, 4, 8, 16, 32) a ``pixel_rgb`` pixel net
+reads: stride 16, 7 x 7 at 112 x 112 input, the head's own grid."""
+
 
 @dataclass(frozen=True)
 class NetSize:
@@ -43,6 +47,11 @@ class NetSize:
     """The depth net's encoder: ``densenet`` (the ``dense_*`` fields), or
     ``efficientnet-lite0`` (ImageNet-pretrained, :mod:`datafactory.train.encoders`; the
     ``dense_*`` fields unused, ``decoder_width`` a fraction of its 320 channels)."""
+    pixel_rgb: bool = False
+    """Whether the pixel net also reads the RGB image: the depth net's encoder's stride-16
+    features (:data:`RGB_FEATURE`), projected and pooled to the head's grid beside the
+    gradient maps' last map. Doors and openings are semantic, not only depth: the
+    ImageNet features see them where a predicted depth blurs them."""
 
     @property
     def gradients_wh(self) -> tuple[int, int]:
@@ -56,7 +65,13 @@ class NetSize:
             if self.encoder != "densenet":
                 return (self.encoder, self.decoder_width)
             return (self.dense_init, self.dense_growth, self.dense_blocks, self.decoder_width)
-        return (self.vgg_widths, self.new_widths, self.head_grid, self.pixel_pools)
+        return (
+            self.vgg_widths,
+            self.new_widths,
+            self.head_grid,
+            self.pixel_pools,
+            self.encoder if self.pixel_rgb else None,
+        )
 
     @property
     def pixel_pools(self) -> int:
@@ -93,6 +108,7 @@ class DenseDepthNet(nn.Module):
     def build_decoder(self, c_enc: int, skips: list[int] | tuple[int, ...], width: float) -> None:
         """The decoder for a deepest map of ``c_enc`` channels and ``skips`` (the four
         shallower maps' channels, shallowest first)."""
+        self.skip_channels = list(skips)
         f = int(c_enc * width)
         self.conv2 = nn.Conv2d(c_enc, f, 1)
         self.up1 = UpBlock(f + skips[3], f // 2)
@@ -102,7 +118,12 @@ class DenseDepthNet(nn.Module):
         self.conv3 = nn.Conv2d(f // 16, 1, 3, padding=1)
 
     def forward(self, rgb: Tensor) -> Tensor:
-        x0, x1, x2, x3, x4 = self.encoder(rgb)
+        return self.decode(self.encoder(rgb))
+
+    def decode(self, feats: list[Tensor]) -> Tensor:
+        """The decoder on the encoder's five features (:meth:`forward` is
+        ``decode(encoder(rgb))``; a ``pixel_rgb`` model shares one encoder pass)."""
+        x0, x1, x2, x3, x4 = feats
         h = self.conv2(x4)
         h = self.up1(h, x3)
         h = self.up2(h, x2)

@@ -202,11 +202,12 @@ def _pixel_pass(
     """The pixel net on ``depth_m``; with ``[train] test_flip`` its answer averaged with
     the mirrored image's (its predicted depth, or the true depth mirrored), the single
     pass kept beside it."""
-    out = model.pixels_from_depth(depth_m)
+    out = model.pixels_from_depth(depth_m, model.rgb_feature(rgb))
     if cfg.test_flip:
         sums.add(out, target, cam_wh, single=True)
-        flipped = model.predict_depth_m(rgb.flip(-1)) if source == "pred" else depth_m.flip(-1)
-        out = averaged(out, mirrored(model.pixels_from_depth(flipped)))
+        rgb_m = rgb.flip(-1)
+        flipped = model.predict_depth_m(rgb_m) if source == "pred" else depth_m.flip(-1)
+        out = averaged(out, mirrored(model.pixels_from_depth(flipped, model.rgb_feature(rgb_m))))
     sums.add(out, target, cam_wh)
 
 

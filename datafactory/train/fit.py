@@ -178,9 +178,9 @@ def _end_to_end_step(
     opt: torch.optim.Optimizer,
     cands: Tensor | None,
 ) -> dict[str, float]:
-    norm = model.depth_net(rgb)
+    norm, feat = model.depth_norm_and_feature(rgb)
     ld = depth_loss_of(norm, depth, cfg)
-    out = model.pixels_from_depth(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m))
+    out = model.pixels_from_depth(norm_to_depth(norm, cfg.depth_min_m, cfg.depth_max_m), feat)
     mse, bce = pixel_losses(out, target, blocked, cfg, cands)
     _step(opt, cfg.e2e_depth_weight * ld + mse + cfg.blocked_weight * bce)
     return {
@@ -238,7 +238,12 @@ def train_step(
                 with torch.no_grad():
                     norm = model.depth_net(rgb)
             depth_in = norm_to_depth(norm.detach(), cfg.depth_min_m, cfg.depth_max_m)
-        mse, bce = pixel_losses(model.pixels_from_depth(depth_in), target, blocked, cfg, cands)
+        # a pixel_rgb pixel net reads the encoder's features: no gradient reaches the
+        # encoder here (a two-stage step trains each net on its own loss)
+        with torch.no_grad():
+            feat = model.rgb_feature(rgb)
+        out = model.pixels_from_depth(depth_in, feat)
+        mse, bce = pixel_losses(out, target, blocked, cfg, cands)
         _step(opts["pixel"], mse + cfg.blocked_weight * bce)
         res["pixel"], res["blocked"] = float(mse.detach()), float(bce.detach())
     return res

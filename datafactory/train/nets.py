@@ -18,7 +18,9 @@ encoder; ``lite`` is 112 x 112 with half of VGG's widths and a small DenseNet (g
 ``lite``'s pixel net on the 56 x 56 predicted depth. ``efficientnet-lite0`` (224 x 224) and
 ``efficientnet-lite0-112`` put an ImageNet-pretrained EfficientNet-Lite0 under the same
 decoder (:mod:`datafactory.train.encoders`) beside ``lite-half``'s pixel net on the
-depth net's own output (its ImageNet weights ship in a wheel). Nothing is downloaded
+depth net's own output (its ImageNet weights ship in a wheel);
+``efficientnet-lite0-112-rgb``'s pixel net reads the encoder's stride-16 features of the
+image beside the gradient maps (``NetSize.pixel_rgb``). Nothing is downloaded
 (nothing can be here): the networks start from a seeded initialisation, or
 from a local file (``[train] depth_weights`` / ``pixel_weights``: a model file of ours, or
 a torchvision DenseNet-161 / VGG16 state dict, :mod:`datafactory.train.pretrained`).
@@ -39,7 +41,7 @@ from torch import Tensor, nn
 
 from datafactory.camera import Intrinsics
 from datafactory.stages.candidates import candidate_pixels
-from datafactory.train.blocks import DenseDepthNet, NetSize
+from datafactory.train.blocks import RGB_FEATURE, DenseDepthNet, NetSize
 from datafactory.train.transforms import MIRROR
 
 if TYPE_CHECKING:
@@ -90,6 +92,20 @@ SIZES: dict[str, NetSize] = {
         pixel_wh=(56, 56),
         encoder="efficientnet-lite0",
     ),  # lite-half with the pretrained depth net: only the encoder differs
+    "efficientnet-lite0-112-rgb": NetSize(
+        "efficientnet-lite0-112-rgb",
+        (112, 112),
+        (32, 32, 64, 64, 128),
+        (128, 32),
+        7,
+        0,
+        0,
+        (0, 0, 0, 0),
+        decoder_width=1.0,
+        pixel_wh=(56, 56),
+        encoder="efficientnet-lite0",
+        pixel_rgb=True,
+    ),  # efficientnet-lite0-112 (the same depth net), its pixel net reading the encoder too
 }
 
 
@@ -305,6 +321,9 @@ def cbr(c_in: int, c_out: int) -> nn.Sequential:
     )
 
 
+RGB_WIDTH = 64
+"""Channels of a ``pixel_rgb`` pixel net's projection of the encoder's features."""
+
 CANDIDATES = (3, 3)
 """The candidate head's grid (kx, ky): the paper's 3 x 3, ``[labels]``'s default."""
 
@@ -360,7 +379,7 @@ class PixelNet(nn.Module):
     before the blocked head loads without it: :func:`load_pixel_state`).
     """
 
-    def __init__(self, size: NetSize) -> None:
+    def __init__(self, size: NetSize, rgb_channels: int = 0) -> None:
         super().__init__()
         w1, w1b, w2, w2b, w3 = size.vgg_widths
         (n1, n2), g = size.new_widths, size.head_grid
@@ -382,9 +401,20 @@ class PixelNet(nn.Module):
             cbr(n1, n2),
             nn.AdaptiveAvgPool2d(g),
         )
-        self.head = nn.Conv2d(n2, 4, g, bias=True)
-        self.blocked_head = nn.Conv2d(n2, 1, g, bias=True)
-        self.candidate_head = nn.Conv2d(n2, CANDIDATES[0] * CANDIDATES[1], g, bias=True)
+        # size.pixel_rgb: the encoder's stride-16 map, 1 x 1-projected to RGB_WIDTH channels
+        # and pooled to the same g x g grid, concatenated with the gradient branch's
+        self.rgb_proj: nn.Sequential | None = None
+        if rgb_channels:
+            self.rgb_proj = nn.Sequential(
+                nn.Conv2d(rgb_channels, RGB_WIDTH, 1, bias=False),
+                nn.BatchNorm2d(RGB_WIDTH),
+                nn.ReLU(inplace=True),
+                nn.AdaptiveAvgPool2d(g),
+            )
+        c = n2 + (RGB_WIDTH if rgb_channels else 0)
+        self.head = nn.Conv2d(c, 4, g, bias=True)
+        self.blocked_head = nn.Conv2d(c, 1, g, bias=True)
+        self.candidate_head = nn.Conv2d(c, CANDIDATES[0] * CANDIDATES[1], g, bias=True)
         # start at the image centre (0, 0) and at p(blocked) = 1/2: a default-initialised
         # head over g x g x n features starts tens of units off and the first SGD steps
         # overshoot
@@ -393,8 +423,19 @@ class PixelNet(nn.Module):
                 h.weight.zero_()
                 h.bias.zero_()  # type: ignore[union-attr]  # bias=True
 
-    def forward(self, grads: Tensor) -> PixelOut:
+    def forward(self, grads: Tensor, rgb_feat: Tensor | None = None) -> PixelOut:
+        """``grads`` (B, 2, H, W); ``rgb_feat`` (B, C, h, w) the encoder's
+        :data:`~datafactory.train.blocks.RGB_FEATURE` map, for a net built with
+        ``rgb_channels`` (and only for one)."""
         f = self.features(grads)
+        if (self.rgb_proj is None) != (rgb_feat is None):
+            raise ValueError(
+                "this pixel net reads the RGB features too: pass rgb_feat"
+                if self.rgb_proj is not None
+                else "this pixel net reads the gradient maps only: rgb_feat must be None"
+            )
+        if self.rgb_proj is not None:
+            f = torch.cat([f, self.rgb_proj(rgb_feat)], dim=1)
         return PixelOut(
             self.head(f).flatten(1),
             self.blocked_head(f).flatten(),
@@ -440,7 +481,9 @@ class GoToNet(nn.Module):
     blocked logit (:class:`PixelOut`).
 
     ``forward(rgb)`` predicts depth, takes its gradients and regresses the pixels;
-    ``forward(rgb, depth_m)`` uses the given (ground-truth) depth instead.
+    ``forward(rgb, depth_m)`` uses the given (ground-truth) depth instead. A
+    ``pixel_rgb`` size's pixel net also reads the depth net's encoder features of the
+    image (:meth:`rgb_feature`), so its pixel calls take them (``rgb_feat``).
     """
 
     def __init__(self, size: NetSize, depth_min_m: float = 0.1, depth_max_m: float = 10.0) -> None:
@@ -448,37 +491,60 @@ class GoToNet(nn.Module):
         self.size = size
         self.depth_min_m, self.depth_max_m = depth_min_m, depth_max_m
         self.depth_net = depth_net_for(size)
-        self.pixel_net = PixelNet(size)
+        rgb_channels = self.depth_net.skip_channels[RGB_FEATURE] if size.pixel_rgb else 0
+        self.pixel_net = PixelNet(size, rgb_channels)
 
     def channels_last(self) -> GoToNet:
         """Keep the weights channels-last (see :func:`as_input`); returns self."""
         return self.to(memory_format=torch.channels_last)
 
+    def rgb_feature(self, rgb: Tensor) -> Tensor | None:
+        """The encoder's :data:`~datafactory.train.blocks.RGB_FEATURE` map of ``rgb``, which
+        a ``pixel_rgb`` pixel net reads; None for the other sizes (nothing computed)."""
+        if not self.size.pixel_rgb:
+            return None
+        return self.depth_net.encoder(rgb)[RGB_FEATURE]
+
     def predict_depth_m(self, rgb: Tensor) -> Tensor:
         """(B, 1, H/2, W/2) metres from (B, 3, H, W) RGB in [0, 1]."""
         return norm_to_depth(self.depth_net(rgb), self.depth_min_m, self.depth_max_m)
 
-    def pixels_from_depth(self, depth_m: Tensor) -> PixelOut:
+    def depth_norm_and_feature(self, rgb: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(the depth net's output, :meth:`rgb_feature`) from one encoder pass."""
+        feats = self.depth_net.encoder(rgb)
+        return self.depth_net.decode(feats), feats[RGB_FEATURE] if self.size.pixel_rgb else None
+
+    def predict_both(self, rgb: Tensor) -> tuple[Tensor, Tensor | None]:
+        """(depth metres, :meth:`rgb_feature`) from one encoder pass."""
+        norm, feat = self.depth_norm_and_feature(rgb)
+        return norm_to_depth(norm, self.depth_min_m, self.depth_max_m), feat
+
+    def pixels_from_depth(self, depth_m: Tensor, rgb_feat: Tensor | None = None) -> PixelOut:
         w, h = self.size.gradients_wh
         grads = sobel_gradients(depth_m, self.depth_min_m, self.depth_max_m, out_hw=(h, w))
-        return self.pixel_net(grads)
+        return self.pixel_net(grads, rgb_feat)
 
-    def pixels_from_depth_flip(self, depth_m: Tensor) -> PixelOut:
+    def pixels_from_depth_flip(self, depth_m: Tensor, rgb: Tensor | None = None) -> PixelOut:
         """:meth:`pixels_from_depth` averaged with the mirrored answer for the mirrored
-        depth (``[train] test_flip``, DenseDepth's test-time flip)."""
-        out = self.pixels_from_depth(depth_m)
-        return averaged(out, mirrored(self.pixels_from_depth(depth_m.flip(-1))))
+        depth (``[train] test_flip``, DenseDepth's test-time flip); ``rgb``: the image, which
+        a ``pixel_rgb`` size reads (mirrored likewise)."""
+        feat = self.rgb_feature(rgb) if rgb is not None else None
+        feat_m = self.rgb_feature(rgb.flip(-1)) if rgb is not None else None
+        out = self.pixels_from_depth(depth_m, feat)
+        return averaged(out, mirrored(self.pixels_from_depth(depth_m.flip(-1), feat_m)))
 
     def predict_flip(self, rgb: Tensor) -> tuple[PixelOut, Tensor]:
         """RGB -> (:class:`PixelOut`, depth metres), each averaged over the image and its
         mirror (``[train] test_flip``): the depth net and the pixel net run on both, the
         mirror's answers mirrored back. Twice the cost of :meth:`forward`."""
-        d = self.predict_depth_m(rgb)
-        d_m = self.predict_depth_m(rgb.flip(-1))
-        out = averaged(self.pixels_from_depth(d), mirrored(self.pixels_from_depth(d_m)))
+        d, f = self.predict_both(rgb)
+        d_m, f_m = self.predict_both(rgb.flip(-1))
+        out = averaged(self.pixels_from_depth(d, f), mirrored(self.pixels_from_depth(d_m, f_m)))
         return out, (d + d_m.flip(-1)) / 2
 
     def forward(self, rgb: Tensor, depth_m: Tensor | None = None) -> PixelOut:
         if depth_m is None:
-            depth_m = self.predict_depth_m(rgb)
-        return self.pixels_from_depth(depth_m)
+            depth_m, feat = self.predict_both(rgb)
+        else:
+            feat = self.rgb_feature(rgb)
+        return self.pixels_from_depth(depth_m, feat)

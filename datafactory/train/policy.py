@@ -149,23 +149,24 @@ class ModelPolicy:
             return self._last[1]
         w, h = int(obs.intr.width), int(obs.intr.height)
         box = CropBox.whole(w, h)
+        rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
+        x = as_input(torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None], self.device)
         with torch.no_grad():
             if self.depth == "gt":
                 d = crop_resize(np.asarray(obs.depth_m, np.float32), box, self.input_wh, True)
                 dt = as_input(torch.from_numpy(np.ascontiguousarray(d))[None, None], self.device)
-                flip = self.model.pixels_from_depth_flip
-                out = flip(dt) if self.test_flip else self.model.pixels_from_depth(dt)
-                pred = None
-            else:
-                rgb = crop_resize(np.asarray(obs.rgb, np.uint8), box, self.input_wh)
-                x = as_input(
-                    torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0)[None], self.device
-                )
+                # a pixel_rgb model reads the image beside the depth (rgb_feature is None
+                # and costs nothing for the others)
                 if self.test_flip:
-                    out, pred = self.model.predict_flip(x)
+                    out = self.model.pixels_from_depth_flip(dt, x)
                 else:
-                    pred = self.model.predict_depth_m(x)
-                    out = self.model.pixels_from_depth(pred)
+                    out = self.model.pixels_from_depth(dt, self.model.rgb_feature(x))
+                pred = None
+            elif self.test_flip:
+                out, pred = self.model.predict_flip(x)
+            else:
+                pred, feat = self.model.predict_both(x)
+                out = self.model.pixels_from_depth(pred, feat)
         cand = None if out.candidate_logits is None else out.candidate_logits.cpu()
         res = PixelOut(out.pixels.cpu(), out.blocked_logit.cpu(), cand)
         self._last = (obs, res, pred)

@@ -191,7 +191,7 @@ def _samples(
                 if pred_m is not None:
                     sources.append(("prediction (predicted depth)", pred_m))
                 for tag, src in sources:
-                    res = model.pixels_from_depth(src)
+                    res = model.pixels_from_depth(src, model.rgb_feature(rgb))
                     out = res.pixels.cpu().numpy().reshape(2, 2)
                     p = from_unit(np.clip(np.nan_to_num(out), -3.0, 3.0), *cam_wh)  # drawable
                     cells.append(crosshairs(raw["rgb"], p[0], p[1]))
