@@ -37,7 +37,12 @@ from typing import TypeVar, cast
 import numpy as np
 
 from datafactory.benchmarks.bench_table import print_table
-from datafactory.benchmarks.yardstick import frames_per_sample, yardstick_times
+from datafactory.benchmarks.yardstick import (
+    frame_times,
+    frames_per_sample,
+    on_workers,
+    yardstick_job,
+)
 from datafactory.benchmarks.yardstick import summary as yard_summary
 from datafactory.config import derive
 from datafactory.labels import LabelConfig, label_sample
@@ -406,17 +411,23 @@ def _warm_worker() -> int:
     return 0
 
 
-def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> dict:
+def throughput(
+    man: Manifest, root: Path, scenes: Path, workers: int, repeats: int, job=None
+) -> dict:
     """samples/s of the Dask executor's ``map_shards`` on ``workers`` single-threaded workers,
-    per repeat."""
+    per repeat; with a :class:`~datafactory.benchmarks.yardstick.YardstickJob`, the
+    yardstick frame timed on the same workers at once, before and after the repeats."""
     from datafactory.executor.dask import dask_executor
     from datafactory.pipeline import make_shard
 
     runs = []
+    frames: list[list[float]] = []
     with dask_executor(
         workers, n_tasks=man.run.shards, render_threads=man.render.threads
     ) as executor:
         executor.client.run(_warm_worker)
+        if job is not None:
+            frames.append(on_workers(executor.client, job))
         for rep in range(repeats):
             plan = replace(
                 _fresh_plan(man, root, f"w{workers}-r{rep}", scenes),
@@ -447,8 +458,13 @@ def throughput(man: Manifest, root: Path, scenes: Path, workers: int, repeats: i
                 }
             )
             shutil.rmtree(plan.out, ignore_errors=True)
+        if job is not None:
+            frames.append(on_workers(executor.client, job))
     rates = [cast(float, r["samples_per_s"]) for r in runs]
-    return {"runs": runs, "samples_per_s": statistics.median(rates)}
+    out = {"runs": runs, "samples_per_s": statistics.median(rates)}
+    if job is not None:
+        out["yardstick_on_workers"] = yard_summary(frames)
+    return out
 
 
 def end_to_end(man: Manifest, root: Path, scenes: Path, workers: int, repeats: int) -> float:
@@ -496,9 +512,10 @@ def _backend_figures(
         for k in stages[0]
     }
     tp = {}
+    job = yardstick_job(plan_run(man, root / f"stages-{b}"))
     for w in (1, 2):
         log(f"{b}: throughput, {w} worker(s)")
-        tp[w] = throughput(man, root, scenes, w, repeats)
+        tp[w] = throughput(man, root, scenes, w, repeats, job)
     log(f"{b}: end to end, 2 workers")
     e2e = end_to_end(man, root, scenes, 2, repeats)
     med["write"] = statistics.median(r["write_s_per_sample"] for r in tp[2]["runs"])
@@ -506,12 +523,19 @@ def _backend_figures(
 
 
 def _frames(tp: dict, e2e: float, frame_s: float) -> dict[str, float]:
-    """Worker-seconds a sample takes, in yardstick frames (:mod:`.yardstick`)."""
-    return {
+    """Worker-seconds a sample takes, in yardstick frames (:mod:`.yardstick`): against the
+    frame timed in this process, and (``*_on_workers``) against the frame timed on the
+    same workers, at once, around the throughput runs."""
+    out = {
         "workers_1": frames_per_sample(tp[1]["samples_per_s"], 1, frame_s),
         "workers_2": frames_per_sample(tp[2]["samples_per_s"], 2, frame_s),
         "run_dataset_workers_2": frames_per_sample(e2e, 2, frame_s),
     }
+    for w in (1, 2):
+        if "yardstick_on_workers" in tp[w]:
+            ws = tp[w]["yardstick_on_workers"]["seconds"]
+            out[f"workers_{w}_on_workers"] = frames_per_sample(tp[w]["samples_per_s"], w, ws)
+    return out
 
 
 def run_bench(
@@ -539,14 +563,15 @@ def run_bench(
         backends = tuple(backends or (man.render.backend,))
         primary = man.render.backend if man.render.backend in backends else backends[0]
         log("the yardstick frame")
-        yard = [yardstick_times(plan_run(man, root / "stages"))]
+        job = yardstick_job(plan_run(man, root / "stages"))
+        yard = [frame_times(job)]
         per: dict[str, dict] = {}
         for b in backends:
             per[b] = _backend_figures(
                 with_backend(man, b), root, scenes, repeats, stage_samples, log
             )
         log("the yardstick frame, again")
-        yard.append(yardstick_times(plan_run(man, root / "stages")))
+        yard.append(frame_times(job))
         ys = yard_summary(yard)
         frame_s = ys["seconds"]
         man = with_backend(man, primary)
@@ -575,6 +600,11 @@ def run_bench(
             },
             "machine": machine(),
             "yardstick": ys,
+            "yardstick_on_workers": {
+                f"workers_{w}": tp[w]["yardstick_on_workers"]
+                for w in tp
+                if "yardstick_on_workers" in tp[w]
+            },
             "seconds_per_sample": med,
             "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},
             "frames_per_sample": _frames(tp, e2e, frame_s),

@@ -47,6 +47,13 @@ def print_table(res: dict) -> None:
     sps, fps = res["samples_per_s"], res["frames_per_sample"]
     t.add_row("samples/s, 1 worker", f"{sps['workers_1']:.2f}", f"{fps['workers_1']:.2f}")
     t.add_row("samples/s, 2 workers", f"{sps['workers_2']:.2f}", f"{fps['workers_2']:.2f}")
+    for w, ys in res.get("yardstick_on_workers", {}).items():
+        n = w.split("_")[1]
+        t.add_row(
+            f"yardstick timed on the {n} worker(s) at once, ms / frames a sample against it",
+            f"{1e3 * ys['seconds']:.1f}",
+            f"{fps[w + '_on_workers']:.2f}",
+        )
     t.add_row(
         "samples/s, run_dataset(workers=2) incl. cluster start",
         f"{sps['run_dataset_workers_2']:.2f}",

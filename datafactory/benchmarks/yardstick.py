@@ -1,59 +1,91 @@
 """The bench's yardstick: one single-thread 224 x 224 ray-cast RGB-D frame of a furnished
-room, timed in the same run as the figures it divides, so that a sample's cost reads in
-frames whatever else the machine is doing.
+room (:class:`~datafactory.render.raycast.RaycastRenderer`, one thread, the first shard's
+scene and sampled poses), timed in the same run as the figures it divides, so that a
+sample's cost reads in frames whatever else the machine is doing.
 
-``frames a sample`` = ``workers / samples_per_s / yardstick_s``: the worker-seconds one
-sample takes, in yardstick frames (a 2-worker run at 20 samples/s against a 13 ms frame is
-7.7 frames a sample). Load slows the frame and the factory alike, so the ratio moves less
-than either; it is measured before and after the throughput runs, and the median of both
-rounds is the one reported.
+``frames a sample`` = ``workers / samples_per_s / frame_s``: the worker-seconds one sample
+takes, in frames (2 workers at 20 samples/s against a 13 ms frame: 7.7 frames a sample).
+The frame is timed two ways, both reported:
+
+- in the bench's own process, before and after everything else (``yardstick``), while
+  the workers are idle;
+- on the workers themselves, all at once, before and after each throughput run
+  (``yardstick_on_workers``): the frame under the very load the workers' samples meet.
+  On a machine another job shares, two workers may get one core between them, which
+  slows a sample and this frame alike but not the first frame.
 """
 
 from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from datafactory.camera import Intrinsics
 
 FRAMES_PER_ROUND = 24
 """Frames a yardstick round times (the first shard's poses, repeated)."""
 
 
-def yardstick_times(plan, n_poses: int = 8, frames: int = FRAMES_PER_ROUND) -> list[float]:
-    """Seconds of each of ``frames`` ray-cast frames (:class:`RaycastRenderer`, one thread,
-    the run's camera) of the first shard's scene from its first ``n_poses`` sampled poses;
-    the first frame, which loads the BVH's caches, is drawn before the clock."""
-    from datafactory.camera import Pose
+@dataclass(frozen=True)
+class YardstickJob:
+    """What a process needs to time the frame: the scene file, the camera and the poses
+    ((P, 4, 4) float64 T_world_cam)."""
+
+    scene_path: str
+    intr: Intrinsics
+    poses: np.ndarray
+
+
+def yardstick_job(plan, n_poses: int = 8) -> YardstickJob:
+    """The first shard's scene and its first ``n_poses`` sampled poses."""
     from datafactory.pipeline import renderer_for
     from datafactory.seeding import Stage, rng_for
     from datafactory.stages.poses import sample_poses
 
     man = plan.manifest
     plan1 = replace(plan, render_threads=1)
-    scene = renderer_for(plan1, plan1.scene_for_shard(0)).scene
-    from datafactory.render.raycast import RaycastRenderer
-
-    r = RaycastRenderer(scene, threads=1)
+    sid = plan1.scene_for_shard(0)
+    r = renderer_for(plan1, sid)
     poses = sample_poses(
-        r, scene.bounds, man.poses, n_poses, rng_for(man.run.seed, Stage.POSES, 0)
+        r, r.scene.bounds, man.poses, n_poses, rng_for(man.run.seed, Stage.POSES, 0)
     ).poses
-    intr = plan1.intrinsics
-    r.render(intr, Pose(poses[0]))
+    return YardstickJob(str(plan1.out / plan1.scene_files[sid]), plan1.intrinsics, poses)
+
+
+def frame_times(job: YardstickJob, frames: int = FRAMES_PER_ROUND) -> list[float]:
+    """Seconds of each of ``frames`` yardstick frames in this process (the first frame,
+    which warms the BVH, is drawn before the clock)."""
+    from datafactory.camera import Pose
+    from datafactory.io.location import local_copy
+    from datafactory.render.raycast import RaycastRenderer
+    from datafactory.scenes.mesh import SceneMesh
+
+    r = RaycastRenderer(SceneMesh.load(local_copy(job.scene_path)), threads=1)
+    r.render(job.intr, Pose(job.poses[0]))
     out = []
     for i in range(frames):
         t0 = time.perf_counter()
-        r.render(intr, Pose(poses[i % len(poses)]))
+        r.render(job.intr, Pose(job.poses[i % len(job.poses)]))
         out.append(time.perf_counter() - t0)
     return out
 
 
-def frames_per_sample(samples_per_s: float, workers: int, yardstick_s: float) -> float:
+def on_workers(client, job: YardstickJob) -> list[float]:
+    """:func:`frame_times` on every worker of a Dask ``client`` at once, all frames."""
+    per = client.run(frame_times, job)
+    return [t for w in sorted(per) for t in per[w]]
+
+
+def frames_per_sample(samples_per_s: float, workers: int, frame_s: float) -> float:
     """Worker-seconds a sample takes, in yardstick frames (module doc)."""
-    return float(workers / samples_per_s / yardstick_s)
+    return float(workers / samples_per_s / frame_s)
 
 
 def summary(rounds: list[list[float]]) -> dict:
-    """The yardstick's median frame (seconds) over every round, and each round's median."""
+    """The median frame (seconds) over every round, and each round's median."""
     allf = [t for r in rounds for t in r]
     return {
         "seconds": statistics.median(allf) if allf else float("nan"),

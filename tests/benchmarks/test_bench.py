@@ -62,6 +62,10 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
     assert fps["workers_2"] == 2 / sps["workers_2"] / frame_s
     assert fps["workers_1"] == 1 / sps["workers_1"] / frame_s
     assert all(set(f["frames_per_sample"]) == set(fps) for f in res["backends"].values())
+    for w in (1, 2):  # the frame timed on the workers themselves, before and after
+        ys = res["yardstick_on_workers"][f"workers_{w}"]
+        assert ys["frames"] == 2 * w * 24 and ys["seconds"] > 0
+        assert fps[f"workers_{w}_on_workers"] == w / sps[f"workers_{w}"] / ys["seconds"]
     assert res["bytes_per_sample"] > 48 * 48 * 3
     assert all(v > 0 for v in res["peak_rss_mib_per_worker"].values())
     ada = res["geometric_adaptive"]
