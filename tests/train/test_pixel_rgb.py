@@ -12,7 +12,7 @@ pytest.importorskip("timm")
 from datafactory.train.blocks import RGB_FEATURE  # noqa: E402
 from datafactory.train.build import init_model  # noqa: E402
 from datafactory.train.config import TrainSection  # noqa: E402
-from datafactory.train.fit import optimisers, train_step  # noqa: E402
+from datafactory.train.fit import optimisers, train_epoch  # noqa: E402
 from datafactory.train.nets import SIZES, RGB_WIDTH, GoToNet  # noqa: E402
 
 RGB = "efficientnet-lite0-112-rgb"
@@ -74,21 +74,24 @@ def test_the_feature_must_be_given_to_it_and_only_to_it():
         plain.pixels_from_depth(depth, torch.zeros(1, 112, 7, 7))
 
 
-def test_the_pixel_stage_moves_the_pixel_net_and_never_the_encoder():
+def test_the_pixel_stage_moves_the_pixel_net_and_never_the_depth_net():
+    """A pixel epoch on a loaded depth net: the projection of the encoder's features
+    learns, the depth net (weights and batch-norm statistics) stays bit for bit."""
     cfg = TrainSection(size=RGB, stages="pixel", pixel_input="predicted", optimizer="adam", lr=1e-3)
-    model = init_model(cfg).train()
+    model = init_model(cfg)
     opts = optimisers(model, cfg)
     g = torch.Generator().manual_seed(4)
-    rgb = torch.rand(4, 3, 112, 112, generator=g)
-    depth = torch.full((4, 1, 112, 112), 2.0)
-    target = torch.rand(4, 4, generator=g) * 2 - 1
+    batch = {
+        "rgb": torch.rand(4, 3, 112, 112, generator=g),
+        "depth": torch.full((4, 1, 112, 112), 2.0),
+        "target": torch.rand(4, 4, generator=g) * 2 - 1,
+        "blocked": torch.zeros(4),
+        "candidates": torch.full((4, 9), 1 / 9),
+    }
     depth0 = {k: v.clone() for k, v in model.depth_net.state_dict().items()}
     proj0 = model.pixel_net.rgb_proj[0].weight.detach().clone()  # type: ignore[index]
-    train_step(model, rgb, depth, target, torch.zeros(4), cfg, opts)
-    train_step(model, rgb, depth, target, torch.zeros(4), cfg, opts)
+    train_epoch(model, [batch, batch], cfg, opts, torch.device("cpu"), 1)  # type: ignore[arg-type]
     after = model.depth_net.state_dict()
-    moved = [k for k, v in depth0.items() if not torch.equal(v, after[k])]
-    # batch-norm running statistics move in train mode only where the net is stepped
-    assert [k for k in moved if not k.endswith(("running_mean", "running_var", "tracked"))] == []
+    assert [k for k, v in depth0.items() if not torch.equal(v, after[k])] == []
     assert not torch.equal(proj0, model.pixel_net.rgb_proj[0].weight)  # type: ignore[index]
     assert all(p.grad is None for p in model.depth_net.parameters())
