@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from datafactory.camera import Intrinsics
+from datafactory.io.location import Location
 
 FRAMES_PER_ROUND = 24
 """Frames a yardstick round times (the first shard's poses, repeated)."""
@@ -34,7 +35,7 @@ class YardstickJob:
     """What a process needs to time the frame: the scene file, the camera and the poses
     ((P, 4, 4) float64 T_world_cam)."""
 
-    scene_path: str
+    scene_path: Location
     intr: Intrinsics
     poses: np.ndarray
 
@@ -52,7 +53,7 @@ def yardstick_job(plan, n_poses: int = 8) -> YardstickJob:
     poses = sample_poses(
         r, r.scene.bounds, man.poses, n_poses, rng_for(man.run.seed, Stage.POSES, 0)
     ).poses
-    return YardstickJob(str(plan1.out / plan1.scene_files[sid]), plan1.intrinsics, poses)
+    return YardstickJob(plan1.out / plan1.scene_files[sid], plan1.intrinsics, poses)
 
 
 def frame_times(job: YardstickJob, frames: int = FRAMES_PER_ROUND) -> list[float]:

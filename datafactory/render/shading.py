@@ -53,11 +53,16 @@ def hits_of(t: F32, prim: I64, bary: F32, dirs32: F32, face_normals: F32) -> Hit
     """:class:`Hits` of closest-hit results: ``prim`` (-1 where ``t`` is inf) of the scene,
     ``bary`` open3d's primitive_uvs, ``dirs32`` the float32 ray directions as cast."""
     hit = prim >= 0
-    normal = np.zeros((len(t), 3), np.float32)
-    normal[hit] = face_normals[prim[hit]]
+    # a gather of every row (a miss reads triangle 0), then the misses zeroed: the same
+    # values as indexing by the hits, without the boolean indexing's copies
+    normal = np.take(face_normals, np.maximum(prim, 0), axis=0)
+    every = bool(hit.all())
+    if not every:
+        normal[~hit] = 0.0
     d = np.asarray(dirs32, np.float32)
     cos_in = np.abs(normal[:, 0] * d[:, 0] + normal[:, 1] * d[:, 1] + normal[:, 2] * d[:, 2])
-    bary = np.where(hit[:, None], np.asarray(bary, np.float32), np.float32(0.0))
+    bary = np.asarray(bary, np.float32)
+    bary = bary.copy() if every else np.where(hit[:, None], bary, np.float32(0.0))
     return Hits(t, prim, normal, bary.astype(np.float32), cos_in.astype(np.float32))
 
 
@@ -122,16 +127,21 @@ class Shader:
     def shade(self, points: F64, hits: Hits) -> F32:
         """(N, 3) float32 sRGB in [0, 1] of hit points; black where nothing was hit."""
         hit = hits.prim >= 0
+        every = bool(hit.all())  # a closed room: no copies of the hits for a mask
         rgb = np.zeros((len(hits.prim), 3), np.float32)
-        if hit.any():
-            n = hits.normal[hit]
-            mid = self.scene.face_material[hits.prim[hit]]
+        if every or hit.any():
+            n = hits.normal if every else hits.normal[hit]
+            mid = self.scene.face_material[hits.prim if every else hits.prim[hit]]
+            pts = points if every else points[hit]
             if self._surface:
-                a = self._albedo_mixed(points[hit], hits.take(hit), mid)
+                a = self._albedo_mixed(pts, hits if every else hits.take(hit), mid)
             else:
-                a = albedo(self.scene.materials, mid, points[hit], n)
+                a = albedo(self.scene.materials, mid, pts, n)
             s = AMBIENT + (1.0 - AMBIENT) * np.abs(n @ LIGHT_DIR.astype(np.float32))
-            rgb[hit] = a * s[:, None]
+            if every:
+                np.multiply(a, s[:, None], out=rgb)
+            else:
+                rgb[hit] = a * s[:, None]
         return rgb
 
     def _albedo_mixed(self, points: F64, hits: Hits, mid: np.ndarray) -> F32:

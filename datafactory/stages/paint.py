@@ -188,6 +188,32 @@ def surface_normals(points: F64, depth_m: F32, valid: Bool) -> F64:
         return np.where(norm > 1e-12, n / norm, np.nan)
 
 
+def surface_normals_at(points: F64, depth_m: F32, valid: Bool, idx: np.ndarray) -> F64:
+    """(N, 3) float64 :func:`surface_normals` at the flat pixel indices ``idx`` only, bit
+    for bit (the same differences, choices, cross product and norm, row by row): the
+    painter needs them at its splats, a few percent of the pixels."""
+    h, w = depth_m.shape
+    d = np.where(valid, depth_m.astype(np.float64), np.nan).reshape(-1)
+    p = points.reshape(-1, 3)
+    i = np.asarray(idx, np.int64)
+    row, col = np.divmod(i, w)
+
+    def tangent(step: int, has_next: Bool, has_prev: Bool) -> F64:
+        nxt = np.where(has_next, i + step, i)
+        prv = np.where(has_prev, i - step, i)
+        f_p = np.where(has_next[:, None], p[nxt] - p[i], np.nan)  # forward at i
+        f_j = np.where(has_next, np.abs(d[nxt] - d[i]), np.nan)
+        b_p = np.where(has_prev[:, None], p[i] - p[prv], np.nan)  # backward at i
+        b_j = np.where(has_prev, np.abs(d[i] - d[prv]), np.nan)
+        use_fwd = np.where(np.isnan(b_j), True, np.where(np.isnan(f_j), False, f_j <= b_j))
+        return np.where(use_fwd[:, None], f_p, b_p)
+
+    n = np.cross(tangent(1, col < w - 1, col > 0), tangent(w, row < h - 1, row > 0))
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 1e-12, n / norm, np.nan)
+
+
 def paint(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> PaintMesh:
     """The capture's depth painted (vectorised numpy; no loops over pixels).
 
@@ -233,7 +259,7 @@ def paint(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> Pai
     half = cfg.splat_radius_px * depth.ravel()[splat_idx].astype(np.float64) / intr.fx
     normals = None
     if cfg.splat_orientation == "surface":
-        normals = surface_normals(bp.points, depth, bp.valid).reshape(-1, 3)[splat_idx]
+        normals = surface_normals_at(bp.points, depth, bp.valid, splat_idx)
     corners, sfaces = splat_squares(verts[splat_idx], rays_world, half, normals, pose.t)
     vertices = np.concatenate([verts, corners], axis=0)
     faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32)

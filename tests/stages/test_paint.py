@@ -14,7 +14,14 @@ from datafactory.render.base import PAINT_RGB
 from datafactory.render.raycast import RaycastRenderer
 from datafactory.stages.backproject import backproject_depth
 from datafactory.stages.count import count_unseen, delta_e
-from datafactory.stages.paint import SPLAT_MIN_COS, SPLAT_SHIFT, grid_triangles, paint
+from datafactory.stages.paint import (
+    SPLAT_MIN_COS,
+    SPLAT_SHIFT,
+    grid_triangles,
+    paint,
+    surface_normals,
+    surface_normals_at,
+)
 from datafactory.stages.poses import sample_poses
 
 CFG = LabelsSection()
@@ -91,6 +98,20 @@ def test_paint_matches_the_definition_on_a_real_capture(tiny_intr: Intrinsics):
     # no kept triangle touches the hole, no splat sits in it
     hole = np.flatnonzero(~valid.ravel())
     assert not np.isin(pm.faces[: pm.kept_triangles], hole).any()
+
+
+def test_surface_normals_at_some_pixels_are_the_full_maps_bit_for_bit(tiny_intr: Intrinsics):
+    r = RaycastRenderer(room_with_box())
+    pose = cam_pose([0.8, 1.6, 1.2], yaw=0.2)
+    depth = _capture(r, tiny_intr, pose).copy()
+    depth[10:14, 20:23] = 0.0  # a hole: NaN neighbours
+    bp = backproject_depth(depth, tiny_intr, pose)
+    full = surface_normals(bp.points, depth, bp.valid).reshape(-1, 3)
+    every = np.arange(len(full))
+    got = surface_normals_at(bp.points, depth, bp.valid, every)
+    assert got.tobytes() == full.tobytes()  # NaNs included, bit for bit
+    some = np.array([0, 5, tiny_intr.width - 1, len(full) - 1, 12 * tiny_intr.width + 21])
+    assert surface_normals_at(bp.points, depth, bp.valid, some).tobytes() == full[some].tobytes()
 
 
 def _splats_on_a_slanted_plane(tiny_intr: Intrinsics, cfg: LabelsSection):
