@@ -45,15 +45,26 @@ docs: setup
 bench: setup
 	$(BIN)/datafactory bench
 
+# The built-in pilots and the shipped RGB explorer (models/explorer-lite0.safetensors).
 fly: setup
-	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-smoke --policy teacher --policy nbv --policy random --policy forward --policy model:explorer-lite0
 
-# The RGB explorer (recipes/train-explorer, `datafactory experiment train-explorer`): 20,000 samples
-# drawn like the flights' rooms, the two-stage training within the manifest's budget
-# (120,000 samples seen on both cores, about 87 minutes here), then flown from RGB beside
-# random and forward. Re-running resumes or keeps what is done.
-.PHONY: train-explorer dagger
+# The RGB explorer on ImageNet features (recipes/explorer-lite0, `datafactory experiment
+# explorer-lite0`): 20,000 samples drawn like the flights' rooms, the depth stage on the
+# ImageNet EfficientNet-Lite0 encoder the train extra ships, the pixel stage on its
+# prediction (reading the encoder's features too), within the 90-minute budget on 2
+# cores, then flown from RGB beside random and forward. models/explorer-lite0.safetensors
+# is this recipe's OUT/model.safetensors, copied by hand when a better recipe lands.
+# train-explorer-scratch is the same data with both nets from scratch (recipes/train-explorer).
+# Re-running resumes or keeps what is done.
+.PHONY: train-explorer train-explorer-scratch dagger
 train-explorer: setup
+	$(BIN)/datafactory run manifests/train-explorer-20k.toml --out out/train-explorer-20k --workers 2
+	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-lite0-depth --config manifests/train-explorer-lite0.toml --resume
+	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-lite0-model --config manifests/train-explorer-lite0-pixel.toml --resume
+	$(BIN)/datafactory fly manifests/flights-smoke.toml --out out/flights-explorer-lite0 --policy random --policy forward --policy model:out/train-explorer-lite0-model/model.safetensors
+
+train-explorer-scratch: setup
 	$(BIN)/datafactory run manifests/train-explorer-20k.toml --out out/train-explorer-20k --workers 2
 	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-depth --config manifests/train-explorer-20k.toml --resume
 	$(BIN)/datafactory train out/train-explorer-20k --out out/train-explorer-20k-model --config manifests/train-explorer-20k-pixel.toml --resume
