@@ -22,6 +22,8 @@ coplanar faces) may go to the other triangle (the fill rule gives it to exactly 
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
@@ -35,7 +37,7 @@ from datafactory.render.shading import (
     hits_of,
 )
 from datafactory.render.zbuffer import closed_solids, draw, resolve
-from datafactory.render.zcover import cover
+from datafactory.render.zcover import cover, unpainted
 from datafactory.scenes.mesh import SceneMesh
 from datafactory.types import F32, F64, I64, Bool
 
@@ -79,6 +81,27 @@ class RasterOverlay:
         z, _ = _draw(self._verts, self._faces, views, dirs32, threads)
         return z.astype(np.float32)
 
+    def unpainted(
+        self, views: Views, dirs32: F64, zbuf: F64, tol_m: float, tol_rel: float, threads: int
+    ) -> Bool:
+        """(G, H*W) bool: the scene's z-buffer ``zbuf`` has a hit there and paint does not
+        win (:func:`~datafactory.render.zcover.unpainted`: ``hit & ~covers(limit)``)."""
+        intr = views.intr
+        return unpainted(
+            self._verts,
+            self._faces,
+            _as_f32_f64(views.origins),
+            np.ascontiguousarray(views.R, np.float64),
+            dirs32,
+            intr.width,
+            intr.height,
+            (intr.fx, intr.fy, intr.cx, intr.cy),
+            zbuf,
+            tol_m,
+            tol_rel,
+            threads,
+        )
+
     def covers(self, views: Views, dirs32: F64, limit: F32, threads: int) -> Bool:
         """(G, H*W) bool: ``draw_t(...) <= limit`` ((G, H*W) float32, -inf = not asked),
         without the paint's z-buffer (:func:`~datafactory.render.zcover.cover`)."""
@@ -105,6 +128,7 @@ def _draw(
     threads: int,
     cull: bool = False,
     backface: np.ndarray | None = None,
+    out: tuple[F64, I64] | None = None,
 ) -> tuple[F64, I64]:
     intr = views.intr
     return draw(
@@ -119,7 +143,27 @@ def _draw(
         threads,
         cull,
         backface,
+        out,
     )
+
+
+class _Scratch(threading.local):
+    """Per-thread z-buffers a query draws into and reads back before it returns, shared
+    by every renderer of the process (a labeller asks for nine 224x224 views a sample:
+    7 MB not allocated and faulted in again each time)."""
+
+    def __init__(self) -> None:
+        self.bufs: tuple[F64, I64] | None = None
+
+    def get(self, g: int, n: int) -> tuple[F64, I64]:
+        b = self.bufs
+        if b is None or b[0].shape != (g, n):
+            b = (np.empty((g, n)), np.empty((g, n), np.int64))
+            self.bufs = b
+        return b
+
+
+_SCRATCH = _Scratch()
 
 
 class RasterRenderer:
@@ -265,12 +309,9 @@ class RasterRenderer:
                 parts.append(h.take(pix))
         else:
             bf = self._backface(views)
-            z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf)
-            t = z.astype(np.float32)
-            hit = np.isfinite(t) & (t > 0)
-            # paint_wins's limit, where the scene is hit (elsewhere nothing is asked)
-            limit = np.where(hit, t + tol_m + tol_rel * t, -np.inf).astype(np.float32)
-            keep = hit & ~overlay.covers(views, dirs32, limit, self.threads)
+            bufs = _SCRATCH.get(len(views), n)  # read back before this returns
+            z, ids = _draw(self._verts, self._faces, views, dirs32, self.threads, True, bf, bufs)
+            keep = overlay.unpainted(views, dirs32, z, tol_m, tol_rel, self.threads)
             d32 = dirs32.astype(np.float32)
             for g in range(len(views)):
                 pix = np.flatnonzero(keep[g])

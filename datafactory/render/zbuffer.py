@@ -394,6 +394,7 @@ def draw(
     threads: int,
     cull: bool = False,
     backface: np.ndarray | None = None,
+    out: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(G, H*W) float64 distance (inf = empty) and int64 triangle (-1 = empty) of
     ``faces`` drawn into G views centred at ``origins`` (G, 3), all with rotation ``rot``
@@ -401,10 +402,19 @@ def draw(
     views drawn at once (1 = serial, 0 = numba's default, one per core); ``cull``:
     occlusion culling (:data:`TILE`), for meshes of many layers; ``backface``: (G, F) int8
     per view and triangle, +1 / -1 skip it where ``det`` > 0 / < 0 (the far side of a
-    closed solid, :func:`closed_solids`), 0 never. Arrays as :func:`_draw_view` takes them."""
+    closed solid, :func:`closed_solids`), 0 never; ``out``: (G, H*W) float64 and int64
+    buffers to draw into (reset here), instead of new ones. Arrays as :func:`_draw_view`
+    takes them."""
     g, n = len(origins), width * height
-    zbuf = np.full((g, n), np.inf)
-    ids = np.full((g, n), -1, np.int64)
+    if out is None:
+        zbuf = np.full((g, n), np.inf)
+        ids = np.full((g, n), -1, np.int64)
+    else:
+        zbuf, ids = out
+        assert zbuf.shape == ids.shape == (g, n) and zbuf.dtype == np.float64
+        assert ids.dtype == np.int64 and zbuf.flags.c_contiguous and ids.flags.c_contiguous
+        zbuf.fill(np.inf)
+        ids.fill(-1)
     if len(faces) and g:
         fx, fy, cx, cy = (float(v) for v in k)
         fn = _draw_views_serial

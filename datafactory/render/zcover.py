@@ -9,7 +9,8 @@ of the rounded distances (rounding is monotonic). So the paint's z-buffer
 yes/no per pixel, which lets a triangle skip
 
 - pixels already painted, and pixels whose ray hits no scene (``limit = -inf``: the
-  labeller never asks about them);
+  labeller never asks about them), and a small triangle's set-up where every pixel of
+  its box is one of those;
 - pixels whose limit is nearer than a lower bound of the triangle's distances (its
   nearest vertex's camera depth, as :func:`~datafactory.render.zbuffer._hidden` bounds
   it), and so the whole triangle where that holds for every tile of its box (the tile
@@ -163,6 +164,19 @@ def _cover_view(  # noqa: PLR0913, C901
                     break
             if not reach:
                 continue  # behind the scene at every pixel of its box
+        small = (x1 - x0 + 1) * (y1 - y0 + 1) <= SPAN_MIN_PIXELS
+        if small:  # most painted triangles: skip the set-up where no pixel is open
+            open_ = False
+            for y in range(y0, y1 + 1):
+                for x in range(x0, x1 + 1):
+                    p = y * width + x
+                    if not painted[p] and limit[p] >= t_low:
+                        open_ = True
+                        break
+                if open_:
+                    break
+            if not open_:
+                continue
         ax, ay, az = rel[ia, 0], rel[ia, 1], rel[ia, 2]
         bx, by, bz = rel[ib, 0], rel[ib, 1], rel[ib, 2]
         cx_, cy_, cz_ = rel[ic, 0], rel[ic, 1], rel[ic, 2]
@@ -180,7 +194,7 @@ def _cover_view(  # noqa: PLR0913, C901
         t0 = _tie(n0x, n0y, n0z)
         t1 = _tie(n1x, n1y, n1z)
         t2 = _tie(n2x, n2y, n2z)
-        spans = (x1 - x0 + 1) * (y1 - y0 + 1) > SPAN_MIN_PIXELS
+        spans = not small
         if spans:
             m0 = _cam_edge(n0x, n0y, n0z, rot)
             m1 = _cam_edge(n1x, n1y, n1z, rot)
@@ -215,6 +229,133 @@ def _cover_view(  # noqa: PLR0913, C901
                     painted[p] = True
 
 
+@njit(cache=True, nogil=True, inline="always")
+def compositing_limit(t: np.float32, tol_m: np.float32, tol_rel: np.float32) -> np.float32:
+    """:func:`~datafactory.render.base.paint_wins`'s limit of one float32 scene distance,
+    in its float32 arithmetic (numpy's ``t + tol_m + tol_rel * t`` on a float32 array)."""
+    return (t + tol_m) + (tol_rel * t)
+
+
+@njit(cache=True, nogil=True)
+def _unpainted_view(  # noqa: PLR0913
+    verts, faces, origin, rot, dirs, w, h, fx, fy, cx, cy, zbuf, tol_m, tol_rel, keep
+):
+    """``keep[p]``: the scene z-buffer ``zbuf`` (float64) has a hit (float32 t > 0,
+    finite) at pixel ``p`` and paint does not win there."""
+    n = zbuf.shape[0]
+    limit = np.empty(n, np.float32)
+    painted = np.empty(n, np.bool_)
+    for p in range(n):
+        t = np.float32(zbuf[p])
+        if t > 0 and t < np.inf:
+            limit[p] = compositing_limit(t, tol_m, tol_rel)
+            painted[p] = False
+        else:  # not asked: skipped as if decided
+            limit[p] = -np.inf
+            painted[p] = True
+    _cover_view(verts, faces, origin, rot, dirs, w, h, fx, fy, cx, cy, limit, painted)
+    for p in range(n):
+        keep[p] = limit[p] > -np.inf and not painted[p]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _unpainted_views_parallel(  # noqa: PLR0913
+    verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, tol_m, tol_rel, keep
+):
+    for g in prange(origins.shape[0]):
+        _unpainted_view(
+            verts,
+            faces,
+            origins[g],
+            rot,
+            dirs,
+            w,
+            h,
+            fx,
+            fy,
+            cx,
+            cy,
+            zbuf[g],
+            tol_m,
+            tol_rel,
+            keep[g],
+        )
+
+
+@njit(cache=True, nogil=True)
+def _unpainted_views_serial(  # noqa: PLR0913
+    verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, tol_m, tol_rel, keep
+):
+    for g in range(origins.shape[0]):
+        _unpainted_view(
+            verts,
+            faces,
+            origins[g],
+            rot,
+            dirs,
+            w,
+            h,
+            fx,
+            fy,
+            cx,
+            cy,
+            zbuf[g],
+            tol_m,
+            tol_rel,
+            keep[g],
+        )
+
+
+def unpainted(
+    verts: np.ndarray,
+    faces: np.ndarray,
+    origins: np.ndarray,
+    rot: np.ndarray,
+    dirs: np.ndarray,
+    width: int,
+    height: int,
+    k: tuple[float, float, float, float],
+    zbuf: np.ndarray,
+    tol_m: float,
+    tol_rel: float,
+    threads: int,
+) -> np.ndarray:
+    """(G, H*W) bool: pixels whose scene distance ``t = float32(zbuf)`` ((G, H*W) float64,
+    the scene's :func:`~datafactory.render.zbuffer.draw`) is finite and > 0 and where paint
+    (``faces``) does not win: ``hit & ~cover(limit)`` with ``limit = t + tol_m + tol_rel *
+    t`` (float32), in one pass per view. The other arguments are :func:`cover`'s."""
+    g, n = len(origins), width * height
+    assert zbuf.shape == (g, n) and zbuf.dtype == np.float64
+    keep = np.empty((g, n), np.bool_)
+    if g == 0:
+        return keep
+    fx, fy, cx, cy = (float(v) for v in k)
+    fn = _unpainted_views_serial
+    if threads != 1 and g > 1:
+        fn = _unpainted_views_parallel
+        most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
+        numba.set_num_threads(most if threads == 0 else min(threads, most))
+    z = np.ascontiguousarray(zbuf)
+    fn(
+        verts,
+        faces,
+        origins,
+        rot,
+        dirs,
+        width,
+        height,
+        fx,
+        fy,
+        cx,
+        cy,
+        z,
+        np.float32(tol_m),
+        np.float32(tol_rel),
+        keep,
+    )
+    return keep
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _cover_views_parallel(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, limit, out):
     for g in prange(origins.shape[0]):
@@ -247,7 +388,9 @@ def cover(
     :func:`~datafactory.render.zbuffer.draw`'s."""
     g, n = len(origins), width * height
     assert limit.shape == (g, n) and limit.dtype == np.float32
-    out = np.zeros((g, n), np.bool_)
+    lim = np.ascontiguousarray(limit)
+    asked = lim > -np.inf
+    out = ~asked  # a pixel not asked is skipped as if decided, then cleared
     if len(faces) and g:
         fx, fy, cx, cy = (float(v) for v in k)
         fn = _cover_views_serial
@@ -255,8 +398,8 @@ def cover(
             fn = _cover_views_parallel
             most = int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]
             numba.set_num_threads(most if threads == 0 else min(threads, most))
-        lim = np.ascontiguousarray(limit)
         fn(verts, faces, origins, rot, dirs, width, height, fx, fy, cx, cy, lim, out)
+    out &= asked
     return out
 
 
@@ -266,6 +409,21 @@ def warm_up() -> None:
     faces = np.array([[0, 1, 2]], np.int64)
     dirs = np.array([[0.0, 0.0, 1.0]] * 4)
     for g, threads in ((1, 1), (2, 0)):
+        z = np.full((g, 4), 2.0)
+        unpainted(
+            verts,
+            faces,
+            np.zeros((g, 3)),
+            np.eye(3),
+            dirs,
+            2,
+            2,
+            (1.0, 1.0, 0.5, 0.5),
+            z,
+            0.02,
+            0.01,
+            threads,
+        )
         lim = np.full((g, 4), 2.0, np.float32)
         cover(
             verts,

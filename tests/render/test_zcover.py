@@ -9,7 +9,7 @@ import pytest
 from datafactory.camera import Intrinsics, Pose, rotation_from_ypr
 from datafactory.labels import LabelConfig
 from datafactory.manifest import parse_manifest
-from datafactory.render.base import Views
+from datafactory.render.base import Views, paint_wins
 from datafactory.render.raster import RasterRenderer, _as_f32_f64
 from datafactory.render.zbuffer import draw
 from datafactory.render.zcover import cover
@@ -116,3 +116,34 @@ def test_the_cover_of_triangles_crossing_and_behind_the_camera_plane():
     got, want = _both(verts, faces, views, limit)
     np.testing.assert_array_equal(got, want)
     assert 0 < got.sum() < got.size
+
+
+def test_unpainted_is_the_scene_hits_where_paint_does_not_win(painted_views):
+    # one pass per view: the limit taken in float32 inside the kernel, as numpy takes it
+    ras, views = painted_views
+    rng = np.random.default_rng(9)
+    for pm, v, t in views:
+        verts, faces = _as_f32_f64(pm.vertices), np.ascontiguousarray(pm.faces, np.int64)
+        zbuf = np.where(np.isfinite(t), t.astype(np.float64), np.inf)
+        zbuf *= 1 + 1e-7 * rng.standard_normal(zbuf.shape)  # float64 values between floats
+        zbuf[:, :7] = [0.0, -1.0, np.inf, 1e-30, 3e38, 1e39, 5e-46]
+        got = ras.make_overlay(pm.vertices, pm.faces).unpainted(
+            v, _as_f32_f64(v.dirs), zbuf, ras.paint_tol_m, ras.paint_tol_rel, 1
+        )
+        with np.errstate(over="ignore"):
+            t32 = zbuf.astype(np.float32)
+        hit = np.isfinite(t32) & (t32 > 0)
+        z, _ = draw(
+            verts,
+            faces,
+            _as_f32_f64(v.origins),
+            np.ascontiguousarray(v.R, np.float64),
+            _as_f32_f64(v.dirs),
+            v.intr.width,
+            v.intr.height,
+            (v.intr.fx, v.intr.fy, v.intr.cx, v.intr.cy),
+            1,
+        )
+        want = hit & ~paint_wins(t32, z.astype(np.float32), ras.paint_tol_m, ras.paint_tol_rel)
+        np.testing.assert_array_equal(got, want)
+        assert want.any() and (hit & ~want).any()
