@@ -12,8 +12,8 @@ pytest.importorskip("timm")
 from datafactory.train.blocks import RGB_FEATURE  # noqa: E402
 from datafactory.train.build import init_model  # noqa: E402
 from datafactory.train.config import TrainSection  # noqa: E402
-from datafactory.train.fit import optimisers, train_epoch  # noqa: E402
-from datafactory.train.nets import SIZES, RGB_WIDTH, GoToNet  # noqa: E402
+from datafactory.train.fit import optimisers, train_epoch, train_step  # noqa: E402
+from datafactory.train.nets import RGB_WIDTH, SIZES, GoToNet  # noqa: E402
 
 RGB = "efficientnet-lite0-112-rgb"
 
@@ -95,3 +95,25 @@ def test_the_pixel_stage_moves_the_pixel_net_and_never_the_depth_net():
     assert [k for k, v in depth0.items() if not torch.equal(v, after[k])] == []
     assert not torch.equal(proj0, model.pixel_net.rgb_proj[0].weight)  # type: ignore[index]
     assert all(p.grad is None for p in model.depth_net.parameters())
+
+
+def test_end_to_end_the_pixel_loss_alone_reaches_the_encoder_through_its_features():
+    """``stages = "end-to-end"`` with the depth loss weighted 0: the encoder still gets a
+    gradient, from the pixel loss through both the features and the predicted depth."""
+    cfg = TrainSection(
+        size=RGB, stages="end-to-end", optimizer="adam", lr=1e-3, e2e_depth_weight=0.0
+    )
+    model = init_model(cfg).train()
+    opts = optimisers(model, cfg)
+    g = torch.Generator().manual_seed(5)
+    rgb = torch.rand(4, 3, 112, 112, generator=g)
+    depth = torch.full((4, 1, 112, 112), 2.0)
+    target = torch.rand(4, 4, generator=g) * 2 - 1
+    # a non-zero head, so the pixel loss has a gradient below it
+    with torch.no_grad():
+        model.pixel_net.head.weight.normal_(0, 0.05, generator=g)
+    train_step(model, rgb, depth, target, torch.zeros(4), cfg, opts)
+    grads = [p.grad for p in model.pixel_net.rgb_proj.parameters()]  # type: ignore[union-attr]
+    assert all(gr is not None and gr.abs().sum() > 0 for gr in grads)
+    enc = [p.grad for p in model.depth_net.encoder.parameters() if p.grad is not None]
+    assert enc and any(gr.abs().sum() > 0 for gr in enc)
