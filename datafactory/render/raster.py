@@ -68,7 +68,9 @@ class RasterOverlay:
         self._source = (vertices, faces)
         self._threads = threads
         self._verts = _as_f32_f64(vertices)
-        self._faces = np.ascontiguousarray(faces, np.int64)
+        # the painter's int32 faces as they are (the kernels take either): no 2 MB copy
+        f = np.asarray(faces)
+        self._faces = np.ascontiguousarray(f if f.dtype == np.int32 else f.astype(np.int64))
         self._exact: RaycastOverlay | None = None
 
     def cast_t(self, origins: F64, dirs: F64) -> F32:

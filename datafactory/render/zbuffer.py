@@ -451,6 +451,8 @@ def warm_up() -> None:
             _, ids = draw(
                 verts, faces, origins, np.eye(3), dirs, 2, 2, (1.0, 1.0, 0.5, 0.5), threads, cull
             )
+        k = (1.0, 1.0, 0.5, 0.5)  # a paint overlay's int32 faces (RasterOverlay.draw_t)
+        draw(verts, faces.astype(np.int32), origins, np.eye(3), dirs, 2, 2, k, threads)
     resolve(verts, faces, np.zeros(3), dirs, ids[0])
     from datafactory.render import zcover  # it builds on this module's kernels
 

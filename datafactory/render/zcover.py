@@ -406,9 +406,13 @@ def cover(
 def warm_up() -> None:
     """Load (or compile) the kernels: one triangle over one and two views of 2x2 pixels."""
     verts = np.array([[-1.0, -1.0, 1.0], [1.0, -1.0, 1.0], [0.0, 1.0, 1.0]])
-    faces = np.array([[0, 1, 2]], np.int64)
     dirs = np.array([[0.0, 0.0, 1.0]] * 4)
-    for g, threads in ((1, 1), (2, 0)):
+    for g, threads, faces in (
+        (1, 1, np.array([[0, 1, 2]], np.int64)),
+        (2, 0, np.array([[0, 1, 2]], np.int64)),
+        (1, 1, np.array([[0, 1, 2]], np.int32)),  # the painter's faces
+        (2, 0, np.array([[0, 1, 2]], np.int32)),
+    ):
         z = np.full((g, 4), 2.0)
         unpainted(
             verts,

@@ -238,7 +238,7 @@ def paint(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> Pai
     shared = b01 | b10
     drop_a, drop_b = shared | b00, shared | b11
     dropped = np.stack([drop_a, drop_b], axis=-1).ravel()
-    kept = grid_triangles(h, w)[~dropped]
+    kept = np.compress(~dropped, grid_triangles(h, w), axis=0)  # = [~dropped], faster
 
     # A pixel becomes a splat when it is a vertex of a dropped triangle and has depth.
     either = drop_a | drop_b
@@ -262,7 +262,7 @@ def paint(depth_m: F32, intr: Intrinsics, pose: Pose, cfg: LabelsSection) -> Pai
         normals = surface_normals_at(bp.points, depth, bp.valid, splat_idx)
     corners, sfaces = splat_squares(verts[splat_idx], rays_world, half, normals, pose.t)
     vertices = np.concatenate([verts, corners], axis=0)
-    faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32)
+    faces = np.concatenate([kept, sfaces + np.int32(h * w)], axis=0).astype(np.int32, copy=False)
     return PaintMesh(
         vertices,
         faces,
