@@ -16,7 +16,8 @@ every figure reported is the median over the repeats.
   ``run_dataset(workers=2)`` with the cluster start inside the clock.
 - The yardstick (:mod:`~datafactory.benchmarks.yardstick`): one single-thread ray-cast
   RGB-D frame of the first scene, timed before and after the rest, so that every cost also
-  reads in frames (``frames_per_sample``: worker-seconds a sample, in frames).
+  reads in frames (``frames_per_sample``: worker-seconds a sample, in frames); also timed
+  on the workers, and by the CPU clock (the workers' CPU seconds a sample, in the frame's).
 - Peak RSS per worker (``ru_maxrss``, recorded in every shard manifest), first and
   last shard per worker, to show it does not grow with samples; bytes per sample.
 """
@@ -38,6 +39,7 @@ import numpy as np
 
 from datafactory.benchmarks.bench_table import print_table
 from datafactory.benchmarks.yardstick import (
+    cpu_seconds,
     frame_times,
     frames_per_sample,
     on_workers,
@@ -426,18 +428,22 @@ def throughput(
         workers, n_tasks=man.run.shards, render_threads=man.render.threads
     ) as executor:
         executor.client.run(_warm_worker)
+        cpu_frames: list[list[float]] = []
         if job is not None:
             frames.append(on_workers(executor.client, job))
+            cpu_frames.append(on_workers(executor.client, job, cpu=True))
         for rep in range(repeats):
             plan = replace(
                 _fresh_plan(man, root, f"w{workers}-r{rep}", scenes),
                 render_threads=executor.render_threads,
             )
+            cpu0 = cpu_seconds(executor.client)
             dt, recs = _timed(
                 functools.partial(
                     executor.map_shards, plan, list(range(man.run.shards)), make_shard
                 )
             )
+            cpu1 = cpu_seconds(executor.client)
             n = sum(r["samples"] for r in recs)
             per_worker: dict[int, list[float]] = {}
             for rec in sorted(recs, key=lambda r: r.get("worker", {}).get("finished", 0.0)):
@@ -449,6 +455,7 @@ def throughput(
                     "seconds": dt,
                     "samples": n,
                     "samples_per_s": n / dt,
+                    "worker_cpu_s_per_sample": sum(cpu1[w] - cpu0[w] for w in cpu1) / n,
                     "write_s_per_sample": sum(r["timings"]["write_s"] for r in recs) / n,
                     "bytes_per_sample": _dir_bytes(plan.shards_dir) / n,
                     "peak_rss_mib_first_last": {
@@ -460,10 +467,17 @@ def throughput(
             shutil.rmtree(plan.out, ignore_errors=True)
         if job is not None:
             frames.append(on_workers(executor.client, job))
+            cpu_frames.append(on_workers(executor.client, job, cpu=True))
     rates = [cast(float, r["samples_per_s"]) for r in runs]
-    out = {"runs": runs, "samples_per_s": statistics.median(rates)}
+    cpu = [cast(float, r["worker_cpu_s_per_sample"]) for r in runs]
+    out: dict = {
+        "runs": runs,
+        "samples_per_s": statistics.median(rates),
+        "worker_cpu_s_per_sample": statistics.median(cpu),
+    }
     if job is not None:
         out["yardstick_on_workers"] = yard_summary(frames)
+        out["yardstick_on_workers_cpu"] = yard_summary(cpu_frames)
     return out
 
 
@@ -535,6 +549,8 @@ def _frames(tp: dict, e2e: float, frame_s: float) -> dict[str, float]:
         if "yardstick_on_workers" in tp[w]:
             ws = tp[w]["yardstick_on_workers"]["seconds"]
             out[f"workers_{w}_on_workers"] = frames_per_sample(tp[w]["samples_per_s"], w, ws)
+            cs = tp[w]["yardstick_on_workers_cpu"]["seconds"]
+            out[f"workers_{w}_cpu"] = tp[w]["worker_cpu_s_per_sample"] / cs
     return out
 
 
@@ -604,6 +620,14 @@ def run_bench(
                 f"workers_{w}": tp[w]["yardstick_on_workers"]
                 for w in tp
                 if "yardstick_on_workers" in tp[w]
+            },
+            "yardstick_on_workers_cpu": {
+                f"workers_{w}": tp[w]["yardstick_on_workers_cpu"]
+                for w in tp
+                if "yardstick_on_workers_cpu" in tp[w]
+            },
+            "worker_cpu_s_per_sample": {
+                f"workers_{w}": tp[w]["worker_cpu_s_per_sample"] for w in tp
             },
             "seconds_per_sample": med,
             "samples_per_s": {"workers_1": s1, "workers_2": s2, "run_dataset_workers_2": e2e},

@@ -54,6 +54,13 @@ def print_table(res: dict) -> None:
             f"{1e3 * ys['seconds']:.1f}",
             f"{fps[w + '_on_workers']:.2f}",
         )
+    for w, ys in res.get("yardstick_on_workers_cpu", {}).items():
+        n = w.split("_")[1]
+        t.add_row(
+            f"CPU clock, {n} worker(s): CPU ms a sample (frames) / a frame",
+            f"{1e3 * res['worker_cpu_s_per_sample'][w]:.1f} / {1e3 * ys['seconds']:.1f}",
+            f"{fps[w + '_cpu']:.2f}",
+        )
     t.add_row(
         "samples/s, run_dataset(workers=2) incl. cluster start",
         f"{sps['run_dataset_workers_2']:.2f}",
@@ -170,6 +177,8 @@ def _backend_table(per: dict, workload: dict):  # a rich Table
         vals = [per[b]["samples_per_s"][key] for b in names]
         t.add_row(name, *[f"{v:.2f}" for v in vals], ratio(vals, False))
         if all("frames_per_sample" in per[b] for b in names):
-            frames = [per[b]["frames_per_sample"][key] for b in names]
-            t.add_row(f"  frames a sample ({key})", *[f"{v:.2f}" for v in frames], "")
+            for fk in (key, f"{key}_on_workers", f"{key}_cpu"):
+                if all(fk in per[b]["frames_per_sample"] for b in names):
+                    frames = [per[b]["frames_per_sample"][fk] for b in names]
+                    t.add_row(f"  frames a sample ({fk})", *[f"{v:.2f}" for v in frames], "")
     return t

@@ -13,6 +13,10 @@ The frame is timed two ways, both reported:
   (``yardstick_on_workers``): the frame under the very load the workers' samples meet.
   On a machine another job shares, two workers may get one core between them, which
   slows a sample and this frame alike but not the first frame.
+
+And by the CPU clock (``frames_per_sample_cpu``): the CPU seconds the workers spent per
+sample (:func:`cpu_seconds` before and after each run) over the CPU seconds of the frame
+on the same workers; time another job takes from the cores counts in neither.
 """
 
 from __future__ import annotations
@@ -56,9 +60,14 @@ def yardstick_job(plan, n_poses: int = 8) -> YardstickJob:
     return YardstickJob(plan1.out / plan1.scene_files[sid], plan1.intrinsics, poses)
 
 
-def frame_times(job: YardstickJob, frames: int = FRAMES_PER_ROUND) -> list[float]:
+def frame_times(
+    job: YardstickJob, frames: int = FRAMES_PER_ROUND, cpu: bool = False
+) -> list[float]:
     """Seconds of each of ``frames`` yardstick frames in this process (the first frame,
-    which warms the BVH, is drawn before the clock)."""
+    which warms the BVH, is drawn before the clock): wall-clock seconds, or with ``cpu``
+    this process's CPU seconds (``time.process_time``), which another job's share of the
+    cores does not stretch."""
+    clock = time.process_time if cpu else time.perf_counter
     from datafactory.camera import Pose
     from datafactory.io.location import local_copy
     from datafactory.render.raycast import RaycastRenderer
@@ -68,16 +77,22 @@ def frame_times(job: YardstickJob, frames: int = FRAMES_PER_ROUND) -> list[float
     r.render(job.intr, Pose(job.poses[0]))
     out = []
     for i in range(frames):
-        t0 = time.perf_counter()
+        t0 = clock()
         r.render(job.intr, Pose(job.poses[i % len(job.poses)]))
-        out.append(time.perf_counter() - t0)
+        out.append(clock() - t0)
     return out
 
 
-def on_workers(client, job: YardstickJob) -> list[float]:
+def on_workers(client, job: YardstickJob, cpu: bool = False) -> list[float]:
     """:func:`frame_times` on every worker of a Dask ``client`` at once, all frames."""
-    per = client.run(frame_times, job)
+    per = client.run(frame_times, job, cpu=cpu)
     return [t for w in sorted(per) for t in per[w]]
+
+
+def cpu_seconds(client) -> dict[str, float]:
+    """CPU seconds each worker process of a Dask ``client`` has used so far (all its
+    threads: the shard's compute and its zarr writes)."""
+    return client.run(time.process_time)
 
 
 def frames_per_sample(samples_per_s: float, workers: int, frame_s: float) -> float:

@@ -66,6 +66,10 @@ def test_run_bench_reports_every_figure_on_a_tiny_workload(tmp_path):
         ys = res["yardstick_on_workers"][f"workers_{w}"]
         assert ys["frames"] == 2 * w * 24 and ys["seconds"] > 0
         assert fps[f"workers_{w}_on_workers"] == w / sps[f"workers_{w}"] / ys["seconds"]
+        cpu = res["yardstick_on_workers_cpu"][f"workers_{w}"]["seconds"]
+        per_sample = res["worker_cpu_s_per_sample"][f"workers_{w}"]
+        assert cpu > 0 and per_sample > 0
+        assert fps[f"workers_{w}_cpu"] == per_sample / cpu  # the CPU clock's frames a sample
     assert res["bytes_per_sample"] > 48 * 48 * 3
     assert all(v > 0 for v in res["peak_rss_mib_per_worker"].values())
     ada = res["geometric_adaptive"]
