@@ -211,8 +211,17 @@ class ExplorationVectorEnv(VectorEnv):
         self.episodes = [-1] * num_envs
         self.sims: list[BatchedSim | None] = [None] * num_envs
         self._autoreset = np.zeros(num_envs, bool)
+        self._plans: dict[int, RunPlan] = {}
 
     # -- episodes ----------------------------------------------------------------
+    def _plan(self, seed: int) -> RunPlan:
+        """:meth:`ExplorationEnv.plan_for`, once per seed (a derived manifest is validated
+        again, about half a millisecond: a tenth of a random flight's step)."""
+        plan = self._plans.get(seed)
+        if plan is None:
+            plan = self._plans[seed] = self.single.plan_for(seed)
+        return plan
+
     def _start(self, i: int, seed: int | None, options: dict[str, Any] | None) -> BatchedSim:
         """Slot ``i``'s next episode, as :meth:`ExplorationEnv.reset` picks it (not captured)."""
         if seed is not None:
@@ -226,9 +235,7 @@ class ExplorationVectorEnv(VectorEnv):
         old = self.sims[i]
         if old is not None:
             old.close()
-        sim = BatchedSim(
-            self.single.plan_for(self.run_seeds[i]), self.single.mode, self.episodes[i]
-        )
+        sim = BatchedSim(self._plan(self.run_seeds[i]), self.single.mode, self.episodes[i])
         self.sims[i] = sim
         return sim
 
