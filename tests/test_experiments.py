@@ -301,3 +301,33 @@ def test_a_models_policy_is_shown_by_its_path_under_the_working_directory(tmp_pa
     assert policy_label(f"model-gt-depth:{ckpt}", tmp_path) == "model-gt-depth:out/m/model.pt"
     assert policy_label("model:/elsewhere/model.pt", tmp_path) == "model:/elsewhere/model.pt"
     assert policy_label("teacher", tmp_path) == "teacher"
+
+
+def test_a_shipped_model_is_shown_by_the_name_a_recipe_flies_it_by(tmp_path):
+    """``fly`` records ``model:explorer-lite0`` as its file's absolute path; the page (and
+    a recipe's ``pooled`` pairs, which name it ``model:NAME``) read the name again."""
+    from datafactory.experiments.figures import policy_label, pooled_flights
+    from datafactory.flights.policies import SHIPPED_MODELS, model_path
+
+    shipped = SHIPPED_MODELS / "explorer-lite0.safetensors"
+    assert model_path("explorer-lite0", "--policy", "model:explorer-lite0") == shipped
+    assert policy_label(f"model:{shipped}", tmp_path) == "model:explorer-lite0"
+    other = tmp_path / "models" / "explorer-lite0.safetensors"  # not the repository's
+    assert policy_label(f"model:{other}", tmp_path) == "model:models/explorer-lite0.safetensors"
+    rows = [
+        {
+            "dynamics": "kinematic",
+            "mode": "3d",
+            "policy": pol,
+            "seed": 1,
+            "surface_seen_pct_mean": seen,
+            "surface_seen_pct_std": 1.0,
+            "steps_mean": 50.0,
+            "step_s_median": 0.01,
+            "collisions": 0,
+            "flights": 10,
+        }
+        for pol, seen in ((policy_label(f"model:{shipped}"), 27.0), ("teacher", 30.0))
+    ]
+    ratios = pooled_flights(rows, [("model:explorer-lite0", "teacher")])["ratios"]
+    assert [round(r["ratio"], 3) for r in ratios] == [0.9]
