@@ -318,8 +318,13 @@ def fill_doc_tables(text: str, results: dict[str, tuple[Recipe, dict | None]], w
 
 
 def doc_pages(root: Path) -> list[Path]:
-    """The pages whose recipe-table blocks the recipes fill: README.md and docs/*.md."""
-    return [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    """The pages whose recipe-table blocks the recipes fill: README.md, docs/*.md and the
+    model card, models/README.md."""
+    return [
+        root / "README.md",
+        *sorted((root / "docs").glob("*.md")),
+        root / "models" / "README.md",
+    ]
 
 
 def write_page(recipes: Path, page: Path) -> int:
