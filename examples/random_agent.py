@@ -4,8 +4,9 @@
     python examples/random_agent.py --width 224 --height 224 --dynamics pybullet
     python examples/random_agent.py --manifest manifests/flights-smoke.toml --steps 500
 
-Prints the episodes it flew and the steps per second (the env's step: the move, the
-collision test, the capture and the voxel map; the agent itself costs nothing).
+Prints the episodes it flew and the steps per second of wall time and of this process's
+CPU time (the env's step: the move, the collision test, the capture and the voxel map; the
+agent itself costs nothing).
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def main() -> None:
 
     obs, info = env.reset(seed=args.seed)
     episode_return, episodes = 0.0, []
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(args.steps):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
         episode_return += float(reward)
@@ -60,14 +61,15 @@ def main() -> None:
             episodes.append((info["end"], info["steps"], episode_return))
             obs, info = env.reset()
             episode_return = 0.0
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     env.close()
 
     for i, (end, steps, ret) in enumerate(episodes):
         print(f"episode {i}: {steps} steps, ended by {end}, return {ret:.0f}")  # noqa: T201
     print(  # noqa: T201
         f"{args.steps} steps at {args.width} x {args.height} ({args.dynamics}): "
-        f"{args.steps / dt:.1f} steps/s (resets included), "
+        f"{args.steps / dt:.1f} steps/s (resets included; {args.steps / dc:.1f} steps per "
+        "CPU s), "
         f"{np.mean([s for _, s, _ in episodes]) if episodes else 0:.1f} steps an episode"
     )
 

@@ -8,7 +8,8 @@ actions, resets included.
 ``--vectorization``: ``vector_entry_point`` (the batched
 :class:`~datafactory.env.vector.ExplorationVectorEnv`), ``sync`` (Gymnasium's
 ``SyncVectorEnv`` of single envs) or ``async`` (``AsyncVectorEnv``, one process per env).
-Prints one line per N: env steps (N per vector step) over the wall time of the loop.
+Prints one line per N: env steps (N per vector step) over the wall time of the loop, and
+over this process's CPU time (what other tenants of the machine bend less).
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ SMALL = {
 """The manifest flown without --manifest: examples/random_agent.py's small scene."""
 
 
-def measure(args: argparse.Namespace, num_envs: int) -> float:
-    """Env steps per second of ``num_envs`` flights over ``args.steps`` env steps."""
+def measure(args: argparse.Namespace, num_envs: int) -> tuple[float, float]:
+    """Env steps per second of wall time and per CPU second of this process (all its
+    threads; an ``async`` env's workers are other processes) of ``num_envs`` flights over
+    ``args.steps`` env steps."""
     if args.manifest:
         manifest: object = args.manifest
         flights: dict = {"dynamics": args.dynamics}
@@ -51,12 +54,12 @@ def measure(args: argparse.Namespace, num_envs: int) -> float:
     envs.reset(seed=args.seed)
     envs.step(envs.action_space.sample())  # warm: compiled kernels loaded, worlds built
     rounds = max(1, args.steps // num_envs)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for _ in range(rounds):
         envs.step(envs.action_space.sample())
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     envs.close()
-    return rounds * num_envs / dt
+    return rounds * num_envs / dt, rounds * num_envs / dc
 
 
 def main() -> None:
@@ -80,10 +83,11 @@ def main() -> None:
     ap.add_argument("--out", help="the scenes' folder (default: a cache folder)")
     args = ap.parse_args()
     for n in args.num_envs:
-        rate = measure(args, n)
+        rate, cpu_rate = measure(args, n)
         print(  # noqa: T201
             f"{args.vectorization} {args.dynamics} {args.width} x {args.height} "
-            f"num_envs={n} threads={args.threads}: {rate:.1f} steps/s"
+            f"num_envs={n} threads={args.threads}: {rate:.1f} steps/s, "
+            f"{cpu_rate:.1f} steps per CPU s"
         )
 
 

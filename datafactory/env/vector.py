@@ -169,8 +169,8 @@ def _autoreset_mode(mode: str | AutoresetMode) -> AutoresetMode:
 class ExplorationVectorEnv(VectorEnv):
     """``num_envs`` exploration flights in one process (the module doc). ``autoreset_mode``:
     Gymnasium's ``NEXT_STEP`` or ``SAME_STEP``; ``threads``: the batched captures' threads
-    (0 = numba's, one per core; 1, serial, by default: on 2 shared cores numba's threads
-    cost more than they give, 438 against 598 steps/s at 32 envs, measured); the other
+    (0 = numba's, one per core; 1, serial, by default: on 2 cores shared with other jobs
+    numba's threads gave from 0.6 to 1.3 times the serial rate at 32 envs); the other
     parameters are :class:`~datafactory.env.explore.ExplorationEnv`'s."""
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.NEXT_STEP}
