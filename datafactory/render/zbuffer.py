@@ -369,6 +369,8 @@ def _draw_views_parallel(
     verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf
 ):
     for g in prange(origins.shape[0]):
+        zbuf[g, :] = np.inf  # emptied here, a view at a time, while it is in cache
+        ids[g, :] = -1
         _draw_view(
             verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]
         )
@@ -377,6 +379,8 @@ def _draw_views_parallel(
 @njit(cache=True, nogil=True)
 def _draw_views_serial(verts, faces, origins, rot, dirs, w, h, fx, fy, cx, cy, zbuf, ids, cull, bf):
     for g in range(origins.shape[0]):
+        zbuf[g, :] = np.inf
+        ids[g, :] = -1
         _draw_view(
             verts, faces, origins[g], rot, dirs, w, h, fx, fy, cx, cy, zbuf[g], ids[g], cull, bf[g]
         )
@@ -406,16 +410,18 @@ def draw(
     buffers to draw into (reset here), instead of new ones. Arrays as :func:`_draw_view`
     takes them."""
     g, n = len(origins), width * height
+    drawn = bool(len(faces) and g)  # the kernels empty each view's buffers themselves
     if out is None:
-        zbuf = np.full((g, n), np.inf)
-        ids = np.full((g, n), -1, np.int64)
+        zbuf = np.empty((g, n)) if drawn else np.full((g, n), np.inf)
+        ids = np.empty((g, n), np.int64) if drawn else np.full((g, n), -1, np.int64)
     else:
         zbuf, ids = out
         assert zbuf.shape == ids.shape == (g, n) and zbuf.dtype == np.float64
         assert ids.dtype == np.int64 and zbuf.flags.c_contiguous and ids.flags.c_contiguous
-        zbuf.fill(np.inf)
-        ids.fill(-1)
-    if len(faces) and g:
+        if not drawn:
+            zbuf.fill(np.inf)
+            ids.fill(-1)
+    if drawn:
         fx, fy, cx, cy = (float(v) for v in k)
         fn = _draw_views_serial
         if threads != 1 and g > 1:

@@ -77,23 +77,21 @@ def _cover_view(  # noqa: PLR0913, C901
     :func:`~datafactory.render.zbuffer._draw_view` takes them."""
     nv = verts.shape[0]
     rel = np.empty((nv, 3))
-    cam_z = np.empty(nv)
-    pu = np.empty(nv)  # projected pixel coordinates, where z > NEAR_M
-    pv = np.empty(nv)
-    cam_x = np.empty(nv)
-    cam_y = np.empty(nv)
+    # per vertex, side by side for the triangle loop's gathers: projected pixel
+    # coordinates (where z > NEAR_M) and the camera-frame depth
+    puvz = np.empty((nv, 3))
     for i in range(nv):
         x = verts[i, 0] - origin[0]
         y = verts[i, 1] - origin[1]
         z = verts[i, 2] - origin[2]
         rel[i, 0], rel[i, 1], rel[i, 2] = x, y, z
-        c0 = x * rot[0, 0] + y * rot[1, 0] + z * rot[2, 0]
-        c1 = x * rot[0, 1] + y * rot[1, 1] + z * rot[2, 1]
         c2 = x * rot[0, 2] + y * rot[1, 2] + z * rot[2, 2]
-        cam_x[i], cam_y[i], cam_z[i] = c0, c1, c2
+        puvz[i, 2] = c2
         if c2 > NEAR_M:
-            pu[i] = fx * c0 / c2 + cx
-            pv[i] = fy * c1 / c2 + cy
+            c0 = x * rot[0, 0] + y * rot[1, 0] + z * rot[2, 0]
+            c1 = x * rot[0, 1] + y * rot[1, 1] + z * rot[2, 1]
+            puvz[i, 0] = fx * c0 / c2 + cx
+            puvz[i, 1] = fy * c1 / c2 + cy
     xmax_img = width - 1.0
     ymax_img = height - 1.0
     q_norm = np.sqrt(
@@ -105,12 +103,14 @@ def _cover_view(  # noqa: PLR0913, C901
     vs = np.empty(6)
     for f in range(faces.shape[0]):
         ia, ib, ic = faces[f, 0], faces[f, 1], faces[f, 2]
-        za, zb, zc = cam_z[ia], cam_z[ib], cam_z[ic]
+        za, zb, zc = puvz[ia, 2], puvz[ib, 2], puvz[ic, 2]
         if za > NEAR_M and zb > NEAR_M and zc > NEAR_M:
-            umin = min(pu[ia], pu[ib], pu[ic])
-            umax = max(pu[ia], pu[ib], pu[ic])
-            vmin = min(pv[ia], pv[ib], pv[ic])
-            vmax = max(pv[ia], pv[ib], pv[ic])
+            ua, ub, uc = puvz[ia, 0], puvz[ib, 0], puvz[ic, 0]
+            va, vb, vc = puvz[ia, 1], puvz[ib, 1], puvz[ic, 1]
+            umin = min(ua, ub, uc)
+            umax = max(ua, ub, uc)
+            vmin = min(va, vb, vc)
+            vmax = max(va, vb, vc)
         elif za <= NEAR_M and zb <= NEAR_M and zc <= NEAR_M:
             continue
         else:  # the projected box of the part in front of the near plane
@@ -118,15 +118,22 @@ def _cover_view(  # noqa: PLR0913, C901
             for e in range(3):
                 ip = ia if e == 0 else (ib if e == 1 else ic)
                 iq = ib if e == 0 else (ic if e == 1 else ia)
-                zp, zq = cam_z[ip], cam_z[iq]
+                zp, zq = puvz[ip, 2], puvz[iq, 2]
                 if zp > NEAR_M:
-                    us[m] = pu[ip]
-                    vs[m] = pv[ip]
+                    us[m] = puvz[ip, 0]
+                    vs[m] = puvz[ip, 1]
                     m += 1
                 if (zp > NEAR_M) != (zq > NEAR_M):
                     s = (NEAR_M - zp) / (zq - zp)
-                    px = cam_x[ip] + s * (cam_x[iq] - cam_x[ip])
-                    py = cam_y[ip] + s * (cam_y[iq] - cam_y[ip])
+                    # the camera frame's x and y of both ends, as the vertex pass has them
+                    xp, yp, zp_ = rel[ip, 0], rel[ip, 1], rel[ip, 2]
+                    xq, yq, zq_ = rel[iq, 0], rel[iq, 1], rel[iq, 2]
+                    cxp = xp * rot[0, 0] + yp * rot[1, 0] + zp_ * rot[2, 0]
+                    cyp = xp * rot[0, 1] + yp * rot[1, 1] + zp_ * rot[2, 1]
+                    cxq = xq * rot[0, 0] + yq * rot[1, 0] + zq_ * rot[2, 0]
+                    cyq = xq * rot[0, 1] + yq * rot[1, 1] + zq_ * rot[2, 1]
+                    px = cxp + s * (cxq - cxp)
+                    py = cyp + s * (cyq - cyp)
                     us[m] = fx * px / NEAR_M + cx
                     vs[m] = fy * py / NEAR_M + cy
                     m += 1
