@@ -16,7 +16,7 @@ from datafactory.experiments import runner
 from datafactory.experiments.figures import flight_rows, pooled_flights
 from datafactory.experiments.plan import make_plan, to_toml
 from datafactory.experiments.recipe import RecipeError, load_recipe, recipe_from_dict
-from datafactory.experiments.render import load_page_inputs, render_page
+from datafactory.experiments.render import flights_tables, load_page_inputs, render_page
 from datafactory.manifest import load_manifest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -247,8 +247,13 @@ def test_a_flights_recipe_flies_derived_manifests_and_pools_the_seeds(tmp_path, 
     dyn = res["flights"]["pooled"]["dynamics_ratios"]
     assert [d["surface_seen"] for d in dyn] == [0.5, 0.5]
     page = render_page("# B", [(recipe, res, "")])
-    assert "| kinematic | 3d | teacher | 11.00 ± 1.00 | 12.00 ± 1.00 | **11.50** | 2 / 4 |" in page
-    assert "| kinematic | 3d | teacher / nbv | 50.0% |" in page
+    # the page: one row per policy, one column per (mode, dynamics); the ratios likewise
+    assert "| teacher | 11.5%, 2 of 4 |" in page
+    assert "| teacher / nbv | 50.0% (" in page
+    assert "Each seed's figures: `recipes/fl/results.json`." in page
+    # the docs' full table keeps each seed's figures
+    full = "\n".join(flights_tables(res["flights"], recipe.flights))
+    assert "| kinematic | 3d | teacher | 11.00 ± 1.00 | 12.00 ± 1.00 | **11.50** | 2 / 4 |" in full
 
 
 def test_flight_rows_read_what_fly_writes():

@@ -130,31 +130,76 @@ def flights_tables(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
             )
             + " |"
         )
+    return out + ratio_tables(flights, spec)
+
+
+def ratio_tables(flights: dict, spec: FlightsSpec | None = None) -> list[str]:
+    """The pooled ratios of a flights recipe, one row per pair and one column per (mode,
+    dynamics): its ``pooled`` pairs (a's pooled surface seen over b's, and a's lead in
+    pooled std), then pybullet over kinematic per policy; each table led by a blank line."""
+    pooled = _pooled(flights, spec)
+    out: list[str] = []
     ratios = pooled["ratios"]
     if ratios:
-        out += ["", "Pooled over the seeds (sum of the per-seed means, a over b):", ""]
+        cols = _mode_dyn_columns([(r["mode"], r["dynamics"]) for r in ratios], spec)
+        cell = {(r["a"], r["b"], r["mode"], r["dynamics"]): r for r in ratios}
+        pairs = list(dict.fromkeys((r["a"], r["b"]) for r in ratios))
         out += [
-            "| dynamics | mode | a / b | surface seen | a's lead, pooled std |",
-            "|---|---|---|---:|---:|",
+            "",
+            "Pooled over the seeds (sum of the per-seed means, a over b; a's lead in pooled std):",
+            "",
         ]
-        out += [
-            f"| {r['dynamics']} | {r['mode']} | {r['a']} / {r['b']} | {_pct(r['ratio'])} "
-            f"| {_num(r.get('margin_pooled_std'), '+.2f')} |"
-            for r in ratios
-        ]
+        out += ["| a / b | " + " | ".join(f"{m.upper()} {d}" for m, d in cols) + " |"]
+        out += ["|---|" + "---:|" * len(cols)]
+        for a, b in pairs:
+            cells = []
+            for m, d in cols:
+                r = cell.get((a, b, m, d))
+                cells.append(
+                    "-"
+                    if r is None
+                    else f"{_pct(r['ratio'])} ({_num(r.get('margin_pooled_std'), '+.2f')})"
+                )
+            out.append(f"| {a} / {b} | " + " | ".join(cells) + " |")
     dyn = pooled["dynamics_ratios"]
     if dyn:
-        out += ["", "pybullet over kinematic, pooled over the seeds:", ""]
+        modes = list(dict.fromkeys(r["mode"] for r in dyn))
+        if spec is not None:
+            modes = [m for m in spec.modes if m in modes]
+        cell2 = {(r["policy"], r["mode"]): r for r in dyn}
+        pols = list(dict.fromkeys(r["policy"] for r in dyn))
+        if spec is not None:
+            pols = sorted(pols, key=lambda x: _order(pols, spec.policies)[x])
         out += [
-            "| mode | policy | surface seen | mean steps | median step s |",
-            "|---|---|---:|---:|---:|",
+            "",
+            "pybullet over kinematic, pooled over the seeds (surface seen / mean steps / median step s):",
+            "",
         ]
-        out += [
-            f"| {r['mode']} | {r['policy']} | {_pct(r['surface_seen'])} | {_pct(r['steps'])} "
-            f"| {_pct(r['step_s'])} |"
-            for r in dyn
-        ]
+        out += ["| policy | " + " | ".join(m.upper() for m in modes) + " |"]
+        out += ["|---|" + "---:|" * len(modes)]
+        for pol in pols:
+            cells = []
+            for m in modes:
+                r = cell2.get((pol, m))
+                cells.append(
+                    "-"
+                    if r is None
+                    else f"{_pct(r['surface_seen'])} / {_pct(r['steps'])} / {_pct(r['step_s'])}"
+                )
+            out.append(f"| {pol} | " + " | ".join(cells) + " |")
     return out
+
+
+def _mode_dyn_columns(
+    seen: list[tuple[str, str]], spec: FlightsSpec | None
+) -> list[tuple[str, str]]:
+    """The (mode, dynamics) columns of ``seen``, in the recipe's order of modes, then dynamics."""
+    uniq = list(dict.fromkeys(seen))
+    if spec is None:
+        return uniq
+    mr = _order([m for m, _ in uniq], [*spec.modes])
+    dr = _order([d for _, d in uniq], [*spec.dynamics])
+    return sorted(uniq, key=lambda c: (mr[c[0]], dr[c[1]]))
 
 
 def flight_table(t: dict) -> list[str]:
@@ -183,7 +228,9 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
         if res.get("figures"):
             out += [*figures_table(res["figures"], [f.key for f in recipe.figure]), ""]
         if res.get("flights"):
-            out += [*flights_tables(res["flights"], recipe.flights), ""]
+            fl = res["flights"]
+            out += [*compact_flights_table(fl, recipe.flights), *ratio_tables(fl, recipe.flights)]
+            out += ["", f"Each seed's figures: `recipes/{recipe.name}/{RESULTS_FILE}`.", ""]
         for t in res.get("flight_tables", []):
             out += [*flight_table(t), ""]
     elif recipe.recorded is not None:
@@ -203,8 +250,8 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
         out += ["*Not yet run: no figures.*", ""]
     if r.summary:
         out += [r.summary.strip(), ""]
-    if notes.strip():
-        out += [notes.strip(), ""]
+    if notes.strip():  # the page stays short: the notes are read where they live
+        out += [f"Notes on these figures: `recipes/{recipe.name}/{NOTES_FILE}`.", ""]
     return out
 
 
