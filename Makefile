@@ -24,7 +24,7 @@ $(STAMP): pyproject.toml
 	@$(PY) -c 'import sys; assert sys.version_info[:2] == (3, 11), sys.version' 2>/dev/null || { echo "need Python 3.11 (python3.11 on PATH, or make PY=/path/to/python3.11)"; exit 1; }
 	[ -x $(BIN)/python ] || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev,train]'
+	$(BIN)/python -m pip install -q -e '.[dev,train,rl]'
 	$(BIN)/python -c 'from datafactory.render import prepare_backend; prepare_backend("raster"); from datafactory.flights.scene import warm_up; warm_up()'  # compile the numba kernels once
 	touch $(STAMP)
 
