@@ -407,7 +407,7 @@ def _warm_worker() -> int:
 
     import datafactory.labels.paint_fast  # noqa: F401
     import datafactory.pipeline  # noqa: F401
-    from datafactory.render.zbuffer import warm_up
+    from datafactory.render.raster import warm_up
 
     warm_up()  # load (or compile) the z-buffer's kernels outside the clock
     return 0

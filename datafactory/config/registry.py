@@ -62,7 +62,7 @@ BACKENDS: Registry[Any] = Registry(
 """``[render] backend`` -> the renderer class (:class:`datafactory.render.base.Renderer`)."""
 
 WARM_UP: Registry[Any] = Registry(
-    {"raster": "datafactory.render.zbuffer:warm_up"}  # numba kernels: compiled once, cached
+    {"raster": "datafactory.render.raster:warm_up"}  # numba kernels: compiled once, cached
 )
 """Backends with compiled kernels -> the function that loads them (compiling them the first
 time on a machine, ~10 s, then cached on disk)."""

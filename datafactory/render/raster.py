@@ -27,6 +27,7 @@ import threading
 import numpy as np
 
 from datafactory.camera import Intrinsics, Pose
+from datafactory.render import zbuffer, zcover
 from datafactory.render.base import Frame, Hits, PaintOverlay, RayCaster, Views, paint_wins
 from datafactory.render.raycast import BVH_BYTES_PER_TRIANGLE, RaycastOverlay, RaycastRenderer
 from datafactory.render.shading import (
@@ -52,6 +53,14 @@ side is drawn)."""
 RASTER_BYTES_PER_TRIANGLE = 24 + 24 // 2 + 8
 """The z-buffer's own copies: int64 faces, float64 vertices (about half a vertex per
 triangle in a closed mesh) and the closed-solid part of every triangle."""
+
+
+def warm_up() -> None:
+    """Load (or compile, the first time on a machine) the raster backend's kernels: the
+    z-buffer's and the paint cover's, which builds on them (``[render] backend = "raster"``'s
+    entry in :data:`datafactory.config.registry.WARM_UP`)."""
+    zbuffer.warm_up()
+    zcover.warm_up()
 
 
 def _as_f32_f64(a: np.ndarray) -> F64:

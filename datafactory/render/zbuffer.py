@@ -460,9 +460,6 @@ def warm_up() -> None:
         k = (1.0, 1.0, 0.5, 0.5)  # a paint overlay's int32 faces (RasterOverlay.draw_t)
         draw(verts, faces.astype(np.int32), origins, np.eye(3), dirs, 2, 2, k, threads)
     resolve(verts, faces, np.zeros(3), dirs, ids[0])
-    from datafactory.render import zcover  # it builds on this module's kernels
-
-    zcover.warm_up()
 
 
 def closed_solids(
