@@ -32,6 +32,7 @@ every depth is clipped to [depth_min_m, depth_max_m].
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -92,21 +93,10 @@ SIZES: dict[str, NetSize] = {
         pixel_wh=(56, 56),
         encoder="efficientnet-lite0",
     ),  # lite-half with the pretrained depth net: only the encoder differs
-    "efficientnet-lite0-112-rgb": NetSize(
-        "efficientnet-lite0-112-rgb",
-        (112, 112),
-        (32, 32, 64, 64, 128),
-        (128, 32),
-        7,
-        0,
-        0,
-        (0, 0, 0, 0),
-        decoder_width=1.0,
-        pixel_wh=(56, 56),
-        encoder="efficientnet-lite0",
-        pixel_rgb=True,
-    ),  # efficientnet-lite0-112 (the same depth net), its pixel net reading the encoder too
 }
+SIZES["efficientnet-lite0-112-rgb"] = replace(
+    SIZES["efficientnet-lite0-112"], name="efficientnet-lite0-112-rgb", pixel_rgb=True
+)  # efficientnet-lite0-112 (the same depth net), its pixel net reading the encoder too
 
 
 def as_input(x: Tensor, device: torch.device | str) -> Tensor:
