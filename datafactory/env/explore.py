@@ -264,25 +264,8 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         blocked = bool(self.blocked_action and a[4] >= 0.5)
         cmd = Command(a[0:2].copy(), a[2:4].copy(), blocked=blocked)
         r = sim.step(blocked_rule(cmd, sim.obs, self.man.flights, sim.turning))
-        info: dict[str, Any] = {
-            "end": r.end,
-            "steps": sim.steps,
-            "new_voxels": r.new_voxels,
-            "new_surface": r.new_surface,
-            "new_painted": r.new_painted,
-            "bbox": r.bbox,
-            "contact": r.contact,
-            "blocked": blocked,
-            "physics_steps": sim.physics_steps,
-            "surface_seen_pct": sim.vmap.surface_seen_pct,
-        }
-        if r.end is not None:
-            summary = sim.flight("env").summary
-            info["metrics"] = {k: v for k, v in summary.items() if k not in UNTIMED}
-            sim.close()
-        terminated = r.end in TERMINATING
-        truncated = r.end is not None and not terminated
-        return self._obs(), REWARDS[self.reward_name](r), terminated, truncated, info
+        reward, terminated, truncated, info = step_outcome(sim, r, blocked, self.reward_name)
+        return self._obs(), reward, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:  # rgb_array only
         if self.render_mode is None or self.sim is None or self.sim.obs is None:
@@ -293,3 +276,30 @@ class ExplorationEnv(gym.Env[dict, np.ndarray]):
         if self.sim is not None:
             self.sim.close()
             self.sim = None
+
+
+def step_outcome(
+    sim: FlightSim, r: StepResult, blocked: bool, reward_name: str
+) -> tuple[float, bool, bool, dict[str, Any]]:
+    """What a Gymnasium step returns but the observation, from ``sim`` after its step ``r``: the reward, whether
+    the episode terminated or was truncated, and the info (the flight's metrics at its end,
+    where the flight is closed). The single and the vectorised env share it."""
+    info: dict[str, Any] = {
+        "end": r.end,
+        "steps": sim.steps,
+        "new_voxels": r.new_voxels,
+        "new_surface": r.new_surface,
+        "new_painted": r.new_painted,
+        "bbox": r.bbox,
+        "contact": r.contact,
+        "blocked": blocked,
+        "physics_steps": sim.physics_steps,
+        "surface_seen_pct": sim.vmap.surface_seen_pct,
+    }
+    if r.end is not None:
+        summary = sim.flight("env").summary
+        info["metrics"] = {k: v for k, v in summary.items() if k not in UNTIMED}
+        sim.close()
+    terminated = r.end in TERMINATING
+    truncated = r.end is not None and not terminated
+    return REWARDS[reward_name](r), terminated, truncated, info

@@ -37,7 +37,7 @@ from gymnasium.vector.utils import batch_space
 
 from datafactory.camera import Intrinsics, Pose
 from datafactory.env.batch import integrate_many, render_many
-from datafactory.env.explore import REWARDS, TERMINATING, UNTIMED, ExplorationEnv, body_state
+from datafactory.env.explore import ExplorationEnv, body_state, step_outcome
 from datafactory.flights.dynamics import Dynamics, Move
 from datafactory.flights.fly import FlightSim, blocked_rule
 from datafactory.flights.motion import Collider, Command, next_pose
@@ -314,26 +314,7 @@ class ExplorationVectorEnv(VectorEnv):
         :meth:`ExplorationEnv.step` returns but the observation."""
         sim = self.sims[i]
         assert sim is not None
-        r = sim.step(cmd)
-        info: dict[str, Any] = {
-            "end": r.end,
-            "steps": sim.steps,
-            "new_voxels": r.new_voxels,
-            "new_surface": r.new_surface,
-            "new_painted": r.new_painted,
-            "bbox": r.bbox,
-            "contact": r.contact,
-            "blocked": blocked,
-            "physics_steps": sim.physics_steps,
-            "surface_seen_pct": sim.vmap.surface_seen_pct,
-        }
-        if r.end is not None:
-            summary = sim.flight("env").summary
-            info["metrics"] = {k: v for k, v in summary.items() if k not in UNTIMED}
-            sim.close()
-        terminated = r.end in TERMINATING
-        truncated = r.end is not None and not terminated
-        return REWARDS[self.single.reward_name](r), terminated, truncated, info
+        return step_outcome(sim, sim.step(cmd), blocked, self.single.reward_name)
 
     def step(
         self, actions: np.ndarray
