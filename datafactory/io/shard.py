@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import zarr
 
 from datafactory.errors import ShardError
+from datafactory.io import zarrfiles
 from datafactory.io.atomic import replace_dir, tmp_name, write_json
 from datafactory.io.location import Location, is_remote, remove_tree, zarr_store
 from datafactory.io.schema import spec
@@ -84,7 +86,9 @@ def write_shard(
 
     The group is written under a temporary name and renamed (on an object store: in
     place, see :mod:`datafactory.io.location`); the manifest (with a checksum per
-    array), the completion marker, is written last and atomically.
+    array), the completion marker, is written last and atomically. A local shard's files
+    are written by :mod:`~datafactory.io.zarrfiles` (zarr's own bytes, without its
+    per-array overhead), a remote one's by zarr.
     """
     specs = {name: spec(name) for name in arrays}
     shards_dir.mkdir(parents=True, exist_ok=True)
@@ -96,30 +100,23 @@ def write_shard(
         tmp = final
     else:
         tmp = tmp_name(final)
-    group = zarr.open_group(
-        store=zarr_store(tmp, read_only=False),
-        mode="w",
-        zarr_format=3,
-        attributes={"datafactory_shard_format": SHARD_FORMAT, **(attrs or {})},
-    )
-    entries = {}
+    group_attrs = {"datafactory_shard_format": SHARD_FORMAT, **(attrs or {})}
+    layouts = {}
     for name in sorted(arrays):
         arr = np.asarray(arrays[name])
         chunks = _chunks(arr)
         sp = specs[name]
-        group.create_array(
-            name,
-            data=arr,
-            chunks=chunks,
-            shards=_sharding(arr, chunks),
-            dimension_names=sp.dims if len(sp.dims) == arr.ndim else None,
-            attributes=sp.attrs(),
-        )
-        entries[name] = {
-            "shape": list(arr.shape),
-            "dtype": arr.dtype.str,
-            "checksum": array_checksum(arr),
-        }
+        dims = sp.dims if len(sp.dims) == arr.ndim else None
+        layouts[name] = (arr, chunks, _sharding(arr, chunks), dims, sp.attrs())
+    plans = None if is_remote(tmp) else _fast_plans(layouts)
+    if plans is not None:
+        zarrfiles.write_group(Path(str(tmp)), group_attrs, plans)
+    else:
+        write_group_reference(tmp, group_attrs, layouts)
+    entries = {
+        name: {"shape": list(arr.shape), "dtype": arr.dtype.str, "checksum": array_checksum(arr)}
+        for name, (arr, *_) in layouts.items()
+    }
     if not is_remote(final) and not is_remote(tmp):
         replace_dir(tmp, final)
     record = {
@@ -131,6 +128,34 @@ def write_shard(
     }
     write_json(manifest_path, record)
     return record
+
+
+def _fast_plans(layouts: dict) -> list[tuple[np.ndarray, zarrfiles.ArrayFiles]] | None:
+    """Every array with its :mod:`~datafactory.io.zarrfiles` plan, or None if one has a
+    layout that module does not write (then zarr writes the whole shard)."""
+    plans = []
+    for name, (arr, chunks, shards, dims, attrs) in layouts.items():
+        f = zarrfiles.plan_array(name, arr, chunks, shards, dims, attrs)
+        if f is None:
+            return None
+        plans.append((arr, f))
+    return plans
+
+
+def write_group_reference(path: Location, group_attrs: dict, layouts: dict) -> None:
+    """The shard's group written by zarr itself (``layouts``: name -> (array, chunks,
+    shards, dimension names, attributes)); :mod:`~datafactory.io.zarrfiles` writes the
+    same files faster, for local shards."""
+    group = zarr.open_group(
+        store=zarr_store(path, read_only=False),
+        mode="w",
+        zarr_format=3,
+        attributes=group_attrs,
+    )
+    for name, (arr, chunks, shards, dims, attrs) in layouts.items():
+        group.create_array(
+            name, data=arr, chunks=chunks, shards=shards, dimension_names=dims, attributes=attrs
+        )
 
 
 def read_manifest(manifest_path: Location) -> dict | None:
