@@ -13,7 +13,7 @@ import hashlib
 import logging
 import os
 import queue
-import time
+import threading
 import traceback
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -46,6 +46,9 @@ garbage collector going over ~270,000 objects) cost ~0.5 s of CPU, and on a load
 machine (load 10-17 on 2 cores) that ran past the nanny's own allowance (4 s, fixed in
 ``SpecCluster``), so the nanny killed workers that were only exiting. :func:`cluster_client`
 also freezes the workers' heaps first (``gc.freeze``), which cuts that teardown to ~0.06 s."""
+
+POLL_S = 0.05
+"""How often the driver drains progress events while no shard ends."""
 
 SHARD_RETRIES = 2
 """Extra tries for a shard whose task raised an unexpected error (a flaky disk, say).
@@ -414,12 +417,19 @@ def _map_shards(
     records: list[dict] = []
     failures: list[tuple[int, BaseException | str]] = []
     ac = as_completed(list(futures), loop=client.loop)
+    # Woken when a task ends rather than only every POLL_S: a 50 ms sleep cost a run of
+    # ~1 s half of that on average after its last shard. Registered after as_completed's
+    # own tracking, so that its queue holds a future by the time this wakes.
+    ended = threading.Event()
+    for fut in futures:
+        fut.add_done_callback(lambda _: ended.set())
     try:
         while not ac.is_empty():
+            ended.clear()  # before looking: a task that ends after this wakes the wait
             batch = ac.next_batch(block=False)
             if not batch:
                 drain()
-                time.sleep(0.05)
+                ended.wait(POLL_S)
                 continue
             for fut in batch:
                 sid = futures[fut]
