@@ -37,6 +37,13 @@ DASK_OVERRIDES = {
     # None removes the variable (see dask.yaml, which says the same for CLI workers).
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
+NO_DASHBOARD_OVERRIDES = {
+    # The statistical profiler (every 10 ms, on the worker's event loop, holding the GIL
+    # while it walks the task's stack) feeds only the dashboard's profile page: without a
+    # dashboard it cost ~1 ms of CPU a sample (25.6-26.2 against 26.7-27.1 ms on 2
+    # workers, bench workload) and ~4% of a run's wall time.
+    "distributed.worker.profile.enabled": False,
+}
 
 WORKER_EXIT_S = 60.0
 """How long a worker process of a local cluster may take to exit once the cluster stops
@@ -226,7 +233,8 @@ def cluster_client(
 def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
     """A LocalCluster of ``n_workers`` single-threaded worker processes, no dashboard.
 
-    Its workers run without the nanny's MALLOC_TRIM_THRESHOLD_ (see ``DASK_OVERRIDES``).
+    Its workers run without the nanny's MALLOC_TRIM_THRESHOLD_ (see ``DASK_OVERRIDES``),
+    and without Dask's task profiler unless there is a dashboard to show it.
     Dask logs at the level of the root logger (:func:`dask_logs`). On a clean exit every
     worker process has ended, each given ``WORKER_EXIT_S`` to exit by itself.
     """
@@ -239,7 +247,9 @@ def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
         with dask_logs(level):
             # Each nanny reads its pre-spawn environment once, when it is made; a worker it
             # restarts gets the same.
-            with dask.config.set(DASK_OVERRIDES):
+            with dask.config.set(
+                {**DASK_OVERRIDES, **({} if dashboard else NO_DASHBOARD_OVERRIDES)}
+            ):
                 # Without a dashboard the scheduler still serves health routes over HTTP, on
                 # port 8787 unless told otherwise: a free loopback port, so nothing warns.
                 http = {} if dashboard else {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
