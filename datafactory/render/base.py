@@ -111,8 +111,12 @@ class Views:
         return pixel_rays(self.intr).reshape(-1, 3) @ self.R.T
 
     def take(self, rows: slice) -> Views:
-        """The views ``rows`` of these."""
-        return Views(self.intr, self.R, self.origins[rows])
+        """The views ``rows`` of these (sharing their ray directions once computed: the
+        same camera and rotation, so the same table, and ~0.1 ms a 224x224 table)."""
+        part = Views(self.intr, self.R, self.origins[rows])
+        if "dirs" in self.__dict__:  # where cached_property keeps it
+            part.__dict__["dirs"] = self.__dict__["dirs"]
+        return part
 
 
 def paint_wins(t_m: F32, t_paint_m: F32, tol_m: float, tol_rel: float) -> Bool:
