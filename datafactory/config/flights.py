@@ -103,6 +103,14 @@ class FlightsSection(BaseModel):
     model's move, which must keep clear of every surface point of the depth it reads
     (not only the one at its Goto pixel): a table top just above the ray, a door frame
     beside it. 0: the labeller's one-pixel rule alone."""
+    model_safety: Literal["none", "collider"] = "none"
+    """A safety layer between a ``model:`` pilot and the drone. ``collider``: the flight's
+    one collision rule (:func:`~datafactory.flights.dynamics.flight_collider`: the swept
+    body against the mesh and the objects' boxes, what the teacher, ``nbv`` and
+    ``forward`` test their moves with) vetoes a move, after the model's own check; the
+    model then flies to its deepest pixel where that passes both, and is blocked where it
+    does not. The model still reads the RGB alone: the layer says where not to go, the
+    model where to go (the paper's related work keeps the two apart). ``none``: no layer."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
     degrees (a quarter turn toward the freer side) explored more than 180 (back where the

@@ -140,14 +140,6 @@ class DepthCheck:
             return False
         return sweep_clear(depth_m, intr, pose.R.T @ u, self.step_m, self.radius_m)
 
-    def fallback(self, depth_m: F32, intr: Intrinsics, pose: Pose) -> Command:
-        """The deepest pixel (of the centre row in 2D) as Goto and Lookat; blocked where
-        that move fails the check too."""
-        cmd = deepest(depth_m, intr, self.level)
-        assert cmd.goto_px is not None
-        ok = self.clear(depth_m, cmd.goto_px, intr, pose)
-        return Command(cmd.goto_px, cmd.lookat_px, blocked=not ok)
-
 
 def deepest(depth_m: F32, intr: Intrinsics, level: bool) -> Command:
     """Goto and Lookat at the deepest pixel (of the centre row with ``level``, the 2D
@@ -165,13 +157,25 @@ class ModelPilot:
     With ``check`` (``[flights] model_checks_moves``) the model tests its Goto on the
     depth it reads itself (:meth:`ModelPolicy.depth_m`: for ``model:``, its depth net's
     prediction from the RGB, so the flight stays RGB-only), as ``forward`` tests its
-    centre pixel on the depth camera's: where the move fails the labeller's rule it flies
-    to its deepest predicted pixel instead, and is blocked where that fails too."""
+    centre pixel on the depth camera's; with ``safety`` (``[flights] model_safety``) the
+    flight's own collision rule vetoes the move too (:class:`MoveCheck`). Where the move
+    fails, the model flies to its deepest predicted pixel instead, and is blocked where
+    that fails too."""
 
     def __init__(
-        self, policy: ModelPolicy, check: DepthCheck | None = None, best_candidate: bool = False
+        self,
+        policy: ModelPolicy,
+        check: DepthCheck | None = None,
+        best_candidate: bool = False,
+        safety: MoveCheck | None = None,
     ) -> None:
         self.policy, self.check, self.best = policy, check, best_candidate
+        self.safety = safety
+
+    def _clear(self, depth_m: F32, px: np.ndarray, obs: Observation, pose: Pose) -> bool:
+        if self.check is not None and not self.check.clear(depth_m, px, obs.intr, pose):
+            return False
+        return self.safety is None or not self.safety.ends_flight(pose, Command.pixels(px, px))
 
     def command(self, obs: Observation) -> Command:
         goto, lookat = self.policy.act(obs)
@@ -179,16 +183,21 @@ class ModelPilot:
             goto = self.policy.best_candidate(obs)
         goto = np.asarray(goto, np.float32)
         cmd = Command(goto, np.asarray(lookat, np.float32), blocked=self.policy.blocked(obs))
-        if self.check is None and not cmd.blocked:
+        if self.check is None and self.safety is None and not cmd.blocked:
             return cmd
         depth = np.asarray(self.policy.depth_m(obs), np.float32)
         if cmd.blocked:  # the turn picks its side on the depth the model reads
             return replace(cmd, depth_m=depth)
-        assert self.check is not None
         pose = Pose(obs.pose)
-        if self.check.clear(depth, goto, obs.intr, pose):
+        if self._clear(depth, goto, obs, pose):
             return cmd
-        return replace(self.check.fallback(depth, obs.intr, pose), depth_m=depth)
+        level = (
+            self.check.level if self.check is not None else bool(self.safety and self.safety.level)
+        )
+        fb = deepest(depth, obs.intr, level)
+        assert fb.goto_px is not None
+        ok = self._clear(depth, fb.goto_px, obs, pose)
+        return Command(fb.goto_px, fb.lookat_px, blocked=not ok, depth_m=depth)
 
 
 # -- built-in policies ------------------------------------------------------------------
@@ -663,7 +672,10 @@ def make_policy(
                 f'policy {name!r}: [flights] model_goto = "best_candidate" needs a model '
                 "trained with [train] candidate_weight > 0; this one has no candidate head"
             )
-        return ModelPilot(model, check, best)
+        safety = None
+        if man.flights.model_safety == "collider":
+            safety = MoveCheck(renderer, _intr(man), man.flights, man.camera.fov_deg, mode == "2d")
+        return ModelPilot(model, check, best, safety)
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode, parts)

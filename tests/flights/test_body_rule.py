@@ -106,3 +106,61 @@ def test_a_kinematic_flight_sweeps_a_point():
     assert sweep_radius_m(FlightsSection(dynamics="pybullet", drone_radius_m=0.3)) == (
         pytest.approx(0.3 + CRAZYFLIE.tracking_bound_m)
     )
+
+
+class _BlindModel:
+    """A fake model pilot's network: Goto and Lookat at the centre pixel, and a predicted
+    depth that shows nothing near (a model whose own check never fires)."""
+
+    has_candidate_head = False
+
+    def act(self, obs):
+        c = np.array([obs.intr.cx, obs.intr.cy], np.float32)
+        return c, c.copy()
+
+    def blocked(self, obs):
+        return False
+
+    def depth_m(self, obs):
+        return np.full(obs.depth_m.shape, 20.0, np.float32)
+
+
+@pytest.mark.parametrize("dynamics", ["kinematic", "pybullet"])
+def test_the_safety_layer_vetoes_every_move_the_flights_rule_refuses(
+    plan_of, dynamics, monkeypatch
+):
+    """``[flights] model_safety = "collider"``: a model pilot's every move passes the
+    flight's own rule (the one the teacher, nbv and forward test with), so a model that
+    sees nothing near never crashes; without the layer the same model crashes."""
+    import datafactory.flights.policies as pol
+
+    monkeypatch.setattr(pol, "load_model", lambda name: _BlindModel())
+    ends = {}
+    for safety in ("collider", "none"):
+        plan = plan_of(
+            dynamics=dynamics,
+            max_steps=12,
+            stall_voxels=0,
+            model_checks_moves=True,
+            model_safety=safety,
+        )
+        fc = plan.manifest.flights
+        ends[safety] = []
+        for i in range(3):
+            sim = FlightSim(plan, "3d", i)
+            pilot = _pilot(plan, sim, "model:/blind.pt")
+            assert isinstance(pilot, pol.ModelPilot)
+            assert (pilot.safety is not None) is (safety == "collider")
+            try:
+                obs = sim.reset()[0]
+                while sim.end is None:
+                    cmd = blocked_rule(pilot.command(obs), obs, fc, sim.turning)
+                    if safety == "collider" and cmd.goto_px is not None:
+                        nxt = next_pose(sim.pose, cmd, sim.intr, fc.step_m, 90.0, False)
+                        assert not sim.collider.ends_flight(*sim.collider.check(sim.pose.t, nxt.t))
+                    obs = sim.step(cmd).obs
+                ends[safety].append(sim.end)
+            finally:
+                sim.close()
+    assert not set(ends["collider"]) & {"bbox", "contact"}, ends
+    assert set(ends["none"]) & {"bbox", "contact"}, ends
