@@ -112,7 +112,7 @@ def write_shard(
     if plans is not None:
         zarrfiles.write_group(Path(str(tmp)), group_attrs, plans)
     else:
-        write_group_reference(tmp, group_attrs, layouts)
+        write_group_zarr(tmp, group_attrs, layouts)
     entries = {
         name: {"shape": list(arr.shape), "dtype": arr.dtype.str, "checksum": array_checksum(arr)}
         for name, (arr, *_) in layouts.items()
@@ -142,7 +142,7 @@ def _fast_plans(layouts: dict) -> list[tuple[np.ndarray, zarrfiles.ArrayFiles]] 
     return plans
 
 
-def write_group_reference(path: Location, group_attrs: dict, layouts: dict) -> None:
+def write_group_zarr(path: Location, group_attrs: dict, layouts: dict) -> None:
     """The shard's group written by zarr itself (``layouts``: name -> (array, chunks,
     shards, dimension names, attributes)); :mod:`~datafactory.io.zarrfiles` writes the
     same files faster, for local shards."""
