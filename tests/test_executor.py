@@ -25,6 +25,7 @@ from datafactory.errors import ShardError
 from datafactory.executor import AUDIT_CHUNK, open_executor
 from datafactory.executor.dask import (
     DASK_OVERRIDES,
+    LOCAL_MALLOC_OVERRIDES,
     DaskExecutor,
     cluster_client,
     dask_render_threads,
@@ -142,11 +143,20 @@ def test_workers_do_not_inherit_the_nannys_malloc_trim_threshold(client):
     assert client.run(os.getenv, "OMP_NUM_THREADS") == dict.fromkeys(got, "1")
 
 
+def test_local_workers_keep_freed_memory_for_reuse(client):
+    """glibc's thresholds of a local cluster's workers (LOCAL_MALLOC_OVERRIDES)."""
+    for key, value in LOCAL_MALLOC_OVERRIDES.items():
+        got = client.run(os.getenv, key.rsplit(".", 1)[1])
+        assert len(got) == 2 and set(got.values()) == {str(value)}, (key, got)
+
+
 def test_the_local_cluster_leaves_the_driver_environment_alone(tmp_path, monkeypatch):
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_", raising=False)
     with local_cluster(1):
         pass
     assert "OMP_NUM_THREADS" not in os.environ
+    assert "MALLOC_MMAP_THRESHOLD_" not in os.environ
     assert os.environ.get("MALLOC_TRIM_THRESHOLD_") != "65536"
 
 

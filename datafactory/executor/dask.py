@@ -37,6 +37,15 @@ DASK_OVERRIDES = {
     # None removes the variable (see dask.yaml, which says the same for CLI workers).
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
 }
+LOCAL_MALLOC_OVERRIDES = {
+    # A local cluster's workers keep freed memory for reuse: glibc's default hands arrays
+    # over its (dynamic) threshold back to the system and maps them again, zeroed, ~560
+    # page faults a sample of the bench workload (~1.4 ms of system time) against ~10 with
+    # these (in one process, the same arrays; the peak RSS the same, 432 MiB). 32 MiB is
+    # the largest threshold glibc would pick by itself.
+    "distributed.nanny.pre-spawn-environ.MALLOC_MMAP_THRESHOLD_": 32 * 2**20,
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": 128 * 2**20,
+}
 NO_DASHBOARD_OVERRIDES = {
     # The statistical profiler (every 10 ms, on the worker's event loop, holding the GIL
     # while it walks the task's stack) feeds only the dashboard's profile page: without a
@@ -233,22 +242,32 @@ def cluster_client(
 def local_cluster(n_workers: int, dashboard: bool = False) -> Iterator:
     """A LocalCluster of ``n_workers`` single-threaded worker processes, no dashboard.
 
-    Its workers run without the nanny's MALLOC_TRIM_THRESHOLD_ (see ``DASK_OVERRIDES``),
-    and without Dask's task profiler unless there is a dashboard to show it.
+    Its workers run with glibc thresholds that keep freed memory for reuse
+    (``LOCAL_MALLOC_OVERRIDES``, instead of the nanny's MALLOC_TRIM_THRESHOLD_=65536, see
+    ``DASK_OVERRIDES``), and without Dask's task profiler unless there is a dashboard to
+    show it.
     Dask logs at the level of the root logger (:func:`dask_logs`). On a clean exit every
     worker process has ended, each given ``WORKER_EXIT_S`` to exit by itself.
     """
     distributed = _import_distributed()
     import dask
 
-    saved = {k: os.environ.get(k) for k in dask.config.get("distributed.nanny.pre-spawn-environ")}
+    spawn_env = {
+        *dask.config.get("distributed.nanny.pre-spawn-environ"),
+        *(k.rsplit(".", 1)[1] for k in LOCAL_MALLOC_OVERRIDES),
+    }
+    saved = {k: os.environ.get(k) for k in spawn_env}
     level = logging.getLogger().getEffectiveLevel()
     try:
         with dask_logs(level):
             # Each nanny reads its pre-spawn environment once, when it is made; a worker it
             # restarts gets the same.
             with dask.config.set(
-                {**DASK_OVERRIDES, **({} if dashboard else NO_DASHBOARD_OVERRIDES)}
+                {
+                    **DASK_OVERRIDES,
+                    **LOCAL_MALLOC_OVERRIDES,
+                    **({} if dashboard else NO_DASHBOARD_OVERRIDES),
+                }
             ):
                 # Without a dashboard the scheduler still serves health routes over HTTP, on
                 # port 8787 unless told otherwise: a free loopback port, so nothing warns.
