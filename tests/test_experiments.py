@@ -250,7 +250,9 @@ def test_a_flights_recipe_flies_derived_manifests_and_pools_the_seeds(tmp_path, 
     # the page: one row per policy, one column per (mode, dynamics); the ratios likewise
     assert "| teacher | 11.5%, 2 of 4 |" in page
     assert "| teacher / nbv | 50.0% (" in page
-    assert "Each seed's figures: `recipes/fl/results.json`." in page
+    assert (
+        "Code version, each seed's figures and manifest hashes: `recipes/fl/results.json`." in page
+    )
     # the docs' full table keeps each seed's figures
     full = "\n".join(flights_tables(res["flights"], recipe.flights))
     assert "| kinematic | 3d | teacher | 11.00 ± 1.00 | 12.00 ± 1.00 | **11.50** | 2 / 4 |" in full

@@ -46,16 +46,18 @@ def _pct(r: float | None) -> str:
 
 
 def provenance(res: dict) -> str:
-    """The line under a section's title: when, on what, under which load."""
+    """The line under a section's title: when, on what, under which load, and the file
+    that holds the rest (for a flights recipe, each seed's figures too)."""
     m = res.get("machine", {})
     load = ""
     if m.get("load_start") and m.get("load_end"):
         load = f", load average {m['load_start'][0]} at the start and {m['load_end'][0]} at the end"
     minutes = res.get("wall_s", 0) / 60.0
+    seeds = ", each seed's figures" if res.get("flights") else ""
     return (
         f"Last run {res.get('date', '?')} ({minutes:.1f} min wall) on {m.get('nproc', '?')} x "
         f"{m.get('cpu', '?')}, {m.get('ram_gib', '?')} GiB{load}. "
-        f"Code version and manifest hashes: `recipes/{res['recipe']}/{RESULTS_FILE}`."
+        f"Code version{seeds} and manifest hashes: `recipes/{res['recipe']}/{RESULTS_FILE}`."
     )
 
 
@@ -230,7 +232,7 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
         if res.get("flights"):
             fl = res["flights"]
             out += [*compact_flights_table(fl, recipe.flights), *ratio_tables(fl, recipe.flights)]
-            out += ["", f"Each seed's figures: `recipes/{recipe.name}/{RESULTS_FILE}`.", ""]
+            out += [""]
         for t in res.get("flight_tables", []):
             out += [*flight_table(t), ""]
     elif recipe.recorded is not None:
