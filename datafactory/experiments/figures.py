@@ -12,10 +12,10 @@ import math
 import re
 import statistics
 from collections.abc import Iterable
-from pathlib import Path
 from typing import Any
 
 from datafactory.experiments.recipe import Figure, RecipeError
+from datafactory.reporting.names import policy_label
 
 COLLISION_ENDS = ("bbox", "contact")
 """The ends of a flight that are collisions (``flights.json``'s ``ends``)."""
@@ -58,29 +58,6 @@ def figure_value(fig: Figure, content: object | str, where: str) -> float:
     except (TypeError, ValueError):
         raise RecipeError(f"{where}: {fig.key}: {raw!r} is not a number") from None
     return v * fig.scale
-
-
-SHIPPED = Path(__file__).resolve().parents[2] / "models"
-"""The repository's shipped models (``datafactory.flights.policies.SHIPPED_MODELS``, not
-imported: that module pulls in the whole flight stack)."""
-
-
-def policy_label(name: str, root: Path | None = None) -> str:
-    """A policy's name as a page shows it: a shipped model by its name (``model:NAME`` for
-    ``models/NAME.safetensors``, as a recipe names it), any other model's checkpoint path
-    relative to ``root`` (the working directory) where it lies under it, so a table reads
-    the same on every machine (``fly`` records the absolute path it resolved)."""
-    prefix, sep, path = name.partition(":")
-    if not sep or not path.startswith("/"):
-        return name
-    p = Path(path)
-    if p.suffix == ".safetensors" and p.parent == SHIPPED:
-        return f"{prefix}:{p.stem}"
-    try:
-        rel = Path(path).relative_to((root or Path.cwd()).resolve())
-    except ValueError:
-        return name
-    return f"{prefix}:{rel}"
 
 
 def flight_rows(flights: dict, where: str) -> list[dict]:

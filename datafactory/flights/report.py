@@ -24,6 +24,7 @@ from datafactory.flights.voxels import SceneVoxels
 from datafactory.io.location import write_bytes_atomic
 from datafactory.reporting import charts
 from datafactory.reporting.html import html_page, img
+from datafactory.reporting.names import policy_label
 from datafactory.scenes.mesh import SceneMesh
 
 MAP_FLIGHTS = 6
@@ -94,7 +95,7 @@ def policy_table(mode: str, rec: dict) -> str:
         rows.append(
             _row(
                 [
-                    html.escape(name),
+                    html.escape(policy_label(name)),
                     str(s["flights"]),
                     _pm(s["new_voxels_per_pose"]),
                     _pm(s["surface_seen_pct"], ".2f", "%"),
@@ -279,7 +280,7 @@ def coverage_chart(
             m = np.stack([np.concatenate([c, np.full(longest - len(c), c[-1])]) for c in cs])
             steps = np.arange(longest)
             mean, std = m.mean(axis=0), m.std(axis=0)
-            ax.plot(steps, mean, color=col, linewidth=1.8, label=f"{name} ({len(cs)} flights)")
+            ax.plot(steps, mean, color=col, linewidth=1.8, label=f"{policy_label(name)} ({len(cs)} flights)")
             ax.fill_between(steps, mean - std, mean + std, color=col, alpha=0.12, linewidth=0)
             pts = (at or {}).get(name, {})
             ks = sorted((int(k) for k, v in pts.items() if v and v.get("mean") is not None))
@@ -328,13 +329,21 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
         )
     if any(p.startswith("model") for rec in modes.values() for p in rec["policies"]):
         if fs.get("model_checks_moves"):
+            from datafactory.config.flights import FlightsSection
+            from datafactory.flights.dynamics import sweep_radius_m
+
+            known = {k: v for k, v in fs.items() if k in FlightsSection.model_fields}
+            radius = max(
+                float(fs.get("model_check_radius_m", 0.0)), sweep_radius_m(FlightsSection(**known))
+            )
             how = (
-                f"checks each move against its own depth (swept radius "
-                f"{float(fs.get('model_check_radius_m', 0.0)):g} m, margin "
+                f"checks each move against its own depth (swept radius {radius:g} m, margin "
                 f"{float(fs.get('model_check_margin_m', 0.0)):g} m)"
             )
         else:
             how = "does not check its moves"
+        if fs.get("model_safety", "none") == "collider":
+            how += ", and the flight's collision rule vetoes its moves (the safety layer)"
         parts.append(
             f"a model pilot {how}; its Goto: {html.escape(str(fs.get('model_goto', 'regressed')))}"
         )

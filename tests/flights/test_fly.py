@@ -310,6 +310,12 @@ def test_report_says_how_pilots_checked_their_moves():
     # no model pilot flown: nothing said about one
     assert "model pilot" not in checks_paragraph(fs, {"3d": {"policies": {"teacher": {}}}})
     assert "teacher-map" not in line  # said only where it flew
+    # a drone's body: the model's sweep is at least the body's (0.1 m + the tracking
+    # bound), whatever its own radius; the safety layer is said where it vetoes
+    drone = {**fs, "model_check_radius_m": 0.0, "dynamics": "pybullet", "drone_radius_m": 0.1}
+    assert "swept radius 0.15 m" in checks_paragraph(drone, modes)
+    assert "safety layer" not in checks_paragraph(drone, modes)
+    assert "safety layer" in checks_paragraph({**drone, "model_safety": "collider"}, modes)
     both = checks_paragraph(fs, {"3d": {"policies": {"forward": {}, "forward-depth": {}}}})
     assert "nbv and forward test theirs by the same rule" in both
     assert "forward-depth tests its moves on the depth camera alone" in both
