@@ -85,6 +85,13 @@ def free_space_mask(
     return clear, free
 
 
+CHECK_CHUNK = 16
+"""Points a batch's free-space test takes at a time: the draws are the batch's, made at
+once, and each point's test is its own, so testing 16 at a time until ``n`` are accepted
+gives the same poses and counts while a flight's start (which wants one) tests a few
+instead of all 128 (the reset of a Gymnasium flight)."""
+
+
 def sample_poses(
     renderer: Renderer,
     bounds: F64,
@@ -112,14 +119,16 @@ def sample_poses(
             )
         pts = lo + rng.random((batch, 3)) * (hi - lo)
         ang = rng.random((batch, 3))
-        clear, free = free_space_mask(renderer, pts, free_m)
         for k in range(batch):
             if len(accepted) == n:
                 break
-            if not clear[k]:
+            if k % CHECK_CHUNK == 0:  # a point's test is its own: test the batch as needed
+                clear, free = free_space_mask(renderer, pts[k : k + CHECK_CHUNK], free_m)
+            j = k % CHECK_CHUNK
+            if not clear[j]:
                 rej_clear += 1
                 continue
-            if not free[k]:
+            if not free[j]:
                 rej_out += 1
                 continue
             yaw = 2 * math.pi * ang[k, 0]
