@@ -280,7 +280,13 @@ def coverage_chart(
             m = np.stack([np.concatenate([c, np.full(longest - len(c), c[-1])]) for c in cs])
             steps = np.arange(longest)
             mean, std = m.mean(axis=0), m.std(axis=0)
-            ax.plot(steps, mean, color=col, linewidth=1.8, label=f"{policy_label(name)} ({len(cs)} flights)")
+            ax.plot(
+                steps,
+                mean,
+                color=col,
+                linewidth=1.8,
+                label=f"{policy_label(name)} ({len(cs)} flights)",
+            )
             ax.fill_between(steps, mean - std, mean + std, color=col, alpha=0.12, linewidth=0)
             pts = (at or {}).get(name, {})
             ks = sorted((int(k) for k, v in pts.items() if v and v.get("mean") is not None))
