@@ -103,14 +103,18 @@ class FlightsSection(BaseModel):
     model's move, which must keep clear of every surface point of the depth it reads
     (not only the one at its Goto pixel): a table top just above the ray, a door frame
     beside it. 0: the labeller's one-pixel rule alone."""
-    model_safety: Literal["none", "collider"] = "none"
-    """A safety layer between a ``model:`` pilot and the drone. ``collider``: the flight's
-    one collision rule (:func:`~datafactory.flights.dynamics.flight_collider`: the swept
-    body against the mesh and the objects' boxes, what the teacher, ``nbv`` and
-    ``forward`` test their moves with) vetoes a move, after the model's own check; the
-    model then flies to its deepest pixel where that passes both, and is blocked where it
-    does not. The model still reads the RGB alone: the layer says where not to go, the
-    model where to go (the paper's related work keeps the two apart). ``none``: no layer."""
+    model_safety: Literal["none", "depth-camera", "collider"] = "none"
+    """A safety layer between a ``model:`` pilot and the drone: it vetoes a move after the
+    model's own check; the model then flies to its deepest pixel where that passes both,
+    and is blocked where it does not. The model still reads the RGB alone: the layer says
+    where not to go, the model where to go (the paper's related work keeps the two apart).
+    ``depth-camera``: the drone's depth camera, as ``forward-depth`` tests its moves (the
+    labeller's rule at the pixel, the body's sweep through every point the image shows:
+    a sensor a real drone carries; it cannot see a box's inside). ``collider``: the
+    flight's one collision rule (:func:`~datafactory.flights.dynamics.flight_collider`:
+    the swept body against the mesh and the objects' boxes, what the teacher, ``nbv`` and
+    ``forward`` test their moves with: the simulator's knowledge of the scene). ``none``:
+    no layer."""
     blocked_turn_deg: Annotated[float, Strict(), Field(gt=0, le=180.0)] = 90.0
     """The turn in place of ``blocked = "turn"``, toward the deeper half of the view. 90
     degrees (a quarter turn toward the freer side) explored more than 180 (back where the

@@ -224,9 +224,10 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
     """One recipe's part of the page."""
     r = recipe.recipe
     about = f" (about {r.minutes:g} min on 2 cores)" if r.minutes else ""
-    out = [f"## {r.title}", "", f"Command: `datafactory experiment {recipe.name}`{about}.", ""]
+    command = f"Command: `datafactory experiment {recipe.name}`{about}."
+    out = [f"## {r.title}", ""]
     if res is not None:
-        out += [provenance(res), ""]
+        out += [f"{command} {provenance(res)}", ""]  # the command and its last run
         if res.get("figures"):
             out += [*figures_table(res["figures"], [f.key for f in recipe.figure]), ""]
         if res.get("flights"):
@@ -238,6 +239,8 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
     elif recipe.recorded is not None:
         rec = recipe.recorded
         out += [
+            command,
+            "",
             f"*Not yet rerun by the recipe command; last recorded figures ({rec.date}, from "
             f"{rec.source}):*",
             "",
@@ -249,7 +252,7 @@ def section(recipe: Recipe, res: dict | None, notes: str = "") -> list[str]:
         if rec.note:
             out += [rec.note, ""]
     else:
-        out += ["*Not yet run: no figures.*", ""]
+        out += [command, "", "*Not yet run: no figures.*", ""]
     if r.summary:
         out += [r.summary.strip(), ""]
     if notes.strip():  # the page stays short: the notes are read where they live

@@ -157,17 +157,17 @@ class ModelPilot:
     With ``check`` (``[flights] model_checks_moves``) the model tests its Goto on the
     depth it reads itself (:meth:`ModelPolicy.depth_m`: for ``model:``, its depth net's
     prediction from the RGB, so the flight stays RGB-only), as ``forward`` tests its
-    centre pixel on the depth camera's; with ``safety`` (``[flights] model_safety``) the
-    flight's own collision rule vetoes the move too (:class:`MoveCheck`). Where the move
-    fails, the model flies to its deepest predicted pixel instead, and is blocked where
-    that fails too."""
+    centre pixel on the depth camera's; with ``safety`` (``[flights] model_safety``) a
+    safety layer vetoes the move too (:class:`Veto`: the flight's own collision rule, or
+    the body's sweep through the depth camera's image). Where the move fails, the model
+    flies to its deepest predicted pixel instead, and is blocked where that fails too."""
 
     def __init__(
         self,
         policy: ModelPolicy,
         check: DepthCheck | None = None,
         best_candidate: bool = False,
-        safety: MoveCheck | None = None,
+        safety: Veto | None = None,
     ) -> None:
         self.policy, self.check, self.best = policy, check, best_candidate
         self.safety = safety
@@ -175,7 +175,7 @@ class ModelPilot:
     def _clear(self, depth_m: F32, px: np.ndarray, obs: Observation, pose: Pose) -> bool:
         if self.check is not None and not self.check.clear(depth_m, px, obs.intr, pose):
             return False
-        return self.safety is None or not self.safety.ends_flight(pose, Command.pixels(px, px))
+        return self.safety is None or not self.safety.vetoes(obs, pose, px)
 
     def command(self, obs: Observation) -> Command:
         goto, lookat = self.policy.act(obs)
@@ -198,6 +198,34 @@ class ModelPilot:
         assert fb.goto_px is not None
         ok = self._clear(depth, fb.goto_px, obs, pose)
         return Command(fb.goto_px, fb.lookat_px, blocked=not ok, depth_m=depth)
+
+
+class Veto(Protocol):
+    """A model pilot's safety layer (``[flights] model_safety``): whether it refuses the
+    move toward ``px`` from ``pose``; ``level``: the 2D mode's level moves."""
+
+    @property
+    def level(self) -> bool: ...
+
+    def vetoes(self, obs: Observation, pose: Pose, px: np.ndarray) -> bool: ...
+
+
+@dataclass(frozen=True)
+class CameraVeto:
+    """``model_safety = "depth-camera"``: the drone's depth camera refuses a move its image
+    does not clear (:class:`DepthCheck` on the camera's depth: the labeller's rule at the
+    pixel and the body's sweep through every point it shows), as ``forward-depth`` tests
+    its own moves. What no depth shows (a box's inside, a surface beside the body outside
+    the view) it cannot refuse."""
+
+    check: DepthCheck
+
+    @property
+    def level(self) -> bool:
+        return self.check.level
+
+    def vetoes(self, obs: Observation, pose: Pose, px: np.ndarray) -> bool:
+        return not self.check.clear(obs.depth_m, px, obs.intr, pose)
 
 
 # -- built-in policies ------------------------------------------------------------------
@@ -223,6 +251,10 @@ class MoveCheck:
             self.collider = flight_collider(self.renderer, self.fc, pose.t)
         nxt = next_pose(pose, cmd, self.intr, self.fc.step_m, self.fov_deg, self.level)
         return self.collider.ends_flight(*self.collider.check(pose.t, nxt.t))
+
+    def vetoes(self, obs: Observation, pose: Pose, px: np.ndarray) -> bool:
+        """As a model pilot's safety layer (``model_safety = "collider"``, :class:`Veto`)."""
+        return self.ends_flight(pose, Command.pixels(px, px))
 
 
 class Teacher:
@@ -645,6 +677,16 @@ def load_model(name: str) -> ModelPolicy:
     return _MODELS[key]
 
 
+def _model_safety(man: Manifest, renderer: Renderer, mode: str) -> Veto | None:
+    """A model pilot's safety layer, ``[flights] model_safety``."""
+    fc, level = man.flights, mode == "2d"
+    if fc.model_safety == "collider":
+        return MoveCheck(renderer, _intr(man), fc, man.camera.fov_deg, level)
+    if fc.model_safety == "depth-camera":
+        return CameraVeto(DepthCheck(fc.step_m, man.poses.clearance_m, level, sweep_radius_m(fc)))
+    return None
+
+
 def make_policy(
     name: str,
     man: Manifest,
@@ -672,10 +714,7 @@ def make_policy(
                 f'policy {name!r}: [flights] model_goto = "best_candidate" needs a model '
                 "trained with [train] candidate_weight > 0; this one has no candidate head"
             )
-        safety = None
-        if man.flights.model_safety == "collider":
-            safety = MoveCheck(renderer, _intr(man), man.flights, man.camera.fov_deg, mode == "2d")
-        return ModelPilot(model, check, best, safety)
+        return ModelPilot(model, check, best, _model_safety(man, renderer, mode))
     if name not in POLICIES:
         resolve_policy(name)  # raises the one-line error
     return POLICIES[name](man, renderer, rng, mode, parts)

@@ -125,6 +125,33 @@ class _BlindModel:
         return np.full(obs.depth_m.shape, 20.0, np.float32)
 
 
+def test_the_depth_camera_layer_vetoes_what_the_camera_shows_in_the_way(plan_of, monkeypatch):
+    """``model_safety = "depth-camera"``: the body's sweep through the depth camera's image
+    (forward-depth's test) vetoes the model's move where the camera shows a surface in the
+    way, whatever the model's own depth says; the model reads no depth for it."""
+    import datafactory.flights.policies as pol
+    from datafactory.camera import Intrinsics, Pose
+
+    monkeypatch.setattr(pol, "load_model", lambda name: _BlindModel())
+    plan = plan_of(dynamics="pybullet", model_checks_moves=True, model_safety="depth-camera")
+    sim = FlightSim(plan, "3d", 0)
+    try:
+        pilot = _pilot(plan, sim, "model:/blind.pt")
+        assert isinstance(pilot, pol.ModelPilot) and isinstance(pilot.safety, pol.CameraVeto)
+        assert pilot.safety.check.radius_m == sweep_radius_m(plan.manifest.flights)
+    finally:
+        sim.close()
+    intr = Intrinsics.from_fov(16, 12, 90.0)
+    wall = np.full(intr.shape, 0.5, np.float32)  # the camera: a wall 0.5 m ahead
+    far = np.full(intr.shape, 9.0, np.float32)
+    for depth, vetoed in ((wall, True), (far, False)):
+        obs = pol.Observation(np.zeros((*intr.shape, 3), np.uint8), depth, np.eye(4), intr, 0)
+        centre = np.array([intr.cx, intr.cy], np.float32)
+        assert pilot.safety.vetoes(obs, Pose(np.eye(4)), centre) is vetoed
+        cmd = pilot.command(obs)  # its own depth says 20 m everywhere
+        assert cmd.blocked is vetoed
+
+
 @pytest.mark.parametrize("dynamics", ["kinematic", "pybullet"])
 def test_the_safety_layer_vetoes_every_move_the_flights_rule_refuses(
     plan_of, dynamics, monkeypatch
