@@ -348,8 +348,12 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
             )
         else:
             how = "does not check its moves"
-        if fs.get("model_safety", "none") == "collider":
-            how += ", and the flight's collision rule vetoes its moves (the safety layer)"
+        layer = {
+            "collider": "the flight's collision rule",
+            "depth-camera": "the body's sweep through the depth camera's image",
+        }.get(str(fs.get("model_safety", "none")))
+        if layer is not None:
+            how += f", and {layer} vetoes its moves (the safety layer)"
         parts.append(
             f"a model pilot {how}; its Goto: {html.escape(str(fs.get('model_goto', 'regressed')))}"
         )

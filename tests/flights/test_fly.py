@@ -315,7 +315,9 @@ def test_report_says_how_pilots_checked_their_moves():
     drone = {**fs, "model_check_radius_m": 0.0, "dynamics": "pybullet", "drone_radius_m": 0.1}
     assert "swept radius 0.15 m" in checks_paragraph(drone, modes)
     assert "safety layer" not in checks_paragraph(drone, modes)
-    assert "safety layer" in checks_paragraph({**drone, "model_safety": "collider"}, modes)
+    assert "collision rule vetoes" in checks_paragraph({**drone, "model_safety": "collider"}, modes)
+    camera = checks_paragraph({**drone, "model_safety": "depth-camera"}, modes)
+    assert "depth camera's image vetoes its moves (the safety layer)" in camera
     both = checks_paragraph(fs, {"3d": {"policies": {"forward": {}, "forward-depth": {}}}})
     assert "nbv and forward test theirs by the same rule" in both
     assert "forward-depth tests its moves on the depth camera alone" in both
