@@ -6,8 +6,8 @@ sweep through the true depth and through the depth it read (its prediction from 
 Flies ``[flights] count`` flights of the policy in ``mode`` under the manifest (its
 dynamics, one thread, as ``datafactory fly`` flies them on a worker) and, for each move,
 the smallest distance from the move's segment to a surface point that each depth shows
-ahead (the quantity :func:`datafactory.flights.motion.sweep_clear` tests against the swept
-radius), and whether the move ended the flight. Prints, per radius, how many crash moves
+ahead (:func:`datafactory.flights.motion.sweep_clearance_m`, what ``sweep_clear`` tests
+against the swept radius), and whether the move ended the flight. Prints, per radius, how many crash moves
 and how many clear moves each depth would have refused, and at the crashes how far the
 read depth was from the true one where the true depth is under 1 m. The figures in
 docs/flights.md ("The RGB explorer as a drone") are this on seeds 5 and 2718, pybullet.
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from tempfile import TemporaryDirectory
@@ -24,28 +25,14 @@ from tempfile import TemporaryDirectory
 import numpy as np
 import torch
 
-from datafactory.camera import Intrinsics, pixel_rays
 from datafactory.flights.fly import COLLISION_ENDS, FlightSim, blocked_rule, policy_slot
-from datafactory.flights.motion import move_direction
+from datafactory.flights.motion import move_direction, sweep_clearance_m
 from datafactory.flights.policies import ModelPilot, make_policy, resolve_policy
 from datafactory.manifest import load_manifest
 from datafactory.pipeline import make_plan, prepare_scenes
 from datafactory.seeding import Stage, rng_for
 
 RADII_M = (0.15, 0.2, 0.3, 0.45, 0.6)
-
-
-def clearance_m(depth_m: np.ndarray, intr: Intrinsics, u_cam: np.ndarray, length_m: float) -> float:
-    """The nearest surface point the depth shows ahead of the camera to the segment of
-    ``length_m`` along ``u_cam`` (camera frame); 1e9 when it shows none."""
-    hit = depth_m > 0
-    pts = pixel_rays(intr)[hit] * depth_m[hit][:, None].astype(np.float64)
-    along = pts @ u_cam
-    ahead = along > 0
-    if not ahead.any():
-        return 1e9
-    t = np.minimum(along[ahead], length_m)
-    return float(np.linalg.norm(pts[ahead] - t[:, None] * u_cam, axis=1).min())
 
 
 def replay(manifest: Path, policy: str, mode: str) -> list[dict]:
@@ -77,11 +64,11 @@ def replay(manifest: Path, policy: str, mode: str) -> list[dict]:
                         {
                             "flight": i,
                             "crash": sim.end in COLLISION_ENDS,
-                            "true_clearance_m": clearance_m(
-                                true, before.intr, u, man.flights.step_m
+                            "true_clearance_m": _finite(
+                                sweep_clearance_m(true, before.intr, u, man.flights.step_m)
                             ),
-                            "read_clearance_m": clearance_m(
-                                read, before.intr, u, man.flights.step_m
+                            "read_clearance_m": _finite(
+                                sweep_clearance_m(read, before.intr, u, man.flights.step_m)
                             ),
                             "read_minus_true_under_1m": float((read - true)[near].mean())
                             if near.any()
@@ -93,14 +80,23 @@ def replay(manifest: Path, policy: str, mode: str) -> list[dict]:
     return moves
 
 
+def _finite(x: float) -> float | None:
+    """A clearance as JSON writes it: None where the depth showed nothing ahead."""
+    return x if math.isfinite(x) else None
+
+
+def _within(clearance_m: float | None, radius_m: float) -> bool:
+    return clearance_m is not None and clearance_m < radius_m
+
+
 def tally(moves: list[dict]) -> dict:
     crash = [m for m in moves if m["crash"]]
     clear = [m for m in moves if not m["crash"]]
     refused = {
         f"{r:.2f}": {
             depth: {
-                "crash": sum(m[f"{depth}_clearance_m"] < r for m in crash),
-                "clear": sum(m[f"{depth}_clearance_m"] < r for m in clear),
+                "crash": sum(_within(m[f"{depth}_clearance_m"], r) for m in crash),
+                "clear": sum(_within(m[f"{depth}_clearance_m"], r) for m in clear),
             }
             for depth in ("true", "read")
         }

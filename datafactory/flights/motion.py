@@ -123,25 +123,41 @@ def next_pose(
 
 
 # -- collisions ---------------------------------------------------------------------------
+def _sweep_min_sq(depth_m: F32, intr: Intrinsics, direction_cam: F64, length_m: float) -> float:
+    """The squared distance from the segment to the nearest point the depth shows ahead
+    (:func:`sweep_clearance_m`), ``inf`` where it shows none."""
+    d = np.asarray(depth_m, np.float64)
+    hit = d > 0
+    if not hit.any():
+        return math.inf
+    pts = pixel_rays(intr)[hit] * d[hit][:, None]  # (N, 3) camera-frame surface points
+    u = np.asarray(direction_cam, np.float64)
+    along = pts @ u
+    ahead = along > 0
+    if not ahead.any():
+        return math.inf
+    t = np.minimum(along[ahead], length_m)
+    off = pts[ahead] - t[:, None] * u[None]
+    return float(np.einsum("ij,ij->i", off, off).min())
+
+
+def sweep_clearance_m(depth_m: F32, intr: Intrinsics, direction_cam: F64, length_m: float) -> float:
+    """The distance from the segment of ``length_m`` along ``direction_cam`` (a unit vector
+    in the camera frame) from the camera to the nearest surface point the depth image
+    shows ahead of the start (positive along the move); ``inf`` where it shows none. A
+    depth of 0 (no hit) is open space."""
+    return math.sqrt(_sweep_min_sq(depth_m, intr, direction_cam, length_m))
+
+
 def sweep_clear(
     depth_m: F32, intr: Intrinsics, direction_cam: F64, length_m: float, radius_m: float
 ) -> bool:
     """Whether a body of ``radius_m`` moved ``length_m`` along ``direction_cam`` (a unit
     vector in the camera frame) from the camera keeps clear of every surface point the
-    depth image shows: no point ahead of the start (positive along the move) lies within
-    ``radius_m`` of the segment. A depth of 0 (no hit) is open space. What the depth
-    cannot show (behind a surface, inside a bounding box) it cannot clear either."""
-    d = np.asarray(depth_m, np.float64)
-    hit = d > 0
-    if not hit.any():
-        return True
-    pts = pixel_rays(intr)[hit] * d[hit][:, None]  # (N, 3) camera-frame surface points
-    u = np.asarray(direction_cam, np.float64)
-    along = pts @ u
-    ahead = along > 0
-    t = np.minimum(along[ahead], length_m)
-    off = pts[ahead] - t[:, None] * u[None]
-    return not bool((np.einsum("ij,ij->i", off, off) < radius_m * radius_m).any())
+    depth image shows: no point ahead of the start lies within ``radius_m`` of the segment
+    (:func:`sweep_clearance_m`). What the depth cannot show (behind a surface, inside a
+    bounding box) it cannot clear either."""
+    return _sweep_min_sq(depth_m, intr, direction_cam, length_m) >= radius_m * radius_m
 
 
 def turn_toward_deeper_half(depth_m: F32, intr: Intrinsics, turn_deg: float) -> Command:
@@ -167,6 +183,7 @@ __all__ = [
     "object_boxes",
     "pixel_ray_world",
     "segment_crosses_boxes",
+    "sweep_clearance_m",
     "turn_toward_deeper_half",
     "yaw_matrix",
 ]

@@ -152,10 +152,9 @@ class ModelPilot:
         pose = Pose(obs.pose)
         if self._clear(depth, goto, obs, pose):
             return cmd
-        level = (
-            self.check.level if self.check is not None else bool(self.safety and self.safety.level)
-        )
-        fb = deepest(depth, obs.intr, level)
+        guard = self.check if self.check is not None else self.safety
+        assert guard is not None  # neither: returned above
+        fb = deepest(depth, obs.intr, guard.level)
         assert fb.goto_px is not None
         ok = self._clear(depth, fb.goto_px, obs, pose)
         return Command(fb.goto_px, fb.lookat_px, blocked=not ok, depth_m=depth)

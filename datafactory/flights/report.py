@@ -335,13 +335,7 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
         )
     if any(p.startswith("model") for rec in modes.values() for p in rec["policies"]):
         if fs.get("model_checks_moves"):
-            from datafactory.config.flights import FlightsSection
-            from datafactory.flights.dynamics import sweep_radius_m
-
-            known = {k: v for k, v in fs.items() if k in FlightsSection.model_fields}
-            radius = max(
-                float(fs.get("model_check_radius_m", 0.0)), sweep_radius_m(FlightsSection(**known))
-            )
+            radius = max(float(fs.get("model_check_radius_m", 0.0)), _sweep_m(fs))
             how = (
                 f"checks each move against its own depth (swept radius {radius:g} m, margin "
                 f"{float(fs.get('model_check_margin_m', 0.0)):g} m)"
@@ -360,6 +354,15 @@ def checks_paragraph(fs: dict, modes: dict) -> str:
     return "<p>Move checks: " + "; ".join(parts) + ".</p>"
 
 
+def _sweep_m(fs: dict) -> float:
+    """The radius every move check swept in flights of the recorded settings ``fs``."""
+    from datafactory.config.flights import FlightsSection
+    from datafactory.flights.dynamics import sweep_radius_m
+
+    known = {k: v for k, v in fs.items() if k in FlightsSection.model_fields}
+    return sweep_radius_m(FlightsSection(**known))
+
+
 def dynamics_paragraph(fs: dict) -> str:
     """How the commands were flown (``[flights] dynamics``), and what every move check swept."""
     dyn = str(fs.get("dynamics", "kinematic"))
@@ -368,11 +371,9 @@ def dynamics_paragraph(fs: dict) -> str:
             "<p>Dynamics: <b>kinematic</b> (the paper's point camera jumps to each commanded "
             "pose; every move check tests the segment).</p>"
         )
-    from datafactory.config.flights import FlightsSection
-    from datafactory.flights.dynamics import CRAZYFLIE, sweep_radius_m
+    from datafactory.flights.dynamics import CRAZYFLIE
 
-    known = {k: v for k, v in fs.items() if k in FlightsSection.model_fields}
-    sweep = sweep_radius_m(FlightsSection(**known))
+    sweep = _sweep_m(fs)
     return (
         "<p>Dynamics: <b>pybullet</b>: a sphere body of "
         f"{float(fs['drone_radius_m']):g} m flown along a minimum-jerk reference (at most "
