@@ -294,7 +294,9 @@ def run_child(out: Path, repeats: int, n_samples: int) -> dict:
     rays_cam = pixel_rays(intr)
     dirs_cam = rays_cam.reshape(-1, 3)
     pixels = candidate_pixels(intr, *cfg.grid)
-    paints = [paint(cap.depth_m[i], intr, Pose(cap.pose[i]), cfg) for i in range(n_samples)]
+    paints = [
+        paint(cap.depth_m[i], intr, Pose(cap.pose[i]), cfg) for i in range(n_samples)
+    ]
 
     times: dict[str, list[float]] = {
         k: []
