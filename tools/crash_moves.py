@@ -118,7 +118,10 @@ def say(*parts: object) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        description="Replay a model pilot's flights and test every move with the body's sweep "
+        "through the true depth and through the depth it read (its prediction)."
+    )
     ap.add_argument("manifest", type=Path)
     ap.add_argument("--policy", default="model:explorer-lite0")
     ap.add_argument("--mode", default="3d", choices=["3d", "2d"])
